@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# The whole check: lint, format, types, layering, then the test suite (SQLite and PostgreSQL,
+# the embedded and the Redis broker, real Chromium). Extra arguments go to pytest.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/services.sh
+export PATH="$PWD/.venv/bin:$PATH"
+[ -f .vendor/vulkan.env ] && source .vendor/vulkan.env
+export HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 MUJOCO_GL=egl
+export RECOUPLE_TEST_DATABASE_URL="${RECOUPLE_TEST_DATABASE_URL:-postgresql+psycopg://postgres@127.0.0.1:5432/test}"
+export RECOUPLE_TEST_REDIS_URL="${RECOUPLE_TEST_REDIS_URL:-redis://127.0.0.1:6379/15}"
+echo "== ruff check";  ruff check .
+echo "== ruff format"; ruff format --check .
+echo "== mypy";        mypy recouple_core recouple server worker
+echo "== lint-imports"; lint-imports
+echo "== pytest";      pytest "$@"
