@@ -1,0 +1,1 @@
+"""ReCouPLe Studio's annotation service: FastAPI app, SQL storage, video rendering."""

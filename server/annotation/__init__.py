@@ -1,0 +1,1 @@
+"""Pairs (queries), serving them to annotators, and recording their answers."""

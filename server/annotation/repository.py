@@ -1,0 +1,198 @@
+"""The annotation queries (SQL lives here only)."""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Sequence
+from datetime import datetime
+
+import sqlalchemy as sa
+from sqlalchemy import func, select
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from server.db.models import Annotation, Query, RationaleTerm, RenderStatus, Segment, Trajectory
+
+
+def get_or_create_segment(
+    session: Session, trajectory_id: uuid.UUID, start: int, end: int
+) -> Segment:
+    """The segment row for this step range, inserted if new (safe against a racing insert)."""
+    stmt = select(Segment).where(
+        Segment.trajectory_id == trajectory_id, Segment.start == start, Segment.end == end
+    )
+    segment = session.scalar(stmt)
+    if segment is not None:
+        return segment
+    try:
+        with session.begin_nested():
+            segment = Segment(trajectory_id=trajectory_id, start=start, end=end)
+            session.add(segment)
+    except IntegrityError:
+        return session.scalars(stmt).one()
+    return segment
+
+
+def _active(now: datetime) -> sa.ColumnElement[bool]:
+    """An assignment that counts towards a query's quota: answered, or leased and unexpired."""
+    return sa.or_(Annotation.choice.is_not(None), Annotation.lease_until > now)
+
+
+def active_count(session: Session, query_id: uuid.UUID, now: datetime) -> int:
+    """How many annotators hold or have answered the query."""
+    stmt = select(func.count()).where(Annotation.query_id == query_id, _active(now))
+    return int(session.scalar(stmt) or 0)
+
+
+def _ready_segments() -> sa.Select[uuid.UUID]:
+    return (
+        select(Segment.id)
+        .join(Trajectory, Trajectory.id == Segment.trajectory_id)
+        .where(Trajectory.render_status == RenderStatus.READY)
+    )
+
+
+def lock_candidates(
+    session: Session,
+    project_id: uuid.UUID,
+    annotator_id: uuid.UUID,
+    now: datetime,
+    exclude: Sequence[uuid.UUID],
+    limit: int,
+) -> list[Query]:
+    """Queries this annotator never got, with room left and both videos ready, row-locked.
+
+    PostgreSQL skips rows another request has locked; SQLite serialises writers instead. The
+    caller re-checks the quota after locking (see ``service.next_query``).
+    """
+    held = select(func.count()).where(Annotation.query_id == Query.id, _active(now))
+    mine = select(Annotation.id).where(
+        Annotation.query_id == Query.id, Annotation.annotator_id == annotator_id
+    )
+    stmt = (
+        select(Query)
+        .where(
+            Query.project_id == project_id,
+            ~sa.exists(mine),
+            held.scalar_subquery() < Query.required_annotations,
+            Query.segment_a_id.in_(_ready_segments()),
+            Query.segment_b_id.in_(_ready_segments()),
+        )
+        .order_by(Query.priority.desc(), Query.created_at, Query.id)
+        .limit(limit)
+        .with_for_update(skip_locked=True, of=Query)
+    )
+    if exclude:
+        stmt = stmt.where(Query.id.not_in(exclude))
+    return list(session.scalars(stmt))
+
+
+def outstanding_assignment(
+    session: Session, annotator_id: uuid.UUID, now: datetime, exclude: Sequence[uuid.UUID]
+) -> Annotation | None:
+    """The annotator's oldest unanswered, unexpired assignment not in ``exclude``."""
+    stmt = select(Annotation).where(
+        Annotation.annotator_id == annotator_id,
+        Annotation.choice.is_(None),
+        Annotation.lease_until > now,
+    )
+    if exclude:
+        stmt = stmt.where(Annotation.query_id.not_in(exclude))
+    return session.scalars(stmt.order_by(Annotation.shown_at, Annotation.id).limit(1)).first()
+
+
+def assignment(session: Session, query_id: uuid.UUID, annotator_id: uuid.UUID) -> Annotation | None:
+    """The annotator's assignment to the query, if it was served."""
+    stmt = select(Annotation).where(
+        Annotation.query_id == query_id, Annotation.annotator_id == annotator_id
+    )
+    return session.scalar(stmt)
+
+
+def key_used_elsewhere(
+    session: Session, annotator_id: uuid.UUID, key: str, query_id: uuid.UUID
+) -> bool:
+    """Whether the annotator already used this idempotency key for another query."""
+    stmt = select(Annotation.id).where(
+        Annotation.annotator_id == annotator_id,
+        Annotation.idempotency_key == key,
+        Annotation.query_id != query_id,
+    )
+    return session.scalar(stmt) is not None
+
+
+def complete_assignment(
+    session: Session, assignment_id: uuid.UUID, values: dict[str, object]
+) -> bool:
+    """Record the answer unless one is already there; True when this call recorded it."""
+    stmt = (
+        sa.update(Annotation)
+        .where(Annotation.id == assignment_id, Annotation.choice.is_(None))
+        .values(**values)
+        .execution_options(synchronize_session=False)
+    )
+    result = session.execute(stmt)
+    return bool(getattr(result, "rowcount", 0))
+
+
+def upsert_rationale(session: Session, project_id: uuid.UUID, text: str, now: datetime) -> None:
+    """Count one more use of ``text`` in the project's vocabulary (insert or increment)."""
+    dialect = session.get_bind().dialect.name
+    insert = postgresql.insert if dialect == "postgresql" else sqlite.insert
+    stmt = insert(RationaleTerm).values(
+        id=uuid.uuid4(), project_id=project_id, text=text, uses=1, last_used_at=now
+    )
+    stmt = stmt.on_conflict_do_update(
+        index_elements=["project_id", "text"],
+        set_={"uses": RationaleTerm.uses + 1, "last_used_at": now},
+    )
+    session.execute(stmt)
+
+
+def rationale_suggestions(
+    session: Session, project_id: uuid.UUID, prefix: str, limit: int
+) -> list[RationaleTerm]:
+    """The project's most used rationales containing ``prefix`` (case-insensitive)."""
+    stmt = select(RationaleTerm).where(RationaleTerm.project_id == project_id)
+    if prefix:
+        stmt = stmt.where(func.lower(RationaleTerm.text).contains(prefix.lower(), autoescape=True))
+    stmt = stmt.order_by(RationaleTerm.uses.desc(), RationaleTerm.last_used_at.desc())
+    return list(session.scalars(stmt.limit(limit)))
+
+
+def segments_by_id(session: Session, ids: Sequence[uuid.UUID]) -> dict[uuid.UUID, Segment]:
+    """Segments keyed by id."""
+    return {s.id: s for s in session.scalars(select(Segment).where(Segment.id.in_(ids)))}
+
+
+def annotator_progress(
+    session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID, now: datetime
+) -> tuple[int, int]:
+    """(queries this annotator answered, queries still open to this annotator)."""
+    answered = session.scalar(
+        select(func.count())
+        .select_from(Annotation)
+        .join(Query, Query.id == Annotation.query_id)
+        .where(
+            Query.project_id == project_id,
+            Annotation.annotator_id == annotator_id,
+            Annotation.choice.is_not(None),
+        )
+    )
+    held = select(func.count()).where(Annotation.query_id == Query.id, _active(now))
+    mine = select(Annotation.id).where(
+        Annotation.query_id == Query.id,
+        Annotation.annotator_id == annotator_id,
+        Annotation.choice.is_not(None),
+    )
+    open_ = session.scalar(
+        select(func.count())
+        .select_from(Query)
+        .where(
+            Query.project_id == project_id,
+            ~sa.exists(mine),
+            held.scalar_subquery() < Query.required_annotations,
+        )
+    )
+    return int(answered or 0), int(open_ or 0)

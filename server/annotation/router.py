@@ -1,0 +1,132 @@
+"""Routes: make pairs, serve the next query, submit an answer, rationale autocomplete."""
+
+from __future__ import annotations
+
+import uuid
+from datetime import timedelta
+
+from fastapi import APIRouter, Query, Response
+
+from server.annotation import repository as repo
+from server.annotation import service
+from server.annotation.schemas import (
+    AnnotationCreate,
+    AnnotationRead,
+    NextQuery,
+    NextQueryRequest,
+    PairsCreate,
+    PairsCreated,
+    Progress,
+    QueryRead,
+    RationaleList,
+    RationaleSuggestion,
+    SegmentRead,
+    ServedQuery,
+    ShownSide,
+)
+from server.db.base import utcnow
+from server.db.models import Segment
+from server.deps import AdminDep, CurrentAnnotator, RngDep, SessionDep, SettingsDep
+from server.projects.service import get_project
+
+router = APIRouter(tags=["annotation"])
+
+
+@router.post("/projects/{project_id}/queries", response_model=PairsCreated, status_code=201)
+def create_pairs(
+    project_id: uuid.UUID, body: PairsCreate, session: SessionDep, admin: AdminDep
+) -> PairsCreated:
+    """Make new pairs to label with a sampler (admin)."""
+    project = get_project(session, project_id, admin)
+    queries = service.make_pairs(session, project, body)
+    segments = repo.segments_by_id(
+        session, [s for q in queries for s in (q.segment_a_id, q.segment_b_id)]
+    )
+    items = [
+        QueryRead(
+            id=q.id,
+            segment_a=SegmentRead.model_validate(segments[q.segment_a_id]),
+            segment_b=SegmentRead.model_validate(segments[q.segment_b_id]),
+            sampler=q.sampler,
+            acquisition_score=q.acquisition_score,
+            priority=q.priority,
+            required_annotations=q.required_annotations,
+        )
+        for q in queries
+    ]
+    return PairsCreated(items=items, total=len(items))
+
+
+@router.post("/projects/{project_id}/queries/next", response_model=NextQuery)
+def next_query(
+    project_id: uuid.UUID,
+    body: NextQueryRequest,
+    session: SessionDep,
+    settings: SettingsDep,
+    rng: RngDep,
+    caller: CurrentAnnotator,
+) -> NextQuery:
+    """Lease the caller's next query, sides randomised; ``query`` is null when none is open."""
+    project = get_project(session, project_id, caller)
+    now = utcnow()
+    lease = timedelta(seconds=settings.lease_seconds)
+    assignment = service.next_query(session, project, caller, body.exclude, now, lease, rng)
+    answered, open_ = repo.annotator_progress(session, project.id, caller.id, now)
+    progress = Progress(answered=answered, open=open_)
+    if assignment is None:
+        reason = "no open queries" if open_ == 0 else "open queries are waiting for their videos"
+        return NextQuery(query=None, progress=progress, reason=reason)
+    query, left, right = service.shown_segments(session, assignment)
+    served = ServedQuery(
+        query_id=query.id,
+        task_text=project.task_text,
+        rationale_prompt=project.rationale_prompt,
+        fps=settings.video_fps,
+        left=_side(left, settings.video_fps),
+        right=_side(right, settings.video_fps),
+        lease_until=assignment.lease_until,
+    )
+    return NextQuery(query=served, progress=progress)
+
+
+def _side(segment: Segment, fps: int) -> ShownSide:
+    return ShownSide(
+        video_url=f"/api/v1/trajectories/{segment.trajectory_id}/video",
+        start_time=segment.start / fps,
+        end_time=segment.end / fps,
+        steps=segment.end - segment.start,
+    )
+
+
+@router.post(
+    "/queries/{query_id}/annotation",
+    response_model=AnnotationRead,
+    status_code=201,
+    responses={200: {"description": "an idempotent replay of an earlier submit"}},
+)
+def create_annotation(
+    query_id: uuid.UUID,
+    body: AnnotationCreate,
+    session: SessionDep,
+    caller: CurrentAnnotator,
+    response: Response,
+) -> AnnotationRead:
+    """Answer a query served to the caller; resending with the same key returns the answer."""
+    assignment, created = service.submit_annotation(session, caller, query_id, body, utcnow())
+    if not created:
+        response.status_code = 200
+    return AnnotationRead.model_validate(assignment)
+
+
+@router.get("/projects/{project_id}/rationales", response_model=RationaleList)
+def list_rationales(
+    project_id: uuid.UUID,
+    session: SessionDep,
+    caller: CurrentAnnotator,
+    prefix: str = Query(default="", max_length=200),
+    limit: int = Query(default=8, ge=1, le=50),
+) -> RationaleList:
+    """Earlier rationales of the project containing ``prefix``, most used first."""
+    project = get_project(session, project_id, caller)
+    terms = repo.rationale_suggestions(session, project.id, prefix.strip(), limit)
+    return RationaleList(items=[RationaleSuggestion(text=t.text, uses=t.uses) for t in terms])

@@ -1,0 +1,166 @@
+"""Making pairs, serving the next query, recording answers (the unit of work commits)."""
+
+from __future__ import annotations
+
+import random
+import re
+import uuid
+from datetime import datetime, timedelta
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server.annotation import repository as repo
+from server.annotation.samplers import SAMPLERS, Candidate
+from server.annotation.schemas import AnnotationCreate, PairsCreate
+from server.db.models import (
+    Annotation,
+    Annotator,
+    PresentedOrder,
+    Project,
+    Query,
+    RenderStatus,
+    Segment,
+    Trajectory,
+)
+from server.errors import Conflict, InvalidInput, NotFound
+
+LOCK_BATCH = 5
+
+
+def make_pairs(session: Session, project: Project, body: PairsCreate) -> list[Query]:
+    """Create up to ``n_pairs`` queries from the project's renderable trajectories."""
+    rows = session.execute(
+        select(Trajectory.id, Trajectory.length).where(
+            Trajectory.project_id == project.id,
+            Trajectory.render_status != RenderStatus.NONE,
+        )
+    ).all()
+    candidates = [Candidate(r.id, r.length) for r in rows]
+    if not candidates:
+        raise InvalidInput("project_id", "the project has no trajectories with video to pair")
+    sampler = SAMPLERS[body.sampler]
+    rng = np.random.default_rng(body.seed)
+    proposals = sampler.propose(candidates, body.n_pairs, project.segment_length, rng)
+    queries = []
+    for p in proposals:
+        seg_a = repo.get_or_create_segment(session, p.a.trajectory_id, p.a.start, p.a.end)
+        seg_b = repo.get_or_create_segment(session, p.b.trajectory_id, p.b.start, p.b.end)
+        query = Query(
+            project_id=project.id,
+            segment_a_id=seg_a.id,
+            segment_b_id=seg_b.id,
+            sampler=sampler.name,
+            acquisition_score=p.score,
+            priority=body.priority,
+            required_annotations=body.required_annotations,
+        )
+        session.add(query)
+        queries.append(query)
+    session.flush()
+    return queries
+
+
+def next_query(
+    session: Session,
+    project: Project,
+    annotator: Annotator,
+    exclude: list[uuid.UUID],
+    now: datetime,
+    lease: timedelta,
+    rng: random.Random,
+) -> Annotation | None:
+    """The annotator's next assignment: an outstanding one, else a newly leased query.
+
+    A new lease randomises which segment is shown on the left and records it. The quota is
+    re-counted after the row lock is taken, because the candidate scan may have read before a
+    concurrent lease committed.
+    """
+    held = repo.outstanding_assignment(session, annotator.id, now, exclude)
+    if held is not None:
+        return held
+    tried: list[uuid.UUID] = list(exclude)
+    for _ in range(4):
+        candidates = repo.lock_candidates(session, project.id, annotator.id, now, tried, LOCK_BATCH)
+        if not candidates:
+            return None
+        for query in candidates:
+            tried.append(query.id)
+            if repo.active_count(session, query.id, now) >= query.required_annotations:
+                continue
+            if repo.assignment(session, query.id, annotator.id) is not None:
+                continue
+            order = PresentedOrder.AB if rng.random() < 0.5 else PresentedOrder.BA
+            assignment = Annotation(
+                query_id=query.id,
+                annotator_id=annotator.id,
+                presented_order=order,
+                shown_at=now,
+                lease_until=now + lease,
+            )
+            session.add(assignment)
+            session.flush()
+            return assignment
+    return None
+
+
+def shown_segments(session: Session, assignment: Annotation) -> tuple[Query, Segment, Segment]:
+    """The query and its (left, right) segments in the order this annotator sees them."""
+    query = session.get_one(Query, assignment.query_id)
+    segments = repo.segments_by_id(session, [query.segment_a_id, query.segment_b_id])
+    seg_a, seg_b = segments[query.segment_a_id], segments[query.segment_b_id]
+    if assignment.presented_order is PresentedOrder.AB:
+        return query, seg_a, seg_b
+    return query, seg_b, seg_a
+
+
+def submit_annotation(
+    session: Session,
+    annotator: Annotator,
+    query_id: uuid.UUID,
+    body: AnnotationCreate,
+    now: datetime,
+) -> tuple[Annotation, bool]:
+    """Record the answer; returns (assignment, created). A repeat with the same key replays."""
+    assignment = repo.assignment(session, query_id, annotator.id)
+    if assignment is None:
+        raise NotFound(f"query_id: query {query_id} was not served to you")
+    key = body.idempotency_key
+    rationale = normalise_rationale(body.rationale)
+    if key is not None and repo.key_used_elsewhere(session, annotator.id, key, query_id):
+        raise Conflict("idempotency_key: already used for another query")
+    values: dict[str, object] = {
+        "choice": body.choice,
+        "rationale": rationale,
+        "replays": body.replays,
+        "answered_at": now,
+        "idempotency_key": key,
+    }
+    if repo.complete_assignment(session, assignment.id, values):
+        if rationale:
+            project_id = session.get_one(Query, query_id).project_id
+            repo.upsert_rationale(session, project_id, rationale[:500], now)
+        session.refresh(assignment)
+        return assignment, True
+    session.refresh(assignment)
+    same = assignment.choice == body.choice and assignment.rationale == rationale
+    if key is not None and assignment.idempotency_key == key and same:
+        return assignment, False
+    raise Conflict(f"query_id: you already answered query {query_id}")
+
+
+_SPACES = re.compile(r"\s+")
+
+
+def normalise_rationale(text: str) -> str:
+    """Trim and collapse whitespace, so the vocabulary does not fill with near-duplicates."""
+    return _SPACES.sub(" ", text).strip()
+
+
+def get_query(session: Session, query_id: uuid.UUID) -> Query:
+    """The query or 404."""
+    query = session.get(Query, query_id)
+    if query is None:
+        raise NotFound(f"query_id: no query {query_id}")
+    return query

@@ -1,0 +1,56 @@
+"""Service settings, read from the environment (prefix ``RECOUPLE_``) or a ``.env`` file."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Everything the API, the render jobs and (later) the worker are configured by."""
+
+    model_config = SettingsConfigDict(env_prefix="RECOUPLE_", env_file=".env", extra="ignore")
+
+    database_url: str = Field(
+        default="", description="SQLAlchemy URL; empty means SQLite in data_dir/recouple.db"
+    )
+    data_dir: Path = Field(default=Path("data"), description="videos, frames and exports")
+    max_upload_bytes: int = Field(default=64 * 1024 * 1024, gt=0)
+    max_trajectory_steps: int = Field(default=5000, gt=0)
+    lease_seconds: int = Field(default=600, gt=0, description="how long a served query is held")
+    video_fps: int = Field(default=20, gt=0, le=120)
+    render_threads: int = Field(default=1, ge=1, le=16)
+    seed: int | None = Field(default=None, description="seeds side randomisation (tests)")
+    web_dir: Path = Field(default=Path(__file__).resolve().parent.parent / "web")
+    cookie_secure: bool = False
+
+    @property
+    def resolved_database_url(self) -> str:
+        """The configured URL, or the default SQLite file under ``data_dir``."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'recouple.db').resolve()}"
+
+    @property
+    def video_dir(self) -> Path:
+        """Rendered MP4 files, named by content hash."""
+        return self.data_dir / "videos"
+
+    @property
+    def frames_dir(self) -> Path:
+        """Uploaded frame stacks, named by content hash."""
+        return self.data_dir / "frames"
+
+    @property
+    def export_dir(self) -> Path:
+        """Temporary dataset exports."""
+        return self.data_dir / "exports"
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings, read once."""
+    return Settings()

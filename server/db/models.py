@@ -1,0 +1,194 @@
+"""ORM models: projects, annotators, trajectories, segments, queries, annotations, vocabulary."""
+
+from __future__ import annotations
+
+import enum
+import uuid
+from datetime import datetime
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy.orm import Mapped, mapped_column, relationship
+
+from server.db.base import Base, IDMixin, TimestampMixin, UTCDateTime
+
+
+def _enum(cls: type[enum.Enum], name: str) -> sa.Enum:
+    """A named SQL enum stored by value."""
+    return sa.Enum(cls, name=name, values_callable=lambda e: [m.value for m in e])
+
+
+class ObservationKind(enum.StrEnum):
+    """Whether observations are state vectors or RGB images."""
+
+    STATE = "state"
+    IMAGE = "image"
+
+
+class Role(enum.StrEnum):
+    """What a token may do."""
+
+    ADMIN = "admin"
+    ANNOTATOR = "annotator"
+
+
+class RenderStatus(enum.StrEnum):
+    """Where a trajectory's video is."""
+
+    NONE = "none"
+    PENDING = "pending"
+    READY = "ready"
+    FAILED = "failed"
+
+
+class PresentedOrder(enum.StrEnum):
+    """Which segment was shown on the left: ``ab`` puts A left, ``ba`` puts B left."""
+
+    AB = "ab"
+    BA = "ba"
+
+
+class Choice(enum.StrEnum):
+    """The annotator's answer, in screen terms."""
+
+    LEFT = "left"
+    RIGHT = "right"
+    EQUAL = "equal"
+    BOTH_BAD = "both_bad"
+    SKIP = "skip"
+
+
+class Project(IDMixin, TimestampMixin, Base):
+    """A labelling project: one task, one observation/action spec, one segment length."""
+
+    __tablename__ = "projects"
+
+    name: Mapped[str] = mapped_column(sa.String(200), nullable=False, unique=True)
+    task_text: Mapped[str] = mapped_column(sa.Text, nullable=False)
+    rationale_prompt: Mapped[str] = mapped_column(sa.Text, nullable=False)
+    observation_kind: Mapped[ObservationKind] = mapped_column(
+        _enum(ObservationKind, "observation_kind"), nullable=False
+    )
+    observation_shape: Mapped[list[int]] = mapped_column(sa.JSON, nullable=False)
+    action_dim: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    segment_length: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    simulator: Mapped[str | None] = mapped_column(sa.String(200), nullable=True)
+
+
+class Annotator(IDMixin, TimestampMixin, Base):
+    """A token holder: an admin, or an annotator of one project."""
+
+    __tablename__ = "annotators"
+
+    name: Mapped[str] = mapped_column(sa.String(200), nullable=False)
+    role: Mapped[Role] = mapped_column(_enum(Role, "annotator_role"), nullable=False)
+    token_hash: Mapped[str] = mapped_column(sa.String(64), nullable=False, unique=True)
+    project_id: Mapped[uuid.UUID | None] = mapped_column(
+        sa.ForeignKey("projects.id", ondelete="CASCADE"), nullable=True, index=True
+    )
+
+
+class Trajectory(IDMixin, TimestampMixin, Base):
+    """One stored rollout: arrays (npz bytes), provenance, and its video's render state."""
+
+    __tablename__ = "trajectories"
+    __table_args__ = (sa.UniqueConstraint("project_id", "content_hash"),)
+
+    project_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("projects.id", ondelete="CASCADE"), nullable=False, index=True
+    )
+    content_hash: Mapped[str] = mapped_column(sa.String(64), nullable=False)
+    source: Mapped[str] = mapped_column(sa.String(500), nullable=False)
+    length: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    arrays: Mapped[bytes] = mapped_column(sa.LargeBinary, nullable=False, deferred=True)
+    has_states: Mapped[bool] = mapped_column(sa.Boolean, nullable=False)
+    frames_hash: Mapped[str | None] = mapped_column(sa.String(64), nullable=True)
+    render_status: Mapped[RenderStatus] = mapped_column(
+        _enum(RenderStatus, "render_status"), nullable=False
+    )
+    render_error: Mapped[str | None] = mapped_column(sa.Text, nullable=True)
+    video_hash: Mapped[str | None] = mapped_column(sa.String(64), nullable=True)
+    meta: Mapped[dict[str, Any]] = mapped_column(sa.JSON, nullable=False)
+
+
+class Segment(IDMixin, Base):
+    """Steps ``[start, end)`` of a trajectory."""
+
+    __tablename__ = "segments"
+    __table_args__ = (
+        sa.UniqueConstraint("trajectory_id", "start", "end"),
+        sa.CheckConstraint('start >= 0 AND "end" > start', name="step_range"),
+    )
+
+    trajectory_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("trajectories.id", ondelete="CASCADE"), nullable=False, index=True
+    )
+    start: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    end: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    trajectory: Mapped[Trajectory] = relationship(lazy="raise")
+
+
+class Query(IDMixin, TimestampMixin, Base):
+    """A pair of segments to compare, how it was chosen and how many labels it needs."""
+
+    __tablename__ = "queries"
+
+    project_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("projects.id", ondelete="CASCADE"), nullable=False, index=True
+    )
+    segment_a_id: Mapped[uuid.UUID] = mapped_column(sa.ForeignKey("segments.id"), nullable=False)
+    segment_b_id: Mapped[uuid.UUID] = mapped_column(sa.ForeignKey("segments.id"), nullable=False)
+    sampler: Mapped[str] = mapped_column(sa.String(50), nullable=False)
+    acquisition_score: Mapped[float | None] = mapped_column(sa.Float, nullable=True)
+    priority: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    required_annotations: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    segment_a: Mapped[Segment] = relationship(foreign_keys=[segment_a_id], lazy="raise")
+    segment_b: Mapped[Segment] = relationship(foreign_keys=[segment_b_id], lazy="raise")
+
+
+class Annotation(IDMixin, Base):
+    """One annotator's assignment to a query: leased when served, answered when submitted.
+
+    The lease lives here rather than on the query because a query that needs N labels is
+    held by up to N annotators at once; the unique (query, annotator) pair is what makes
+    "never served twice to one annotator" a schema guarantee.
+    """
+
+    __tablename__ = "annotations"
+    __table_args__ = (
+        sa.UniqueConstraint("query_id", "annotator_id"),
+        sa.UniqueConstraint("annotator_id", "idempotency_key"),
+    )
+
+    query_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("queries.id", ondelete="CASCADE"), nullable=False, index=True
+    )
+    annotator_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("annotators.id", ondelete="CASCADE"), nullable=False, index=True
+    )
+    presented_order: Mapped[PresentedOrder] = mapped_column(
+        _enum(PresentedOrder, "presented_order"), nullable=False
+    )
+    shown_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+    lease_until: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+    choice: Mapped[Choice | None] = mapped_column(_enum(Choice, "annotation_choice"), nullable=True)
+    rationale: Mapped[str] = mapped_column(sa.Text, nullable=False, default="")
+    answered_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    replays: Mapped[int] = mapped_column(sa.Integer, nullable=False, default=0)
+    idempotency_key: Mapped[str | None] = mapped_column(sa.String(100), nullable=True)
+    query: Mapped[Query] = relationship(lazy="raise")
+    annotator: Mapped[Annotator] = relationship(lazy="raise")
+
+
+class RationaleTerm(IDMixin, Base):
+    """A rationale a project's annotators have written, with its use count (autocomplete)."""
+
+    __tablename__ = "rationale_terms"
+    __table_args__ = (sa.UniqueConstraint("project_id", "text"),)
+
+    project_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("projects.id", ondelete="CASCADE"), nullable=False
+    )
+    text: Mapped[str] = mapped_column(sa.String(500), nullable=False)
+    uses: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    last_used_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)

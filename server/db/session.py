@@ -1,0 +1,69 @@
+"""Engines, sessions and the unit of work (commit, then send the queued jobs)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy.orm import Session, sessionmaker
+
+from server.config import Settings
+from server.jobs import JobDispatcher, take_pending
+
+
+def make_engine(url: str) -> sa.Engine:
+    """An engine for ``url``; SQLite gets WAL, foreign keys and serialised write transactions."""
+    if not url.startswith("sqlite"):
+        return sa.create_engine(url, pool_size=10, max_overflow=30, pool_pre_ping=True)
+    engine = sa.create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+    _configure_sqlite(engine)
+    return engine
+
+
+def _configure_sqlite(engine: sa.Engine) -> None:
+    # pysqlite's own transaction handling begins lazily at the first write, so two requests
+    # could both read "query free" and both take it; BEGIN IMMEDIATE takes the write lock at
+    # the start of every transaction instead (SQLAlchemy's documented pysqlite recipe).
+    @sa.event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        cursor.execute("PRAGMA foreign_keys=ON")
+        cursor.execute("PRAGMA journal_mode=WAL")
+        cursor.execute("PRAGMA busy_timeout=30000")
+        cursor.close()
+
+    @sa.event.listens_for(engine, "begin")
+    def _on_begin(conn: sa.Connection) -> None:
+        conn.exec_driver_sql("BEGIN IMMEDIATE")
+
+
+def make_sessionmaker(engine: sa.Engine) -> sessionmaker[Session]:
+    """Sessions that keep loaded attributes after commit (responses are built from them)."""
+    return sessionmaker(engine, expire_on_commit=False)
+
+
+def engine_from_settings(settings: Settings) -> sa.Engine:
+    """The engine for the configured database, creating SQLite's folder if needed."""
+    if not settings.database_url:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+    return make_engine(settings.resolved_database_url)
+
+
+@contextmanager
+def unit_of_work(factory: sessionmaker[Session], dispatcher: JobDispatcher) -> Iterator[Session]:
+    """A session committed on success (then its queued jobs are sent), rolled back on error."""
+    session = factory()
+    try:
+        yield session
+        session.commit()
+    except BaseException:
+        session.rollback()
+        take_pending(session)
+        raise
+    finally:
+        session.close()
+    for name, kwargs in take_pending(session):
+        dispatcher.send(name, kwargs)

@@ -1,0 +1,1 @@
+"""Label export (recouple_core dataset file, JSON Lines) and project statistics."""

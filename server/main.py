@@ -1,0 +1,71 @@
+"""The app factory: ``uvicorn --factory server.main:create_app``."""
+
+from __future__ import annotations
+
+import random
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, FastAPI
+from fastapi.responses import RedirectResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.annotation.router import router as annotation_router
+from server.config import Settings, get_settings
+from server.db.session import engine_from_settings, make_sessionmaker
+from server.errors import register_exception_handlers
+from server.export.router import router as export_router
+from server.jobs import RENDER_TRAJECTORY, JobDispatcher, ThreadDispatcher
+from server.projects.router import router as projects_router
+from server.rendering import make_render_job
+from server.trajectories.router import router as trajectories_router
+
+API_PREFIX = "/api/v1"
+
+
+def create_app(
+    settings: Settings | None = None, dispatcher: JobDispatcher | None = None
+) -> FastAPI:
+    """Build the API and the annotator's page; nothing connects until the first request."""
+    settings = settings or get_settings()
+    engine = engine_from_settings(settings)
+    factory = make_sessionmaker(engine)
+    owned = None
+    if dispatcher is None:
+        jobs = {RENDER_TRAJECTORY: make_render_job(factory, settings)}
+        dispatcher = owned = ThreadDispatcher(jobs, threads=settings.render_threads)
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        yield
+        if owned is not None:
+            owned.shutdown()
+        engine.dispose()
+
+    app = FastAPI(title="ReCouPLe Studio", version="0.1.0", lifespan=lifespan)
+    app.state.settings, app.state.engine, app.state.sessionmaker = settings, engine, factory
+    app.state.dispatcher = dispatcher
+    app.state.rng = random.Random(settings.seed)
+    register_exception_handlers(app)
+    app.include_router(_api_router(), prefix=API_PREFIX)
+    if settings.web_dir.is_dir():
+        app.mount("/web", StaticFiles(directory=settings.web_dir, html=True), name="web")
+
+    @app.get("/", include_in_schema=False)
+    def index() -> RedirectResponse:
+        return RedirectResponse("/web/")
+
+    return app
+
+
+def _api_router() -> APIRouter:
+    api = APIRouter()
+
+    @api.get("/health", tags=["health"])
+    def read_health() -> dict[str, str]:
+        """Liveness check (open)."""
+        return {"status": "ok"}
+
+    for router in (projects_router, trajectories_router, annotation_router, export_router):
+        api.include_router(router)
+    return api

@@ -1,0 +1,1 @@
+"""Projects, annotators and sign-in."""

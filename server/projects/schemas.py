@@ -1,0 +1,101 @@
+"""Request and response bodies for projects, annotators and sign-in."""
+
+from __future__ import annotations
+
+import uuid
+from datetime import datetime
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from server.db.models import ObservationKind, Role
+
+DEFAULT_PROMPT = "Why is the one you chose better?"
+
+
+class ProjectCreate(BaseModel):
+    """A new project's task and spec."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1, max_length=200)
+    task_text: str = Field(min_length=1, max_length=2000)
+    rationale_prompt: str = Field(default=DEFAULT_PROMPT, min_length=1, max_length=500)
+    observation_kind: ObservationKind = ObservationKind.STATE
+    observation_shape: list[int] = Field(min_length=1, max_length=3)
+    action_dim: int = Field(ge=1, le=1024)
+    segment_length: int = Field(ge=1, le=1000)
+    simulator: str | None = Field(default=None, pattern=r"^[a-z0-9_]+:[A-Za-z0-9_.\-]+$")
+
+    @model_validator(mode="after")
+    def _check_shape(self) -> ProjectCreate:
+        if any(d < 1 or d > 4096 for d in self.observation_shape):
+            raise ValueError("observation_shape: every dimension must be in 1..4096")
+        is_image = self.observation_kind is ObservationKind.IMAGE
+        if is_image and (len(self.observation_shape) != 3 or self.observation_shape[2] != 3):
+            raise ValueError("observation_shape: image observations must be [H, W, 3]")
+        return self
+
+
+class ProjectRead(BaseModel):
+    """A project as stored."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: uuid.UUID
+    name: str
+    task_text: str
+    rationale_prompt: str
+    observation_kind: ObservationKind
+    observation_shape: list[int]
+    action_dim: int
+    segment_length: int
+    simulator: str | None
+    created_at: datetime
+
+
+class ProjectList(BaseModel):
+    """Projects visible to the caller."""
+
+    items: list[ProjectRead]
+    total: int
+
+
+class AnnotatorCreate(BaseModel):
+    """A new annotator of a project."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1, max_length=200)
+
+
+class AnnotatorRead(BaseModel):
+    """A token holder (never the token)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: uuid.UUID
+    name: str
+    role: Role
+    project_id: uuid.UUID | None
+    created_at: datetime
+
+
+class AnnotatorCreated(AnnotatorRead):
+    """A new annotator with the token, shown this once."""
+
+    token: str
+
+
+class AnnotatorList(BaseModel):
+    """A project's annotators."""
+
+    items: list[AnnotatorRead]
+    total: int
+
+
+class SignIn(BaseModel):
+    """An annotator's token."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    token: str = Field(min_length=1, max_length=200)

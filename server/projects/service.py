@@ -1,0 +1,67 @@
+"""Project and annotator operations (no commits: the unit of work commits)."""
+
+from __future__ import annotations
+
+import uuid
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server.db.models import Annotator, Project, Role
+from server.errors import Conflict, NotFound, Unauthorized
+from server.projects.schemas import ProjectCreate
+from server.security import hash_token, new_token
+
+
+def create_project(session: Session, data: ProjectCreate) -> Project:
+    """Store a new project; the name must be unused."""
+    if session.scalar(select(Project.id).where(Project.name == data.name)) is not None:
+        raise Conflict(f"name: a project named {data.name!r} already exists")
+    project = Project(**data.model_dump())
+    session.add(project)
+    session.flush()
+    return project
+
+
+def visible_projects(session: Session, caller: Annotator) -> list[Project]:
+    """All projects for an admin, the annotator's own project otherwise."""
+    stmt = select(Project).order_by(Project.created_at, Project.name)
+    if caller.role is not Role.ADMIN:
+        stmt = stmt.where(Project.id == caller.project_id)
+    return list(session.scalars(stmt))
+
+
+def get_project(session: Session, project_id: uuid.UUID, caller: Annotator) -> Project:
+    """The project, if the caller may see it; 404 otherwise (no existence leak)."""
+    project = session.get(Project, project_id)
+    if project is None or (caller.role is not Role.ADMIN and caller.project_id != project_id):
+        raise NotFound(f"project_id: no project {project_id}")
+    return project
+
+
+def create_annotator(
+    session: Session, name: str, role: Role, project_id: uuid.UUID | None, token: str | None = None
+) -> tuple[Annotator, str]:
+    """A new token holder and its plain token (the only time it is available)."""
+    token = token or new_token()
+    digest = hash_token(token)
+    if session.scalar(select(Annotator.id).where(Annotator.token_hash == digest)) is not None:
+        raise Conflict("token: this token is already in use")
+    annotator = Annotator(name=name, role=role, project_id=project_id, token_hash=digest)
+    session.add(annotator)
+    session.flush()
+    return annotator, token
+
+
+def project_annotators(session: Session, project_id: uuid.UUID) -> list[Annotator]:
+    """A project's annotators, oldest first."""
+    stmt = select(Annotator).where(Annotator.project_id == project_id)
+    return list(session.scalars(stmt.order_by(Annotator.created_at)))
+
+
+def sign_in(session: Session, token: str) -> Annotator:
+    """The token's holder; 401 for an unknown token."""
+    annotator = session.scalar(select(Annotator).where(Annotator.token_hash == hash_token(token)))
+    if annotator is None:
+        raise Unauthorized("token: unknown token")
+    return annotator

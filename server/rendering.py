@@ -1,0 +1,146 @@
+"""Rendering trajectories to video, off the request path.
+
+:func:`render_trajectory` is a plain, idempotent job: it reads the trajectory, gets its frames
+(uploaded frames, image observations, or a simulator re-render of stored states), encodes an
+MP4 named by a content hash (so equal inputs are encoded once) and records the result. The API
+enqueues it by name (:data:`server.jobs.RENDER_TRAJECTORY`) after commit; the in-process
+:class:`server.jobs.ThreadDispatcher` runs it now, a Celery task will wrap it later.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+from sqlalchemy.orm import Session, sessionmaker
+
+from server.config import Settings
+from server.db.models import Project, RenderStatus, Trajectory
+from server.trajectories.arrays import unpack
+from server.video import encode_mp4
+
+log = logging.getLogger(__name__)
+
+RENDER_VERSION = "h264-crf20-v1"
+
+
+class StateRenderer(Protocol):
+    """Turns simulator states back into RGB frames."""
+
+    def __call__(self, simulator: str, states: np.ndarray) -> np.ndarray:
+        """Frames (T, H, W, 3) uint8 for states (T, k) of ``simulator`` (``suite:task``)."""
+        ...
+
+
+def simulator_frames(simulator: str, states: np.ndarray) -> np.ndarray:
+    """Re-render Meta-World states (``metaworld:push-v3``) with the benchmark's renderer."""
+    suite, _, task = simulator.partition(":")
+    if suite != "metaworld":
+        raise ValueError(f"no renderer for simulator {simulator!r} (known: metaworld:<task>)")
+    from recouple_core.benchmarks.metaworld import render_states
+
+    return np.asarray(render_states(task, states), dtype=np.uint8)
+
+
+def frames_path(settings: Settings, frames_hash: str) -> Path:
+    """Where uploaded frames with this hash are kept."""
+    return settings.frames_dir / f"{frames_hash}.npy"
+
+
+def video_path(settings: Settings, video_hash: str) -> Path:
+    """Where the video with this hash is kept."""
+    return settings.video_dir / f"{video_hash}.mp4"
+
+
+def video_hash_for(trajectory: Trajectory, simulator: str | None, fps: int) -> str:
+    """Hash of everything the video depends on: its frames (or states), fps and encoder."""
+    source = trajectory.frames_hash or f"{trajectory.content_hash}:{simulator}"
+    return hashlib.sha256(f"{source}:{fps}:{RENDER_VERSION}".encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class _RenderInput:
+    target: str
+    length: int
+    frames_hash: str | None
+    simulator: str | None
+    arrays: bytes
+
+
+def render_trajectory(
+    factory: sessionmaker[Session],
+    settings: Settings,
+    trajectory_id: str,
+    renderer: StateRenderer = simulator_frames,
+) -> None:
+    """Render one trajectory's video (no-op when already rendered); failures are recorded.
+
+    The encoding runs between two short transactions, so no database lock is held meanwhile.
+    """
+    job = _load(factory, settings, uuid.UUID(trajectory_id))
+    if job is None:
+        return
+    error = None
+    try:
+        path = video_path(settings, job.target)
+        if not path.is_file():
+            encode_mp4(_frames_of(job, settings, renderer), path, settings.video_fps)
+    except Exception as exc:
+        log.exception("rendering trajectory %s failed", trajectory_id)
+        error = f"{type(exc).__name__}: {exc}"
+    with factory() as session, session.begin():
+        traj = session.get(Trajectory, uuid.UUID(trajectory_id))
+        if traj is None:
+            return
+        if error is None:
+            traj.render_status, traj.video_hash, traj.render_error = (
+                RenderStatus.READY,
+                job.target,
+                None,
+            )
+        else:
+            traj.render_status, traj.render_error = RenderStatus.FAILED, error
+
+
+def _load(
+    factory: sessionmaker[Session], settings: Settings, traj_id: uuid.UUID
+) -> _RenderInput | None:
+    with factory() as session, session.begin():
+        traj = session.get(Trajectory, traj_id)
+        if traj is None or traj.render_status is RenderStatus.NONE:
+            return None
+        project = session.get_one(Project, traj.project_id)
+        target = video_hash_for(traj, project.simulator, settings.video_fps)
+        done = traj.render_status is RenderStatus.READY and traj.video_hash == target
+        if done and video_path(settings, target).is_file():
+            return None
+        return _RenderInput(target, traj.length, traj.frames_hash, project.simulator, traj.arrays)
+
+
+def _frames_of(job: _RenderInput, settings: Settings, renderer: StateRenderer) -> np.ndarray:
+    if job.frames_hash is not None:
+        return np.asarray(np.load(frames_path(settings, job.frames_hash), allow_pickle=False))
+    states = unpack(job.arrays).get("states")
+    if job.simulator is None or states is None:
+        raise ValueError("trajectory has neither frames nor simulator states")
+    frames = np.asarray(renderer(job.simulator, states), dtype=np.uint8)
+    if frames.shape[0] != job.length:
+        raise ValueError(f"renderer returned {frames.shape[0]} frames for {job.length} steps")
+    return frames
+
+
+def make_render_job(
+    factory: sessionmaker[Session], settings: Settings, renderer: StateRenderer = simulator_frames
+) -> Callable[..., None]:
+    """The job function a :class:`server.jobs.ThreadDispatcher` registers under its name."""
+
+    def job(trajectory_id: str) -> None:
+        render_trajectory(factory, settings, trajectory_id, renderer)
+
+    return job

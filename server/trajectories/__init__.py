@@ -1,0 +1,1 @@
+"""Trajectory upload, validation, storage and video serving."""

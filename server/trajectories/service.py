@@ -1,0 +1,160 @@
+"""Parsing uploads (JSON or .npz), storing trajectories and queueing their renders."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import uuid
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server.config import Settings
+from server.db.models import Project, RenderStatus, Trajectory
+from server.errors import InvalidInput, NotFound, describe_validation_errors
+from server.jobs import RENDER_TRAJECTORY, enqueue
+from server.rendering import frames_path
+from server.trajectories import arrays
+from server.trajectories.arrays import TrajectoryArrays
+from server.trajectories.schemas import TrajectoryUpload
+
+NPZ_KEYS = frozenset({"obs", "actions", "states", "frames"})
+
+
+def parse_json_upload(body: bytes, project: Project, max_steps: int) -> list[TrajectoryArrays]:
+    """Validate a JSON upload: ``{"trajectories": [{obs, actions, states?, frames?}, ...]}``."""
+    try:
+        payload = json.loads(body)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InvalidInput("body", f"not valid JSON ({exc})") from exc
+    try:
+        upload = TrajectoryUpload.model_validate(payload)
+    except ValidationError as exc:
+        raise InvalidInput("body", describe_validation_errors(exc.errors())) from exc
+    out = []
+    for i, item in enumerate(upload.trajectories):
+        checked = arrays.validate(item.model_dump(), project, max_steps, f"trajectories[{i}]")
+        out.append(_with_provenance(checked, item.source, item.meta))
+    return out
+
+
+def parse_npz_upload(
+    files: Sequence[tuple[str, bytes]], source: str, project: Project, max_steps: int
+) -> list[TrajectoryArrays]:
+    """Validate ``.npz`` files, one trajectory each (keys obs, actions, states?, frames?)."""
+    if not files:
+        raise InvalidInput("files", "no .npz file given")
+    out = []
+    for i, (name, data) in enumerate(files):
+        where = f"files[{i}] ({name})"
+        raw = _read_npz(data, where)
+        out.append(_with_provenance(arrays.validate(raw, project, max_steps, where), source, {}))
+    return out
+
+
+def _read_npz(data: bytes, where: str) -> dict[str, np.ndarray]:
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+            unknown = sorted(set(archive.files) - NPZ_KEYS)
+            if unknown:
+                raise InvalidInput(where, f"unknown key(s) {', '.join(unknown)}")
+            return {k: archive[k] for k in archive.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise InvalidInput(where, f"not a readable .npz archive without objects ({exc})") from exc
+
+
+def _with_provenance(
+    checked: TrajectoryArrays, source: str, meta: dict[str, Any]
+) -> TrajectoryArrays:
+    return TrajectoryArrays(
+        obs=checked.obs,
+        actions=checked.actions,
+        states=checked.states,
+        frames=checked.frames,
+        source=source,
+        meta=meta,
+    )
+
+
+def store_trajectories(
+    session: Session, settings: Settings, project: Project, items: Sequence[TrajectoryArrays]
+) -> tuple[list[Trajectory], list[uuid.UUID]]:
+    """Insert the new trajectories (skipping content already stored) and queue their renders."""
+    created: list[Trajectory] = []
+    duplicates: list[uuid.UUID] = []
+    seen: dict[str, Trajectory] = {}
+    for item in items:
+        digest = item.content_hash()
+        existing = seen.get(digest) or session.scalar(
+            select(Trajectory).where(
+                Trajectory.project_id == project.id, Trajectory.content_hash == digest
+            )
+        )
+        if existing is not None:
+            duplicates.append(existing.id)
+            continue
+        traj = _new_row(settings, project, item, digest)
+        session.add(traj)
+        seen[digest] = traj
+        created.append(traj)
+    session.flush()
+    for traj in created:
+        if traj.render_status is RenderStatus.PENDING:
+            enqueue(session, RENDER_TRAJECTORY, {"trajectory_id": str(traj.id)})
+    return created, duplicates
+
+
+def _new_row(
+    settings: Settings, project: Project, item: TrajectoryArrays, digest: str
+) -> Trajectory:
+    frames = item.render_frames()
+    frames_hash = None
+    if frames is not None:
+        frames_hash = arrays.digest(frames)
+        _save_frames(frames_path(settings, frames_hash), frames)
+    renderable = frames is not None or (item.states is not None and project.simulator is not None)
+    return Trajectory(
+        id=uuid.uuid4(),
+        project_id=project.id,
+        content_hash=digest,
+        source=item.source,
+        length=item.length,
+        arrays=arrays.pack(item),
+        has_states=item.states is not None,
+        frames_hash=frames_hash,
+        render_status=RenderStatus.PENDING if renderable else RenderStatus.NONE,
+        meta=dict(item.meta),
+    )
+
+
+def _save_frames(path: Path, frames: np.ndarray) -> None:
+    # Content-addressed and renamed into place: a rolled-back upload leaves at most an
+    # orphaned file that the next identical upload reuses.
+    if path.is_file():
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    with tmp.open("wb") as fh:
+        np.save(fh, frames, allow_pickle=False)
+    os.replace(tmp, path)
+
+
+def list_trajectories(session: Session, project_id: uuid.UUID) -> list[Trajectory]:
+    """A project's trajectories, oldest first."""
+    stmt = select(Trajectory).where(Trajectory.project_id == project_id)
+    return list(session.scalars(stmt.order_by(Trajectory.created_at, Trajectory.id)))
+
+
+def get_trajectory(session: Session, trajectory_id: uuid.UUID) -> Trajectory:
+    """The trajectory or 404."""
+    traj = session.get(Trajectory, trajectory_id)
+    if traj is None:
+        raise NotFound(f"trajectory_id: no trajectory {trajectory_id}")
+    return traj

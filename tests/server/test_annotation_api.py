@@ -1,0 +1,132 @@
+"""Serving queries and recording answers."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import sqlalchemy as sa
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+
+from server.db.models import Annotation, PresentedOrder
+from tests.server.factories import auth, create_annotator_token, labelling_setup, next_query
+
+
+def _submit(
+    client: TestClient, token: str, query_id: str, **body: object
+) -> tuple[int, dict[str, Any]]:
+    resp = client.post(
+        f"/api/v1/queries/{query_id}/annotation",
+        json={"choice": "left", **body},
+        headers=auth(token),
+    )
+    return resp.status_code, resp.json()
+
+
+def test_next_query_is_leased_with_sides_and_never_repeated(
+    client: TestClient, app: FastAPI
+) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=3)
+    seen = []
+    for _ in range(3):
+        body = next_query(client, token, project_id)
+        query = body["query"]
+        assert query["task_text"] == "push the puck to the goal"
+        assert query["left"]["steps"] == query["right"]["steps"] == 6
+        assert query["left"]["video_url"].endswith("/video")
+        assert query["query_id"] not in seen
+        seen.append(query["query_id"])
+        status, _ = _submit(client, token, query["query_id"])
+        assert status == 201
+    done = next_query(client, token, project_id)
+    assert done["query"] is None and done["reason"] == "no open queries"
+    assert done["progress"] == {"answered": 3, "open": 0}
+
+
+def test_outstanding_query_is_resumed_unless_excluded(client: TestClient, app: FastAPI) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=3)
+    first = next_query(client, token, project_id)["query"]
+    again = next_query(client, token, project_id)["query"]
+    assert again["query_id"] == first["query_id"]
+    assert again["left"] == first["left"]
+    other = next_query(client, token, project_id, exclude=[first["query_id"]])["query"]
+    assert other["query_id"] != first["query_id"]
+
+
+def test_sides_are_randomised_and_recorded(client: TestClient, app: FastAPI) -> None:
+    admin, project_id, _ = labelling_setup(client, app, n_pairs=1, required_annotations=30)
+    for i in range(12):
+        token = create_annotator_token(client, admin, project_id, name=f"a{i}")
+        query = next_query(client, token, project_id)["query"]
+        assert query is not None
+    with app.state.sessionmaker() as session:
+        orders = set(session.scalars(sa.select(Annotation.presented_order)))
+    assert orders == {PresentedOrder.AB, PresentedOrder.BA}
+
+
+def test_required_annotations_bound_how_many_annotators_get_a_query(
+    client: TestClient, app: FastAPI
+) -> None:
+    admin, project_id, first = labelling_setup(client, app, n_pairs=1, required_annotations=2)
+    second = create_annotator_token(client, admin, project_id, name="second")
+    third = create_annotator_token(client, admin, project_id, name="third")
+    assert next_query(client, first, project_id)["query"] is not None
+    assert next_query(client, second, project_id)["query"] is not None
+    assert next_query(client, third, project_id)["query"] is None
+
+
+def test_submit_is_idempotent_with_a_key_and_refuses_a_second_answer(
+    client: TestClient, app: FastAPI
+) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=2)
+    query_id = next_query(client, token, project_id)["query"]["query_id"]
+    body = {"choice": "right", "rationale": "  faster   and smoother ", "idempotency_key": "k1"}
+    status, first = _submit(client, token, query_id, **body)
+    assert status == 201 and first["rationale"] == "faster and smoother"
+    status, replay = _submit(client, token, query_id, **body)
+    assert status == 200 and replay["id"] == first["id"] and replay["choice"] == "right"
+    status, err = _submit(client, token, query_id, choice="left", idempotency_key="k2")
+    assert status == 409 and err["error"] == "conflict" and "already answered" in err["detail"]
+    status, err = _submit(client, token, query_id, **{**body, "choice": "left"})
+    assert status == 409
+    with app.state.sessionmaker() as session:
+        rows = session.scalars(sa.select(Annotation).where(Annotation.choice.is_not(None))).all()
+    assert [(r.choice, r.rationale) for r in rows] == [("right", "faster and smoother")]
+
+
+def test_key_reused_for_another_query_is_a_conflict(client: TestClient, app: FastAPI) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=2)
+    q1 = next_query(client, token, project_id)["query"]["query_id"]
+    q2 = next_query(client, token, project_id, exclude=[q1])["query"]["query_id"]
+    assert _submit(client, token, q1, idempotency_key="same")[0] == 201
+    status, err = _submit(client, token, q2, idempotency_key="same")
+    assert status == 409 and err["detail"].startswith("idempotency_key")
+
+
+def test_submit_errors_name_the_problem(client: TestClient, app: FastAPI) -> None:
+    admin, project_id, token = labelling_setup(client, app, n_pairs=2)
+    query_id = next_query(client, token, project_id)["query"]["query_id"]
+    status, err = _submit(client, token, query_id, choice="up")
+    assert status == 422 and err["error"] == "invalid_input" and err["detail"].startswith("choice")
+    status, err = _submit(client, token, "not-a-uuid")
+    assert status == 422 and "query_id" in err["detail"]
+    status, err = _submit(client, token, "00000000-0000-0000-0000-000000000000")
+    assert status == 404 and err["detail"].startswith("query_id")
+    other = create_annotator_token(client, admin, project_id, name="other")
+    status, err = _submit(client, other, query_id)
+    assert status == 404 and "not served to you" in err["detail"]
+
+
+def test_rationale_vocabulary_autocompletes(client: TestClient, app: FastAPI) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=3)
+    texts = ["avoids the wall", "Avoids the wall", "faster", "avoids the wall"]
+    exclude: list[str] = []
+    for text in texts[:3]:
+        query_id = next_query(client, token, project_id, exclude)["query"]["query_id"]
+        exclude.append(query_id)
+        assert _submit(client, token, query_id, rationale=text)[0] == 201
+    resp = client.get(
+        f"/api/v1/projects/{project_id}/rationales", params={"prefix": "avo"}, headers=auth(token)
+    )
+    assert resp.status_code == 200
+    assert sorted(i["text"] for i in resp.json()["items"]) == ["Avoids the wall", "avoids the wall"]
