@@ -1,0 +1,205 @@
+"""Oracle trajectory collection for the ManiSkill suite, cached on disk with a manifest.
+
+Trajectories come in groups: a task, a split (``train``, ``val_id``, ``val_ood``; the last in
+the colour-swapped variant) and a target (``larger`` / ``smaller``). Each group is one ``.npz``
+file of ``n`` episodes (seeds derived from the suite seed, disjoint across groups) under a cache
+folder named by the observation mode, the seed and a hash of the counts and package versions;
+``manifest.json`` records them with the collection time and the oracles' success rates. A second
+collection with the same settings loads the files instead of simulating.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recouple_core.benchmarks.maniskill.oracles import Episode, ScriptedOracle, make_env, rollout
+
+CACHE_FORMAT = 1
+SPLITS = ("train", "val_id", "val_ood")
+TARGETS = ("larger", "smaller")
+PACKAGES = ("mani-skill", "sapien", "numpy")
+STATE_EPISODE_STEPS = 50
+IMAGE_EPISODE_STEPS = 64
+
+
+@dataclass(frozen=True)
+class Counts:
+    """Oracle episodes per task and target in each split.
+
+    Args:
+        train: Training episodes per target (so ``2 * train`` per task).
+        val: Episodes per target in each validation split (ID and colour-swapped).
+    """
+
+    train: int
+    val: int
+
+    def __post_init__(self) -> None:
+        if self.train < 1 or self.val < 1:
+            raise ValueError(f"episode counts must be >= 1, got {self}")
+
+    def of(self, split: str) -> int:
+        """Episodes per target in ``split``."""
+        return self.train if split == "train" else self.val
+
+
+@dataclass(frozen=True)
+class Group:
+    """One cache file's worth of episodes."""
+
+    task: str
+    split: str
+    target: str
+
+    @property
+    def key(self) -> str:
+        """File stem and manifest key, e.g. ``pick-train-larger``."""
+        return f"{self.task}-{self.split}-{self.target}"
+
+    def seed(self, seed: int, index: int) -> int:
+        """Episode seed: a hash of the suite seed, the group and the index (disjoint groups)."""
+        digest = hashlib.sha256(f"{seed}/{self.key}/{index}".encode()).digest()
+        return int.from_bytes(digest[:4], "little") >> 1
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a collection depends on."""
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "absent"
+    return versions
+
+
+def cache_folder(cache_dir: Path, config: Mapping[str, Any]) -> Path:
+    """The cache folder for a collection config (mode, seed and a hash of the rest)."""
+    digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:10]
+    return cache_dir / f"maniskill-{config['obs_mode']}-seed{config['seed']}-{digest}"
+
+
+def collection_config(
+    tasks: Sequence[str], counts: Counts, *, obs_mode: str, seed: int, shuffle: str
+) -> dict[str, Any]:
+    """What identifies a collection: a changed value means new trajectories."""
+    return {
+        "format": CACHE_FORMAT,
+        "tasks": sorted(tasks),
+        "counts": asdict(counts),
+        "obs_mode": obs_mode,
+        "seed": seed,
+        "shuffle": shuffle,
+        "episode_steps": IMAGE_EPISODE_STEPS if obs_mode == "image" else STATE_EPISODE_STEPS,
+        "packages": package_versions(),
+    }
+
+
+def groups_of(tasks: Iterable[str]) -> list[Group]:
+    """Every (task, split, target) group of a collection."""
+    return [Group(t, s, g) for t in tasks for s in SPLITS for g in TARGETS]
+
+
+def collect_group(
+    group: Group,
+    n: int,
+    config: Mapping[str, Any],
+    on_episode: Callable[[], None] = lambda: None,
+) -> dict[str, np.ndarray]:
+    """Roll the group's oracle out ``n`` times; arrays keyed as in the cache file."""
+    env = make_env(
+        group.task,
+        group.target,
+        swap_colors=group.split == "val_ood",
+        obs_mode=config["obs_mode"],
+        shuffle=config["shuffle"],
+        episode_steps=config["episode_steps"],
+    )
+    oracle = ScriptedOracle(group.task)
+    episodes: list[Episode] = []
+    seeds = [group.seed(config["seed"], i) for i in range(n)]
+    try:
+        for s in seeds:
+            episodes.append(rollout(env, oracle, s, config["episode_steps"]))
+            on_episode()
+    finally:
+        env.close()
+    arrays = {
+        "obs": np.stack([e.obs for e in episodes]),  # (n, L + 1, 52)
+        "actions": np.stack([e.actions for e in episodes]),  # (n, L, 7)
+        "success": np.array([e.success for e in episodes]),
+        "other_success": np.array([e.other_success for e in episodes]),
+        "seed": np.array(seeds, dtype=np.int64),
+    }
+    if config["obs_mode"] == "image":
+        frames = [e.images for e in episodes if e.images is not None]
+        arrays["images"] = np.stack(frames)  # (n, L + 1, 128, 128, 3) uint8
+    return arrays
+
+
+def load_or_collect(
+    cache_dir: Path,
+    config: Mapping[str, Any],
+    counts: Counts,
+    *,
+    progress: bool = True,
+    description: str = "",
+) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, Any], bool]:
+    """Trajectories of every group, from the cache when it matches ``config``.
+
+    Returns:
+        (group key -> arrays, the manifest, whether the cache was reused).
+    """
+    folder = cache_folder(cache_dir, config)
+    manifest_path = folder / "manifest.json"
+    groups = groups_of(config["tasks"])
+    if manifest_path.is_file():
+        manifest = json.loads(manifest_path.read_text())
+        files = [folder / f"{g.key}.npz" for g in groups]
+        if manifest.get("config") == dict(config) and all(f.is_file() for f in files):
+            return {g.key: _load(f) for g, f in zip(groups, files, strict=True)}, manifest, True
+    folder.mkdir(parents=True, exist_ok=True)
+    data, seconds = _collect_all(groups, counts, config, progress)
+    for key, arrays in data.items():
+        np.savez_compressed(folder / f"{key}.npz", **arrays)  # type: ignore[arg-type]
+    manifest = {
+        "config": dict(config),
+        "profile_description": description,
+        "collection_seconds": round(seconds, 1),
+        "env_steps": int(sum(a["actions"].shape[0] * a["actions"].shape[1] for a in data.values())),
+        "oracle": "scripted end-effector phase machines (oracles.py)",
+        "success_rates": {k: float(a["success"].mean()) for k, a in data.items()},
+        "other_cube_success_rates": {k: float(a["other_success"].mean()) for k, a in data.items()},
+        "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    manifest_path.write_text(json.dumps(manifest, indent=2))
+    return data, manifest, False
+
+
+def _collect_all(
+    groups: Sequence[Group], counts: Counts, config: Mapping[str, Any], progress: bool
+) -> tuple[dict[str, dict[str, np.ndarray]], float]:
+    from tqdm.auto import tqdm
+
+    total = sum(counts.of(g.split) for g in groups)
+    start = time.perf_counter()
+    with tqdm(total=total, desc="ManiSkill oracle episodes", disable=not progress) as bar:
+        data = {
+            g.key: collect_group(g, counts.of(g.split), config, lambda: bar.update(1))
+            for g in groups
+        }
+    return data, time.perf_counter() - start
+
+
+def _load(path: Path) -> dict[str, np.ndarray]:
+    with np.load(path, allow_pickle=False) as archive:
+        return {k: archive[k] for k in archive.files}

@@ -1,0 +1,275 @@
+"""The ManiSkill suite (BENCHMARKS.md §1): oracle trajectories -> labelled preference pairs.
+
+Every pair joins a segment of a larger-cube oracle trajectory with one of a smaller-cube oracle
+trajectory of the same task; the shared simulated annotator prefers the larger-cube segment
+(ground-truth return 1 per step against 0) and gives the rationale "the cube is larger" (or one
+of 16 paraphrases per task with ``paraphrases=True``). Which side (A / B) holds the larger-cube
+segment is drawn at random per pair.
+
+Profiles (oracle episodes per task and target; pair counts are the same in both):
+
+- ``paper``: state 500 training episodes per target (one larger and one smaller episode per
+  training pair on average) and 50 per target in each validation split; images 50 / 10.
+- ``quick``: state 100 / 25, images 25 / 8: segments of the 1000 training pairs are drawn from a
+  fifth as many episodes (about 47 windows of T = 4 each), validation pairs from half as many.
+  Collecting the state data of the four tasks takes about 7 minutes on our 2-core CPU.
+
+Observations: ``obs_mode="state"`` gives 52-d states, 50-step episodes, T = 4, 1000 training
+pairs per task; ``"image"`` gives 128×128 RGB frames, T = 64 and 500 training pairs per task.
+An image segment of T = 64 needs 64-step episodes, so image collection runs episodes of 64 steps
+(the oracle holds the cube at its goal after finishing) and each segment is a whole episode.
+Validation: 50 in-distribution and 50 colour-swapped pairs per task, from separately collected
+episodes.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recouple_core.benchmarks.maniskill.collection import (
+    Counts,
+    collection_config,
+    load_or_collect,
+)
+from recouple_core.benchmarks.maniskill.texts import PARAPHRASES, RATIONALE, TASK_TEXTS
+from recouple_core.dataset import PreferenceData, concat_preferences
+from recouple_core.synthetic.annotator import FixedRationale, SegmentTruth, SimulatedAnnotator
+
+TASKS = ("pick", "place", "push", "pull")
+PROFILES: dict[tuple[str, str], Counts] = {
+    ("paper", "state"): Counts(train=500, val=50),
+    ("quick", "state"): Counts(train=100, val=25),
+    ("paper", "image"): Counts(train=50, val=10),
+    ("quick", "image"): Counts(train=25, val=8),
+}
+PROFILE_DESCRIPTIONS = {
+    "paper": "paper pair counts; about one oracle episode per pair side",
+    "quick": "paper pair counts, segments drawn from a fifth (state) / half (image) as many "
+    "oracle episodes",
+}
+SEGMENT_LENGTH = {"state": 4, "image": 64}
+TRAIN_PAIRS = {"state": 1000, "image": 500}
+VAL_PAIRS = 50
+
+
+@dataclass(frozen=True)
+class ManiSkillSuite:
+    """The built suite.
+
+    Args:
+        train: Training pairs of all requested tasks together (names pick/place/push/pull).
+        val_id: Task -> in-distribution validation pairs.
+        val_ood: Task -> colour-swapped validation pairs.
+        manifest: The cache manifest (config, collection time, oracle success rates).
+        cache_path: The folder holding the trajectories.
+        reused: Whether the trajectories came from an existing cache.
+    """
+
+    train: PreferenceData
+    val_id: dict[str, PreferenceData]
+    val_ood: dict[str, PreferenceData]
+    manifest: dict[str, Any] = field(default_factory=dict)
+    cache_path: Path = Path()
+    reused: bool = False
+
+    def summary(self) -> dict[str, Any]:
+        """Counts, label balance, rationales, collection time and oracle success, JSON-able."""
+        names = self.train.task_names
+        return {
+            "profile_description": self.manifest.get("profile_description"),
+            "config": self.manifest.get("config"),
+            "cache_path": str(self.cache_path),
+            "reused_cache": self.reused,
+            "collection_seconds": self.manifest.get("collection_seconds"),
+            "env_steps": self.manifest.get("env_steps"),
+            "train_pairs": dict(Counter(names[i] for i in self.train.task_id.tolist())),
+            "val_id_pairs": {t: d.n_pairs for t, d in self.val_id.items()},
+            "val_ood_pairs": {t: d.n_pairs for t, d in self.val_ood.items()},
+            "train_a_preferred": float((self.train.label == 1.0).mean()),
+            "train_rationales": len(set(self.train.rationale.tolist())),
+            "oracle_success_rates": self.manifest.get("success_rates", {}),
+        }
+
+
+def default_annotator(texts: Sequence[str] = (RATIONALE,)) -> SimulatedAnnotator:
+    """The paper's ManiSkill annotator: prefer the larger-cube segment, say why with ``texts``."""
+    return SimulatedAnnotator(rationale=FixedRationale(list(texts)))
+
+
+def _windows(
+    arrays: Mapping[str, np.ndarray], obs_key: str, picks: np.ndarray, length: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Segments (episode, start) of ``length`` steps: observations s_t.. and actions a_t.."""
+    steps = np.arange(length)
+    ep, start = picks[:, 0][:, None], picks[:, 1][:, None] + steps
+    return arrays[obs_key][ep, start], arrays["actions"][ep, start]
+
+
+def _draw_sides(
+    n_larger: int, n_smaller: int, horizon: int, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 2) [episode, start] picks for the larger and the smaller side of ``n`` pairs.
+
+    Episode pairs are distinct while ``n`` does not exceed the number of combinations (this
+    matters for whole-episode image segments, ``horizon == 1``).
+    """
+    combos = n_larger * n_smaller
+    flat = rng.choice(combos, size=n, replace=n > combos)
+    starts = rng.integers(0, horizon, size=(n, 2))
+    larger = np.stack([flat // n_smaller, starts[:, 0]], axis=1)
+    smaller = np.stack([flat % n_smaller, starts[:, 1]], axis=1)
+    return larger, smaller
+
+
+def make_pairs(
+    larger: Mapping[str, np.ndarray],
+    smaller: Mapping[str, np.ndarray],
+    *,
+    n: int,
+    length: int,
+    annotator: SimulatedAnnotator,
+    rng: np.random.Generator,
+    obs_key: str = "obs",
+) -> dict[str, np.ndarray]:
+    """``n`` labelled pairs of a larger-cube and a smaller-cube segment, sides randomised.
+
+    Args:
+        larger: Arrays of the larger-cube episodes (``obs`` (E, L + 1, O) or ``images``,
+            ``actions`` (E, L, A)).
+        smaller: The same for the smaller-cube episodes.
+        n: Pairs to draw.
+        length: Segment length T (at most L).
+        annotator: Labels and explains each pair from the segments' ground truth.
+        rng: Draws episodes, starts, sides and the annotator's randomness.
+        obs_key: ``"obs"`` for states, ``"images"`` for frames.
+
+    Returns:
+        ``obs_a, act_a, obs_b, act_b, label, rationale`` arrays; skipped pairs are left out.
+    """
+    horizon = larger["actions"].shape[1] - length + 1
+    if horizon < 1:
+        raise ValueError(f"segments of {length} steps do not fit {horizon + length - 1}-step runs")
+    picks_l, picks_s = _draw_sides(len(larger["actions"]), len(smaller["actions"]), horizon, n, rng)
+    obs_l, act_l = _windows(larger, obs_key, picks_l, length)
+    obs_s, act_s = _windows(smaller, obs_key, picks_s, length)
+    a_is_larger = rng.random(n) < 0.5
+    pick = a_is_larger.reshape((n,) + (1,) * (obs_l.ndim - 1))
+    pick_act = a_is_larger[:, None, None]
+    good, bad = SegmentTruth(rewards=np.ones(length)), SegmentTruth(rewards=np.zeros(length))
+    judgements = [
+        annotator.judge(good, bad, rng) if first else annotator.judge(bad, good, rng)
+        for first in a_is_larger
+    ]
+    keep = np.array([j.label is not None for j in judgements], dtype=bool)
+    return {
+        "obs_a": np.where(pick, obs_l, obs_s)[keep],
+        "act_a": np.where(pick_act, act_l, act_s)[keep],
+        "obs_b": np.where(pick, obs_s, obs_l)[keep],
+        "act_b": np.where(pick_act, act_s, act_l)[keep],
+        "label": np.array([j.label for j in judgements if j.label is not None], np.float32),
+        "rationale": np.array([j.rationale for j in judgements if j.label is not None], str),
+    }
+
+
+def _task_data(
+    task: str, pairs: Mapping[str, np.ndarray], meta: Mapping[str, Any]
+) -> PreferenceData:
+    return PreferenceData(
+        **pairs,
+        task_id=np.zeros(len(pairs["label"]), dtype=np.int64),
+        task_texts=(TASK_TEXTS[task],),
+        task_names=(task,),
+        meta=dict(meta),
+    )
+
+
+def build_maniskill_suite(
+    cache_dir: Path,
+    *,
+    tasks: Sequence[str],
+    obs_mode: str = "state",
+    profile: str = "quick",
+    seed: int = 0,
+    paraphrases: bool = False,
+    progress: bool = True,
+    shuffle: str = "episode",
+    annotator: SimulatedAnnotator | None = None,
+    train_episodes: int | None = None,
+    val_episodes: int | None = None,
+    train_pairs: int | None = None,
+    val_pairs: int | None = None,
+) -> ManiSkillSuite:
+    """Collect (or reuse) oracle trajectories and draw the suite's labelled pairs.
+
+    Args:
+        cache_dir: Where trajectories are cached (a sub-folder per configuration).
+        tasks: Any of ``"pick"``, ``"place"``, ``"push"``, ``"pull"`` (2-task: pick, place).
+        obs_mode: ``"state"`` or ``"image"`` (module docstring).
+        profile: ``"quick"`` or ``"paper"``: how many oracle episodes (module docstring).
+        seed: Seeds the episodes and the pair draws.
+        paraphrases: Training rationales drawn from 16 paraphrases per task (diversity table).
+        progress: Show a tqdm bar while collecting.
+        shuffle: Cube order in the state reshuffled per ``"episode"`` or per ``"step"``.
+        annotator: Labels the pairs; default :func:`default_annotator` (validation pairs always
+            use the default).
+        train_episodes: Override the profile's training episodes per task and target.
+        val_episodes: Override the profile's validation episodes per task, target and split.
+        train_pairs: Override the training pairs per task (1000 state, 500 image).
+        val_pairs: Override the validation pairs per task and split (50).
+
+    Returns:
+        The suite; ``suite.summary()`` reports counts, timings and oracle success rates.
+
+    Raises:
+        ValueError: On an unknown task, observation mode or profile.
+    """
+    unknown = sorted(set(tasks) - set(TASKS))
+    if unknown or not tasks:
+        raise ValueError(f"tasks must be a non-empty subset of {TASKS}, got {list(tasks)}")
+    if (profile, obs_mode) not in PROFILES:
+        raise ValueError(f"unknown profile/obs_mode {profile!r}/{obs_mode!r}")
+    base = PROFILES[profile, obs_mode]
+    counts = Counts(train=train_episodes or base.train, val=val_episodes or base.val)
+    config = collection_config(tasks, counts, obs_mode=obs_mode, seed=seed, shuffle=shuffle)
+    description = f"{profile}: {PROFILE_DESCRIPTIONS[profile]}"
+    data, manifest, reused = load_or_collect(
+        Path(cache_dir), config, counts, progress=progress, description=description
+    )
+    length = SEGMENT_LENGTH[obs_mode]
+    obs_key = "images" if obs_mode == "image" else "obs"
+    n_train = train_pairs or TRAIN_PAIRS[obs_mode]
+    n_val = val_pairs or VAL_PAIRS
+    rng = np.random.default_rng(seed)
+
+    def split(task: str, name: str, n: int, labeller: SimulatedAnnotator) -> PreferenceData:
+        pairs = make_pairs(
+            data[f"{task}-{name}-larger"],
+            data[f"{task}-{name}-smaller"],
+            n=n,
+            length=length,
+            annotator=labeller,
+            rng=rng,
+            obs_key=obs_key,
+        )
+        return _task_data(task, pairs, {"suite": "maniskill", "split": name, "seed": seed})
+
+    validator = default_annotator()
+    train_labeller = {
+        t: annotator or default_annotator(PARAPHRASES[t] if paraphrases else (RATIONALE,))
+        for t in tasks
+    }
+    train = concat_preferences([split(t, "train", n_train, train_labeller[t]) for t in tasks])
+    return ManiSkillSuite(
+        train=train,
+        val_id={t: split(t, "val_id", n_val, validator) for t in tasks},
+        val_ood={t: split(t, "val_ood", n_val, validator) for t in tasks},
+        manifest=manifest,
+        cache_path=Path(cache_dir),
+        reused=reused,
+    )
