@@ -60,11 +60,12 @@ def lock_candidates(
     now: datetime,
     exclude: Sequence[uuid.UUID],
     limit: int,
+    skip_locked: bool = True,
 ) -> list[Query]:
     """Queries this annotator never got, with room left and both videos ready, row-locked.
 
-    PostgreSQL skips rows another request has locked; SQLite serialises writers instead. The
-    caller re-checks the quota after locking (see ``service.next_query``).
+    On PostgreSQL ``skip_locked`` passes over rows another request holds (``False`` waits for
+    them); SQLite serialises writers instead. The caller re-checks the quota after locking.
     """
     held = select(func.count()).where(Annotation.query_id == Query.id, _active(now))
     mine = select(Annotation.id).where(
@@ -81,7 +82,7 @@ def lock_candidates(
         )
         .order_by(Query.priority.desc(), Query.created_at, Query.id)
         .limit(limit)
-        .with_for_update(skip_locked=True, of=Query)
+        .with_for_update(skip_locked=skip_locked, of=Query)
     )
     if exclude:
         stmt = stmt.where(Query.id.not_in(exclude))

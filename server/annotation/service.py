@@ -81,8 +81,13 @@ def next_query(
     if held is not None:
         return held
     tried: list[uuid.UUID] = list(exclude)
-    for _ in range(4):
-        candidates = repo.lock_candidates(session, project.id, annotator.id, now, tried, LOCK_BATCH)
+    while True:
+        args = (session, project.id, annotator.id, now, tried)
+        # Skipping locked rows keeps concurrent annotators apart; when every candidate is
+        # locked, wait for one instead of wrongly answering "nothing left".
+        candidates = repo.lock_candidates(*args, LOCK_BATCH) or repo.lock_candidates(
+            *args, 1, skip_locked=False
+        )
         if not candidates:
             return None
         for query in candidates:
@@ -102,7 +107,6 @@ def next_query(
             session.add(assignment)
             session.flush()
             return assignment
-    return None
 
 
 def shown_segments(session: Session, assignment: Annotation) -> tuple[Query, Segment, Segment]:
