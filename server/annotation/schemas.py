@@ -108,6 +108,9 @@ class AnnotationCreate(BaseModel):
     rationale: str = Field(default="", max_length=2000)
     replays: int = Field(default=0, ge=0, le=100_000)
     idempotency_key: str | None = Field(default=None, min_length=1, max_length=100)
+    seconds_on_screen: float | None = Field(
+        default=None, ge=0, le=86_400, description="time since the page showed the pair"
+    )
 
 
 class AnnotationRead(BaseModel):

@@ -141,6 +141,10 @@ def submit_annotation(
         "answered_at": now,
         "idempotency_key": key,
     }
+    if body.seconds_on_screen is not None:
+        # A preloaded pair is leased before it is shown; the page reports when it really was.
+        shown = now - timedelta(seconds=body.seconds_on_screen)
+        values["shown_at"] = max(assignment.shown_at, shown)
     if repo.complete_assignment(session, assignment.id, values):
         if rationale:
             project_id = session.get_one(Query, query_id).project_id
