@@ -206,7 +206,7 @@ class ScriptedOracle:
             return servo(v, target, self.yaw, CLOSED)
         # Push in steps that shrink as the cube nears the line, so that it does not slide past.
         remaining = sign * (v.goal[0] - v.cube_p[0])
-        advance = sign * float(np.clip(remaining, 0.0, 0.03))
+        advance = sign * float(np.clip(0.6 * (remaining - 0.01), 0.0, 0.025))
         target = np.array([v.tcp_p[0] + advance, v.cube_p[1], z])
         return servo(v, target, nearest_face_yaw(yaw_of(v.cube_q), self.yaw), CLOSED)
 
