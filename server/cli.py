@@ -1,0 +1,121 @@
+"""``recouple serve`` and ``recouple admin ...``: the service's sub-commands."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import uuid
+from typing import Any
+
+from server.config import Settings, get_settings
+from server.db.models import Role
+
+
+def register(subparsers: Any) -> None:
+    """Add ``serve`` and ``admin`` to the ``recouple`` parser."""
+    serve = subparsers.add_parser(
+        "serve",
+        help="run the annotation service (API + annotator page)",
+        description="Start the API and the annotator's page. Configured by RECOUPLE_* variables "
+        "(RECOUPLE_DATABASE_URL, default SQLite in RECOUPLE_DATA_DIR).",
+    )
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--demo", action="store_true", help="create and render the demo project")
+    serve.add_argument("--no-migrate", action="store_true", help="skip 'alembic upgrade head'")
+    serve.set_defaults(handler=run_serve)
+
+    admin = subparsers.add_parser("admin", help="service administration").add_subparsers(
+        dest="admin", required=True, metavar="ACTION"
+    )
+    migrate = admin.add_parser("migrate", help="upgrade the database to the latest schema")
+    migrate.set_defaults(handler=run_migrate)
+    token = admin.add_parser(
+        "create-token", help="create an admin (or annotator) and print its token"
+    )
+    token.add_argument("--name", required=True)
+    token.add_argument("--role", choices=[r.value for r in Role], default=Role.ADMIN.value)
+    token.add_argument("--project", type=uuid.UUID, help="project id (annotators)")
+    token.add_argument("--token", help="use this token instead of a random one (deployments)")
+    token.set_defaults(handler=run_create_token)
+
+
+def run_migrate(args: argparse.Namespace, settings: Settings | None = None) -> int:
+    """Apply the Alembic revisions to the configured database."""
+    from server.migrate import upgrade_database
+
+    settings = settings or get_settings()
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    upgrade_database(settings.resolved_database_url)
+    print(f"database at head: {_safe_url(settings)}")
+    return 0
+
+
+def run_create_token(args: argparse.Namespace, settings: Settings | None = None) -> int:
+    """Create a token holder and print the token (it is stored hashed, so only now)."""
+    from server.db.session import engine_from_settings, make_sessionmaker, unit_of_work
+    from server.errors import DomainError
+    from server.projects.service import create_annotator
+
+    role = Role(args.role)
+    if role is Role.ANNOTATOR and args.project is None:
+        print("error: --project is required for an annotator", file=sys.stderr)
+        return 2
+    settings = settings or get_settings()
+    engine = engine_from_settings(settings)
+    try:
+        with unit_of_work(make_sessionmaker(engine), _NoJobs()) as session:
+            _, token = create_annotator(session, args.name, role, args.project, args.token)
+    except DomainError as exc:
+        print(f"error: {exc.detail}", file=sys.stderr)
+        return 1
+    finally:
+        engine.dispose()
+    print(token)
+    return 0
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    """Migrate, optionally seed the demo, then run uvicorn."""
+    import uvicorn
+
+    from server.jobs import ThreadDispatcher
+    from server.main import create_app
+    from server.rendering import requeue_pending
+
+    settings = get_settings()
+    if not args.no_migrate:
+        run_migrate(args, settings)
+    app = create_app(settings)
+    state = app.state
+    requeue_pending(state.sessionmaker, state.dispatcher)
+    base = f"http://{args.host}:{args.port}"
+    if args.demo:
+        from server.demo import seed_demo
+
+        print("preparing the demo project (Meta-World push episodes, rendered)...", flush=True)
+        info = seed_demo(state.sessionmaker, state.dispatcher, settings)
+        if isinstance(state.dispatcher, ThreadDispatcher):
+            state.dispatcher.wait()
+        print(f"\nAnnotator page:   {base}/web/?token={info.annotator_token}")
+        print(f"Annotator token:  {info.annotator_token}")
+        print(f"Admin token:      {info.admin_token}")
+        print(f"API docs:         {base}/docs\n", flush=True)
+    else:
+        print(f"Annotator page: {base}/web/   API docs: {base}/docs", flush=True)
+    uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+    return 0
+
+
+class _NoJobs:
+    """A dispatcher for commands that queue no jobs."""
+
+    def send(self, name: str, kwargs: Any) -> None:
+        """Refuse: nothing here should enqueue work."""
+        raise RuntimeError(f"unexpected job {name} from an admin command")
+
+
+def _safe_url(settings: Settings) -> str:
+    from sqlalchemy import make_url
+
+    return make_url(settings.resolved_database_url).render_as_string(hide_password=True)
