@@ -130,3 +130,18 @@ def test_rationale_vocabulary_autocompletes(client: TestClient, app: FastAPI) ->
     )
     assert resp.status_code == 200
     assert sorted(i["text"] for i in resp.json()["items"]) == ["Avoids the wall", "avoids the wall"]
+
+
+def test_shown_time_reports_when_the_page_really_showed_it(
+    client: TestClient, app: FastAPI
+) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=2)
+    query_id = next_query(client, token, project_id)["query"]["query_id"]
+    status, first = _submit(client, token, query_id, seconds_on_screen=0.0)
+    assert status == 201
+    assert first["shown_at"] == first["answered_at"]
+    q2 = next_query(client, token, project_id)["query"]["query_id"]
+    status, second = _submit(client, token, q2, seconds_on_screen=10_000)
+    assert status == 201 and second["shown_at"] < second["answered_at"]  # never before the lease
+    status, err = _submit(client, token, q2, seconds_on_screen=-1)
+    assert status == 422 and err["detail"].startswith("seconds_on_screen")

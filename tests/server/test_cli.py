@@ -1,0 +1,43 @@
+"""``recouple serve`` / ``recouple admin`` argument parsing and the admin commands."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pytest
+import sqlalchemy as sa
+
+from server.cli import register, run_create_token, run_migrate
+from server.config import Settings
+from server.db.models import Annotator, Role
+from server.security import hash_token
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="recouple")
+    register(parser.add_subparsers(dest="command", required=True))
+    return parser.parse_args(argv)
+
+
+def test_serve_arguments() -> None:
+    args = _parse(["serve", "--host", "0.0.0.0", "--port", "9000", "--demo"])
+    assert (args.host, args.port, args.demo, args.no_migrate) == ("0.0.0.0", 9000, True, False)
+    assert args.handler.__name__ == "run_serve"
+
+
+def test_migrate_then_create_tokens(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    settings = Settings(data_dir=tmp_path / "d")
+    assert run_migrate(_parse(["admin", "migrate"]), settings) == 0
+    args = _parse(["admin", "create-token", "--name", "ops", "--token", "rcp_fixed"])
+    assert run_create_token(args, settings) == 0
+    assert capsys.readouterr().out.strip().endswith("rcp_fixed")
+    assert run_create_token(args, settings) == 1  # the same token twice
+    assert "already in use" in capsys.readouterr().err
+    annotator = _parse(["admin", "create-token", "--name", "x", "--role", "annotator"])
+    assert run_create_token(annotator, settings) == 2
+    engine = sa.create_engine(settings.resolved_database_url)
+    with engine.connect() as conn:
+        row = conn.execute(sa.select(Annotator.role, Annotator.token_hash)).one()
+    engine.dispose()
+    assert row.role is Role.ADMIN and row.token_hash == hash_token("rcp_fixed")

@@ -1,0 +1,104 @@
+"""Render jobs: simulator states re-rendered, cached by content hash, failures recorded."""
+
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from server.config import Settings
+from server.db.models import RenderStatus, Trajectory
+from server.rendering import requeue_pending, video_path
+from server.video import count_frames, encode_mp4
+from tests.server.conftest import InlineDispatcher, build_app
+from tests.server.factories import admin_token, auth, create_project, make_pairs, next_query
+
+
+def _states_traj(rng: np.random.Generator, steps: int = 10) -> dict[str, Any]:
+    return {
+        "obs": rng.normal(size=(steps, 4)).tolist(),
+        "actions": rng.normal(size=(steps, 2)).tolist(),
+        "states": rng.normal(size=(steps, 7)).tolist(),
+    }
+
+
+def _upload(
+    client: TestClient, admin: str, project_id: str, trajs: list[dict[str, Any]]
+) -> list[str]:
+    resp = client.post(
+        f"/api/v1/projects/{project_id}/trajectories",
+        json={"trajectories": trajs},
+        headers=auth(admin),
+    )
+    assert resp.status_code == 201, resp.text
+    return [t["id"] for t in resp.json()["created"]]
+
+
+def test_states_are_rendered_once_per_content(settings: Settings) -> None:
+    calls: list[int] = []
+
+    def renderer(simulator: str, states: np.ndarray) -> np.ndarray:
+        assert simulator == "metaworld:push"
+        calls.append(len(states))
+        return np.zeros((len(states), 16, 16, 3), dtype=np.uint8)
+
+    app = build_app(settings, renderer)
+    with TestClient(app) as client:
+        admin = admin_token(app)
+        rng = np.random.default_rng(0)
+        traj = _states_traj(rng)
+        first = create_project(client, admin, simulator="metaworld:push")
+        second = create_project(client, admin, simulator="metaworld:push")
+        (a,) = _upload(client, admin, first["id"], [traj])
+        (b,) = _upload(client, admin, second["id"], [traj])
+        with app.state.sessionmaker() as session:
+            ta, tb = (session.get_one(Trajectory, uuid.UUID(i)) for i in (a, b))
+        assert ta.render_status is tb.render_status is RenderStatus.READY
+        assert ta.video_hash == tb.video_hash and calls == [10]  # the second reused the file
+        assert count_frames(video_path(settings, ta.video_hash or "")) == 10
+
+
+def test_a_failed_render_is_recorded_and_its_pairs_are_not_served(settings: Settings) -> None:
+    def broken(simulator: str, states: np.ndarray) -> np.ndarray:
+        raise RuntimeError("no GL context")
+
+    app = build_app(settings, broken)
+    with TestClient(app) as client:
+        admin = admin_token(app)
+        project = create_project(client, admin, simulator="metaworld:push")
+        rng = np.random.default_rng(1)
+        _upload(client, admin, project["id"], [_states_traj(rng), _states_traj(rng)])
+        items = client.get(
+            f"/api/v1/projects/{project['id']}/trajectories", headers=auth(admin)
+        ).json()
+        assert {t["render_status"] for t in items["items"]} == {"failed"}
+        assert "no GL context" in items["items"][0]["render_error"]
+        make_pairs(client, admin, project["id"], 2)
+        body = next_query(client, admin, project["id"])
+        assert body["query"] is None and "waiting for their videos" in body["reason"]
+
+
+def test_pending_renders_are_requeued(settings: Settings) -> None:
+    app = build_app(settings)
+    dispatcher = app.state.dispatcher
+    assert isinstance(dispatcher, InlineDispatcher)
+    dispatcher.jobs = {"recouple.render_trajectory": lambda trajectory_id: None}  # lose the job
+    with TestClient(app) as client:
+        admin = admin_token(app)
+        project = create_project(client, admin, simulator="metaworld:push")
+        (traj_id,) = _upload(client, admin, project["id"], [_states_traj(np.random.default_rng(2))])
+    dispatcher.sent.clear()
+    assert requeue_pending(app.state.sessionmaker, dispatcher) == 1
+    assert dispatcher.sent == [("recouple.render_trajectory", {"trajectory_id": traj_id})]
+
+
+def test_encode_pads_odd_sizes_and_rejects_bad_frames(tmp_path: Path) -> None:
+    frames = np.random.default_rng(3).integers(0, 255, (5, 15, 17, 3), dtype=np.uint8)
+    path = encode_mp4(frames, tmp_path / "v.mp4", fps=10)
+    assert count_frames(path) == 5
+    with pytest.raises(ValueError, match="uint8"):
+        encode_mp4(frames.astype(np.float32), tmp_path / "w.mp4", fps=10)
