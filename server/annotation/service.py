@@ -92,21 +92,37 @@ def next_query(
             return None
         for query in candidates:
             tried.append(query.id)
-            if repo.active_count(session, query.id, now) >= query.required_annotations:
-                continue
-            if repo.assignment(session, query.id, annotator.id) is not None:
-                continue
-            order = PresentedOrder.AB if rng.random() < 0.5 else PresentedOrder.BA
-            assignment = Annotation(
-                query_id=query.id,
-                annotator_id=annotator.id,
-                presented_order=order,
-                shown_at=now,
-                lease_until=now + lease,
-            )
-            session.add(assignment)
-            session.flush()
-            return assignment
+            if _has_room(session, query, annotator, now):
+                return _lease(session, query, annotator, now, lease, rng)
+
+
+def _has_room(session: Session, query: Query, annotator: Annotator, now: datetime) -> bool:
+    """Re-check, under the row lock, that the query still needs this annotator."""
+    if repo.active_count(session, query.id, now) >= query.required_annotations:
+        return False
+    return repo.assignment(session, query.id, annotator.id) is None
+
+
+def _lease(
+    session: Session,
+    query: Query,
+    annotator: Annotator,
+    now: datetime,
+    lease: timedelta,
+    rng: random.Random,
+) -> Annotation:
+    """A new assignment with a coin-flip for which segment is shown on the left."""
+    order = PresentedOrder.AB if rng.random() < 0.5 else PresentedOrder.BA
+    assignment = Annotation(
+        query_id=query.id,
+        annotator_id=annotator.id,
+        presented_order=order,
+        shown_at=now,
+        lease_until=now + lease,
+    )
+    session.add(assignment)
+    session.flush()
+    return assignment
 
 
 def shown_segments(session: Session, assignment: Annotation) -> tuple[Query, Segment, Segment]:
@@ -164,11 +180,3 @@ _SPACES = re.compile(r"\s+")
 def normalise_rationale(text: str) -> str:
     """Trim and collapse whitespace, so the vocabulary does not fill with near-duplicates."""
     return _SPACES.sub(" ", text).strip()
-
-
-def get_query(session: Session, query_id: uuid.UUID) -> Query:
-    """The query or 404."""
-    query = session.get(Query, query_id)
-    if query is None:
-        raise NotFound(f"query_id: no query {query_id}")
-    return query
