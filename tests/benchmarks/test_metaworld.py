@@ -76,6 +76,8 @@ def test_episode_ends_25_steps_after_success() -> None:
 def test_render_states_frames_change() -> None:
     ep = collect_episode("push", seed=4, record_states=True, max_steps=60)
     assert ep.states.shape == (60, 41) and ep.states.dtype == np.float64
+    # states[t] is the state obs[t] was observed in: the puck's free joint (qpos 9:12) is obs 4:7
+    np.testing.assert_allclose(ep.states[:, 9:12], ep.obs[:, 4:7], atol=1e-6)
     frames = render_states("push", ep.states[::10])
     assert frames.shape == (6, 128, 128, 3) and frames.dtype == np.uint8
     diffs = np.abs(np.diff(frames.astype(np.int16), axis=0)).mean(axis=(1, 2, 3))

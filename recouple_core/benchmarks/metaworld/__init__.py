@@ -1,11 +1,26 @@
-"""The Meta-World suite (BENCHMARKS.md §2): tasks, feature decomposition, rollouts and pairs."""
+"""The Meta-World suite (BENCHMARKS.md §2): tasks, feature decomposition, rollouts and pairs.
 
+Modules: ``tasks`` (task table, rationale texts, per-step features of the v2 reward),
+``episode`` (rollouts and re-rendering), ``collection`` (parallel, seeded collection),
+``store`` (episodes on disk), ``pairs`` (labelled pairs and play segments) and ``suite``
+(the cached builder).
+"""
+
+from recouple_core.benchmarks.metaworld.collection import NOISE_LEVELS, TrajectoryCounts
 from recouple_core.benchmarks.metaworld.episode import (
     POLICIES,
     EnvPool,
     Episode,
     collect_episode,
     render_states,
+)
+from recouple_core.benchmarks.metaworld.pairs import PlaySegments
+from recouple_core.benchmarks.metaworld.suite import (
+    PROFILES,
+    MetaWorldSuite,
+    SuiteProfile,
+    build_metaworld_suite,
+    default_annotator,
 )
 from recouple_core.benchmarks.metaworld.tasks import (
     NOVEL_TASK,
@@ -18,15 +33,23 @@ from recouple_core.benchmarks.metaworld.tasks import (
 )
 
 __all__ = [
+    "NOISE_LEVELS",
     "NOVEL_TASK",
     "POLICIES",
+    "PROFILES",
     "RATIONALE_TEXTS",
     "TASKS",
     "TRAIN_TASKS",
     "EnvPool",
     "Episode",
+    "MetaWorldSuite",
+    "PlaySegments",
+    "SuiteProfile",
     "TaskSpec",
+    "TrajectoryCounts",
+    "build_metaworld_suite",
     "collect_episode",
+    "default_annotator",
     "render_states",
     "step_features",
     "task_spec",

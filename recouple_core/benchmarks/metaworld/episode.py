@@ -14,8 +14,9 @@ The experts see the full observation (goal visible); the stored observations hav
 (36:39) zeroed. Actions are clipped to [-1, 1] after the noise. An episode ends after
 ``max_steps`` steps or 25 steps after the first step with ``info["success"]``.
 
-Stored states, one row per step after the step: ``qpos (16) | qvel (15) | mocap_pos (3) |
-mocap_quat (4) | goal site position (3)``, 41 float64 values, enough to re-render the frame.
+Stored states, one row per step, the state in which ``obs[t]`` was observed:
+``qpos (16) | qvel (15) | mocap_pos (3) | mocap_quat (4) | goal site position (3)``, 41 float64
+values, enough to re-render the frame.
 """
 
 from __future__ import annotations
@@ -31,7 +32,6 @@ import numpy as np
 from recouple_core.benchmarks.metaworld.tasks import step_features, task_spec
 
 POLICIES = ("expert", "random", "other-init", "sibling")
-OBS_DIM = 39
 ACT_DIM = 4
 GOAL_SLICE = slice(36, 39)
 STEPS_AFTER_SUCCESS = 25
@@ -52,7 +52,7 @@ class Episode:
         rewards: (T,) float64 environment (v2) rewards.
         features: Feature code -> (T,) float64 per-step values; they sum to ``rewards``.
         success: Whether ``info["success"]`` was reached.
-        states: (T, 41) float64 simulator states after each step, or (0, 41) if not recorded.
+        states: (T, 41) float64 simulator states at each ``obs`` row, or (0, 41) if not recorded.
     """
 
     task: str
@@ -171,28 +171,16 @@ class EnvPool:
         _check_args(task, policy, noise, max_steps)
         env = self.env(task, "main", seed)
         obs, _ = env.reset()
-        twin = None
-        if policy == "other-init":
-            twin = self.env(task, "twin", _derived_seed(seed, 2))
-            twin_obs, _ = twin.reset()
-        expert_task = task_spec(task).sibling if policy == "sibling" else task
-        expert = self.expert(expert_task)
-        rng = np.random.default_rng(_derived_seed(seed, 1))
-        rec = _Recorder(task, record_states)
+        actor = self._actor(task, policy, noise, seed)
+        rec = _Recorder(task)
         first_success: int | None = None
         with _quiet():
             for t in range(max_steps):
-                if policy == "random":
-                    action = rng.uniform(-1.0, 1.0, ACT_DIM)
-                else:
-                    action = expert.get_action(twin_obs if twin is not None else obs)
-                    if noise > 0:
-                        action = action + rng.normal(0.0, noise, ACT_DIM)
-                action = np.clip(action, -1.0, 1.0).astype(np.float32)
+                action = actor.act(obs)
+                state = sim_state(env) if record_states else None
                 next_obs, reward, _, _, info = env.step(action)
-                if twin is not None:
-                    twin_obs = twin.step(action)[0]
-                rec.add(env, obs, action, float(reward), next_obs)
+                actor.observe(action)
+                rec.add(env, obs, action, float(reward), next_obs, state)
                 obs = next_obs
                 if first_success is None and info["success"]:
                     first_success = t
@@ -200,11 +188,43 @@ class EnvPool:
                     break
         return rec.episode(policy, noise, seed, success=first_success is not None)
 
+    def _actor(self, task: str, policy: str, noise: float, seed: int) -> _Actor:
+        twin = None
+        if policy == "other-init":
+            twin = self.env(task, "twin", _derived_seed(seed, 2))
+        expert = self.expert(task_spec(task).sibling if policy == "sibling" else task)
+        rng = np.random.default_rng(_derived_seed(seed, 1))
+        return _Actor(expert if policy != "random" else None, noise, rng, twin)
+
+
+class _Actor:
+    """Chooses the actions: uniform (no expert), or the expert on this or the twin's scene."""
+
+    def __init__(self, expert: Any, noise: float, rng: np.random.Generator, twin: Any) -> None:
+        self.expert = expert
+        self.noise = noise
+        self.rng = rng
+        self.twin = twin
+        self.twin_obs = twin.reset()[0] if twin is not None else None
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        if self.expert is None:
+            action = self.rng.uniform(-1.0, 1.0, ACT_DIM)
+        else:
+            action = self.expert.get_action(obs if self.twin is None else self.twin_obs)
+            if self.noise > 0:
+                action = action + self.rng.normal(0.0, self.noise, ACT_DIM)
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+    def observe(self, action: np.ndarray) -> None:
+        # The twin scene follows the actions actually taken, so its expert stays in closed loop.
+        if self.twin is not None:
+            self.twin_obs = self.twin.step(action)[0]
+
 
 class _Recorder:
-    def __init__(self, task: str, record_states: bool) -> None:
+    def __init__(self, task: str) -> None:
         self.task = task
-        self.record_states = record_states
         self.obs: list[np.ndarray] = []
         self.actions: list[np.ndarray] = []
         self.rewards: list[float] = []
@@ -212,7 +232,13 @@ class _Recorder:
         self.states: list[np.ndarray] = []
 
     def add(
-        self, env: Any, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray
+        self,
+        env: Any,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        state: np.ndarray | None,
     ) -> None:
         self.obs.append(obs)
         self.actions.append(action)
@@ -223,8 +249,8 @@ class _Recorder:
             feats = step_features(self.task, env, next_obs, action)
         for code, value in feats.items():
             self.features[code].append(value)
-        if self.record_states:
-            self.states.append(sim_state(env))
+        if state is not None:
+            self.states.append(state)
 
     def episode(self, policy: str, noise: float, seed: int, *, success: bool) -> Episode:
         obs = np.asarray(self.obs, dtype=np.float32)
