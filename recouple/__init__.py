@@ -1,0 +1,1 @@
+"""The ``recouple`` command line: one entry point over the library, the service and the worker."""

@@ -1,0 +1,206 @@
+"""Trainable per-step encoders e(s_t, a_t) ∈ R^D and the trajectory embedding φ(τ) = Σ_t e_t.
+
+Both encoders end in a linear layer, so the sum over time can be taken on the last hidden layer
+before that layer (Σ_t W h_t + b = W Σ_t h_t + T b): :meth:`segment_embedding` uses this exact
+identity and saves the last matmul at every step but one (METHOD.md §1).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import nn
+
+
+def _orthogonal_init(module: nn.Module) -> None:
+    if isinstance(module, nn.Linear | nn.Conv2d):
+        nn.init.orthogonal_(module.weight, gain=1.0)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)
+
+
+def _time_weights(steps: int, discount: float, like: torch.Tensor) -> torch.Tensor:
+    """(T,) weights γ^t for the discounted sum; all ones when γ = 1."""
+    return discount ** torch.arange(steps, dtype=like.dtype, device=like.device)
+
+
+class StateEncoder(nn.Module):
+    """MLP on concat(s, a): Linear(in, H) → ReLU → Linear(H, H) → ReLU → Linear(H, D).
+
+    Orthogonal init (gain 1), zero biases, no output activation. Observations are z-scored with
+    stored statistics (identity until :meth:`set_normalization` is called).
+
+    Args:
+        obs_dim: Observation width O.
+        act_dim: Action width A.
+        embed_dim: Output width D (the language encoder's width, or 1 for a scalar reward).
+        hidden: Hidden layer widths (METHOD.md: [512, 512]; the BT baseline [256, 256]).
+    """
+
+    obs_mean: torch.Tensor
+    obs_std: torch.Tensor
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, embed_dim: int, hidden: Sequence[int] = (512, 512)
+    ) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim, self.embed_dim = obs_dim, act_dim, embed_dim
+        self.hidden_dims = tuple(int(h) for h in hidden)
+        layers: list[nn.Module] = []
+        width = obs_dim + act_dim
+        for h in self.hidden_dims:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        self.trunk = nn.Sequential(*layers)
+        self.head = nn.Linear(width, embed_dim)
+        self.register_buffer("obs_mean", torch.zeros(obs_dim))
+        self.register_buffer("obs_std", torch.ones(obs_dim))
+        self.apply(_orthogonal_init)
+
+    def set_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Store z-scoring statistics, each of shape (O,); std is clamped at 1e-6."""
+        self.obs_mean.copy_(mean)
+        self.obs_std.copy_(std.clamp_min(1e-6))
+
+    def hidden(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Last hidden layer, (B, T, H), from obs (B, T, O) and act (B, T, A)."""
+        obs = (obs - self.obs_mean) / self.obs_std
+        return self.trunk(torch.cat([obs, act], dim=-1))
+
+    def step_embeddings(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Per-step embeddings e_t, (B, T, D)."""
+        return self.head(self.hidden(obs, act))
+
+    def segment_embedding(
+        self, obs: torch.Tensor, act: torch.Tensor, discount: float = 1.0
+    ) -> torch.Tensor:
+        """φ = Σ_t γ^t e_t, (B, D), summing the hidden layer before the linear head (exact)."""
+        h = self.hidden(obs, act)  # (B, T, H)
+        if discount == 1.0:
+            pooled, weight = h.sum(1), float(h.shape[1])
+        else:
+            w = _time_weights(h.shape[1], discount, h)
+            pooled, weight = torch.einsum("bth,t->bh", h, w), float(w.sum())
+        return pooled @ self.head.weight.T + weight * self.head.bias
+
+    def config(self) -> dict[str, Any]:
+        """Constructor arguments, for checkpoints."""
+        return {
+            "kind": "state",
+            "obs_shape": [self.obs_dim],
+            "act_dim": self.act_dim,
+            "embed_dim": self.embed_dim,
+            "hidden": list(self.hidden_dims),
+        }
+
+
+class ImageEncoder(nn.Module):
+    """DrQ-v2-style encoder on RGB frames, then the state MLP on concat(feature, action).
+
+    x/255 − 0.5 → Conv(3→32, 3×3, s2) → ReLU → Conv(32→32, s2) → ReLU → Conv(32→32, s1) → ReLU
+    → Conv(32→32, s1) → ReLU → flatten → Linear(·, 100) → LayerNorm → Tanh → concat(a) → MLP.
+
+    Args:
+        image_shape: (H, W, 3) of the uint8 frames.
+        act_dim: Action width A.
+        embed_dim: Output width D.
+        hidden: Hidden widths of the MLP.
+        feature_dim: Width of the image feature (100 in DrQ-v2).
+    """
+
+    def __init__(
+        self,
+        image_shape: Sequence[int],
+        act_dim: int,
+        embed_dim: int,
+        hidden: Sequence[int] = (512, 512),
+        feature_dim: int = 100,
+    ) -> None:
+        super().__init__()
+        height, width, channels = (int(s) for s in image_shape)
+        if channels != 3:
+            raise ValueError(f"ImageEncoder: expected (H, W, 3) frames, got {tuple(image_shape)}")
+        self.image_shape = (height, width, channels)
+        self.act_dim, self.embed_dim, self.feature_dim = act_dim, embed_dim, feature_dim
+        self.conv = nn.Sequential(
+            nn.Conv2d(3, 32, 3, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=1),
+            nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
+        side_h, side_w = height, width
+        for stride in (2, 2, 1, 1):
+            side_h, side_w = (side_h - 3) // stride + 1, (side_w - 3) // stride + 1
+        self.project = nn.Sequential(
+            nn.Linear(32 * side_h * side_w, feature_dim), nn.LayerNorm(feature_dim), nn.Tanh()
+        )
+        self.mlp = StateEncoder(feature_dim, act_dim, embed_dim, hidden)
+        self.apply(_orthogonal_init)
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        """Image features (B, T, F) from uint8 frames (B, T, H, W, 3)."""
+        b, t = obs.shape[:2]
+        x = obs.reshape(b * t, *self.image_shape).permute(0, 3, 1, 2).float() / 255.0 - 0.5
+        return self.project(self.conv(x)).reshape(b, t, self.feature_dim)
+
+    def hidden(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Last hidden layer of the MLP, (B, T, H)."""
+        return self.mlp.hidden(self.features(obs), act)
+
+    @property
+    def head(self) -> nn.Linear:
+        """The final linear layer."""
+        return self.mlp.head
+
+    def step_embeddings(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Per-step embeddings e_t, (B, T, D)."""
+        return self.mlp.head(self.hidden(obs, act))
+
+    def segment_embedding(
+        self, obs: torch.Tensor, act: torch.Tensor, discount: float = 1.0
+    ) -> torch.Tensor:
+        """φ = Σ_t γ^t e_t, (B, D)."""
+        return self.mlp.segment_embedding(self.features(obs), act, discount)
+
+    def config(self) -> dict[str, Any]:
+        """Constructor arguments, for checkpoints."""
+        return {
+            "kind": "image",
+            "obs_shape": list(self.image_shape),
+            "act_dim": self.act_dim,
+            "embed_dim": self.embed_dim,
+            "hidden": list(self.mlp.hidden_dims),
+            "feature_dim": self.feature_dim,
+        }
+
+
+TrajectoryEncoder = StateEncoder | ImageEncoder
+
+
+def build_trajectory_encoder(config: dict[str, Any]) -> TrajectoryEncoder:
+    """Rebuild an encoder from its :meth:`config` dict."""
+    kind = config["kind"]
+    if kind == "state":
+        return StateEncoder(
+            int(math.prod(config["obs_shape"])),
+            config["act_dim"],
+            config["embed_dim"],
+            config["hidden"],
+        )
+    if kind == "image":
+        return ImageEncoder(
+            config["obs_shape"],
+            config["act_dim"],
+            config["embed_dim"],
+            config["hidden"],
+            config.get("feature_dim", 100),
+        )
+    raise ValueError(f"unknown trajectory encoder kind {kind!r}")
