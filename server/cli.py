@@ -37,6 +37,9 @@ def register(subparsers: Any) -> None:
     token.add_argument("--role", choices=[r.value for r in Role], default=Role.ADMIN.value)
     token.add_argument("--project", type=uuid.UUID, help="project id (annotators)")
     token.add_argument("--token", help="use this token instead of a random one (deployments)")
+    token.add_argument(
+        "--exist-ok", action="store_true", help="succeed quietly if --token is already stored"
+    )
     token.set_defaults(handler=run_create_token)
 
 
@@ -67,6 +70,9 @@ def run_create_token(args: argparse.Namespace, settings: Settings | None = None)
         with unit_of_work(make_sessionmaker(engine), _NoJobs()) as session:
             _, token = create_annotator(session, args.name, role, args.project, args.token)
     except DomainError as exc:
+        if args.exist_ok and args.token:
+            print("token already stored", file=sys.stderr)
+            return 0
         print(f"error: {exc.detail}", file=sys.stderr)
         return 1
     finally:

@@ -29,11 +29,13 @@ def test_serve_arguments() -> None:
 def test_migrate_then_create_tokens(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     settings = Settings(data_dir=tmp_path / "d")
     assert run_migrate(_parse(["admin", "migrate"]), settings) == 0
-    args = _parse(["admin", "create-token", "--name", "ops", "--token", "rcp_fixed"])
+    args_list = ["admin", "create-token", "--name", "ops", "--token", "rcp_fixed"]
+    args = _parse(args_list)
     assert run_create_token(args, settings) == 0
     assert capsys.readouterr().out.strip().endswith("rcp_fixed")
     assert run_create_token(args, settings) == 1  # the same token twice
     assert "already in use" in capsys.readouterr().err
+    assert run_create_token(_parse([*args_list, "--exist-ok"]), settings) == 0
     annotator = _parse(["admin", "create-token", "--name", "x", "--role", "annotator"])
     assert run_create_token(annotator, settings) == 2
     engine = sa.create_engine(settings.resolved_database_url)

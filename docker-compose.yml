@@ -1,0 +1,89 @@
+# ReCouPLe Studio: PostgreSQL, Redis (the broker the issue-5 worker will use) and the API with
+# the annotator's page. `docker compose up` migrates the database and creates the admin token
+# given in RECOUPLE_ADMIN_TOKEN before serving on http://localhost:8000/web/.
+#   POSTGRES_PASSWORD=... RECOUPLE_ADMIN_TOKEN=rcp_... docker compose up
+name: recouple
+
+x-env: &env
+  RECOUPLE_DATABASE_URL: postgresql+psycopg://recouple:${POSTGRES_PASSWORD:?Variable not set}@db:5432/recouple
+  RECOUPLE_DATA_DIR: /data
+  RECOUPLE_BROKER_URL: redis://broker:6379/0
+  MUJOCO_GL: egl
+  HF_HUB_OFFLINE: "1"
+
+# Shared by the api and (issue 5) the worker service.
+x-app: &app
+  build:
+    context: .
+    dockerfile_inline: |
+      FROM python:3.11-slim-bookworm
+      RUN apt-get update && apt-get install -y --no-install-recommends libegl1 libgl1 \
+          && rm -rf /var/lib/apt/lists/*
+      WORKDIR /app
+      COPY pyproject.toml README.md ./
+      COPY recouple ./recouple
+      COPY recouple_core ./recouple_core
+      COPY server ./server
+      COPY worker ./worker
+      COPY migrations ./migrations
+      COPY alembic.ini ./
+      COPY web ./web
+      RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu \
+          && pip install --no-cache-dir -e ".[server,worker]" "metaworld>=3.1"
+  environment: *env
+  volumes:
+    - studio-data:/data
+  depends_on:
+    db:
+      condition: service_healthy
+    broker:
+      condition: service_healthy
+
+services:
+  db:
+    image: postgres:16
+    environment:
+      POSTGRES_USER: recouple
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?Variable not set}
+      POSTGRES_DB: recouple
+    volumes:
+      - db-data:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U recouple -d recouple"]
+      interval: 5s
+      timeout: 5s
+      retries: 12
+
+  broker:
+    image: redis:7
+    command: ["redis-server", "--save", "", "--appendonly", "no"]
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 5s
+      retries: 12
+
+  api:
+    <<: *app
+    environment:
+      <<: *env
+      RECOUPLE_ADMIN_TOKEN: ${RECOUPLE_ADMIN_TOKEN:?Variable not set}
+      RECOUPLE_COOKIE_SECURE: ${RECOUPLE_COOKIE_SECURE:-false}
+    command:
+      - sh
+      - -c
+      - >-
+        recouple admin migrate &&
+        recouple admin create-token --name admin --token "$$RECOUPLE_ADMIN_TOKEN" --exist-ok &&
+        exec recouple serve --host 0.0.0.0 --port 8000 --no-migrate
+    ports:
+      - "8000:8000"
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/v1/health')"]
+      interval: 10s
+      timeout: 5s
+      retries: 6
+
+volumes:
+  db-data:
+  studio-data:
