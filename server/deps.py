@@ -28,7 +28,8 @@ def get_app_settings(request: Request) -> Settings:
 def get_session(request: Request) -> Iterator[Session]:
     """One unit of work per request: commit on success, then send the queued jobs."""
     state = request.app.state
-    with unit_of_work(state.sessionmaker, state.dispatcher) as session:
+    read_only = request.method in ("GET", "HEAD")
+    with unit_of_work(state.sessionmaker, state.dispatcher, read_only=read_only) as session:
         yield session
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -11,6 +12,10 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from server.config import Settings
 from server.jobs import JobDispatcher, take_pending
+
+SQLITE_GATE_TIMEOUT = 30.0
+READ_ONLY = "recouple_read_only"  # execution option: a transaction that never writes
+_GATE_HELD = "recouple.sqlite_gate"
 
 
 def make_engine(url: str) -> sa.Engine:
@@ -35,9 +40,30 @@ def _configure_sqlite(engine: sa.Engine) -> None:
         cursor.execute("PRAGMA busy_timeout=30000")
         cursor.close()
 
+    # Within the process, writers queue on a lock rather than in SQLite's busy handler,
+    # whose sleeping back-off starves some requests (p99 of seconds at 20 clients).
+    gate = threading.Lock()
+
     @sa.event.listens_for(engine, "begin")
     def _on_begin(conn: sa.Connection) -> None:
-        conn.exec_driver_sql("BEGIN IMMEDIATE")
+        if conn.get_execution_options().get(READ_ONLY):
+            conn.exec_driver_sql("BEGIN")  # WAL readers need neither the lock nor the gate
+            return
+        if not gate.acquire(timeout=SQLITE_GATE_TIMEOUT):
+            raise TimeoutError("the SQLite database stayed busy; try again")
+        conn.info[_GATE_HELD] = True
+        try:
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
+        except BaseException:
+            _release(conn)
+            raise
+
+    def _release(conn: sa.Connection) -> None:
+        if conn.info.pop(_GATE_HELD, False):
+            gate.release()
+
+    sa.event.listen(engine, "commit", _release)
+    sa.event.listen(engine, "rollback", _release)
 
 
 def make_sessionmaker(engine: sa.Engine) -> sessionmaker[Session]:
@@ -53,9 +79,15 @@ def engine_from_settings(settings: Settings) -> sa.Engine:
 
 
 @contextmanager
-def unit_of_work(factory: sessionmaker[Session], dispatcher: JobDispatcher) -> Iterator[Session]:
-    """A session committed on success (then its queued jobs are sent), rolled back on error."""
-    session = factory()
+def unit_of_work(
+    factory: sessionmaker[Session], dispatcher: JobDispatcher, *, read_only: bool = False
+) -> Iterator[Session]:
+    """A session committed on success (then its queued jobs are sent), rolled back on error.
+
+    ``read_only`` sessions (GET requests) skip SQLite's write lock, so video and statistics
+    requests never queue behind labelling writes.
+    """
+    session = factory(execution_options={READ_ONLY: True}) if read_only else factory()
     try:
         yield session
         session.commit()

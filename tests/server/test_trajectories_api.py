@@ -162,3 +162,15 @@ def test_video_is_h264_served_with_range_requests(
     part = client.get(url, headers={**auth(admin), "Range": "bytes=10-99"})
     assert part.status_code == 206 and part.content == full.content[10:100]
     assert part.headers["content-range"] == f"bytes 10-99/{len(full.content)}"
+
+
+def test_reads_do_not_wait_for_a_writer(client: TestClient, app: FastAPI) -> None:
+    admin = admin_token(app)
+    project = create_project(client, admin)
+    (traj_id,) = upload(client, admin, project["id"], [trajectory_json(np.random.default_rng(6))])
+    with app.state.sessionmaker() as writer:
+        writer.connection()  # holds the write transaction (SQLite: the write lock) open
+        resp = client.get(f"/api/v1/trajectories/{traj_id}/video", headers=auth(admin))
+        assert resp.status_code == 200
+        stats = client.get(f"/api/v1/projects/{project['id']}/stats", headers=auth(admin))
+        assert stats.status_code == 200 and stats.json()["trajectories"] == {"ready": 1}

@@ -1,0 +1,193 @@
+"""Latency of next-query and submit at 1 and 20 concurrent annotators.
+
+Starts the service in its own process (uvicorn on 127.0.0.1, SQLite in a temporary folder
+unless --database-url is given), seeds a project with rendered trajectories and enough pairs,
+then lets N client threads label (next query, then submit) and prints p50/p99 per endpoint.
+
+    .venv/bin/python bench/api_latency.py [--labels 40] [--clients 1 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from server.annotation.schemas import PairsCreate
+from server.annotation.service import make_pairs
+from server.config import Settings
+from server.db.models import Role
+from server.db.session import make_engine, make_sessionmaker, unit_of_work
+from server.jobs import RENDER_TRAJECTORY, ThreadDispatcher
+from server.migrate import upgrade_database
+from server.projects.schemas import ProjectCreate
+from server.projects.service import create_annotator, create_project
+from server.rendering import make_render_job
+from server.trajectories.arrays import TrajectoryArrays
+from server.trajectories.service import store_trajectories
+
+
+def seed(settings: Settings, n_pairs: int, n_annotators: int) -> tuple[str, list[str]]:
+    """A project with 8 rendered trajectories, ``n_pairs`` queries and annotator tokens."""
+    upgrade_database(settings.resolved_database_url)
+    factory = make_sessionmaker(make_engine(settings.resolved_database_url))
+    dispatcher = ThreadDispatcher({RENDER_TRAJECTORY: make_render_job(factory, settings)})
+    rng = np.random.default_rng(0)
+    with unit_of_work(factory, dispatcher) as session:
+        spec = ProjectCreate(
+            name=f"bench-{uuid.uuid4().hex[:6]}",
+            task_text="push the puck to the goal",
+            observation_shape=[39],
+            action_dim=4,
+            segment_length=40,
+        )
+        project = create_project(session, spec)
+        trajs = [
+            TrajectoryArrays(
+                obs=rng.normal(size=(100, 39)).astype(np.float32),
+                actions=rng.uniform(-1, 1, (100, 4)).astype(np.float32),
+                frames=rng.integers(0, 255, (100, 64, 64, 3), dtype=np.uint8),
+                source="bench",
+            )
+            for _ in range(8)
+        ]
+        store_trajectories(session, settings, project, trajs)
+        make_pairs(session, project, PairsCreate(n_pairs=n_pairs, seed=0))
+        project_id = str(project.id)
+        tokens = [
+            create_annotator(session, f"bench{i}", Role.ANNOTATOR, project.id)[1]
+            for i in range(n_annotators)
+        ]
+    dispatcher.wait()
+    dispatcher.shutdown()
+    return project_id, tokens
+
+
+def free_port() -> int:
+    """An unused loopback port."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_server(settings: Settings, port: int) -> subprocess.Popen[bytes]:
+    """uvicorn with the app factory, configured through RECOUPLE_* variables."""
+    env = {
+        **os.environ,
+        "RECOUPLE_DATA_DIR": str(settings.data_dir),
+        "RECOUPLE_DATABASE_URL": settings.database_url,
+    }
+    cmd = [
+        sys.executable,
+        "-m",
+        "uvicorn",
+        "--factory",
+        "server.main:create_app",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--log-level",
+        "warning",
+    ]
+    proc = subprocess.Popen(cmd, env=env)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/api/v1/health", timeout=1).status_code == 200:
+                return proc
+        except httpx.TransportError:
+            time.sleep(0.1)
+    proc.kill()
+    raise RuntimeError("the server did not start")
+
+
+def label(
+    base: str, project_id: str, token: str, n: int, times: dict[str, list[float]], errors: list[int]
+) -> None:
+    """Label ``n`` queries, recording each request's latency in seconds."""
+    headers = {"Authorization": f"Bearer {token}"}
+    with httpx.Client(base_url=base, headers=headers, timeout=60) as http:
+        for i in range(n):
+            t0 = time.perf_counter()
+            resp = http.post(f"/api/v1/projects/{project_id}/queries/next", json={"exclude": []})
+            times["next"].append(time.perf_counter() - t0)
+            query = resp.json().get("query") if resp.status_code == 200 else None
+            if query is None:
+                errors.append(resp.status_code)
+                return
+            body = {"choice": ("left", "right", "equal")[i % 3], "rationale": f"reason {i % 7}"}
+            t0 = time.perf_counter()
+            resp = http.post(f"/api/v1/queries/{query['query_id']}/annotation", json=body)
+            times["submit"].append(time.perf_counter() - t0)
+            if resp.status_code != 201:
+                errors.append(resp.status_code)
+
+
+def run_level(base: str, project_id: str, tokens: list[str], labels: int) -> dict[str, list[float]]:
+    """All clients label concurrently; returns the latencies per endpoint."""
+    times: dict[str, list[float]] = {"next": [], "submit": []}
+    errors: list[int] = []
+    threads = [
+        threading.Thread(target=label, args=(base, project_id, t, labels, times, errors))
+        for t in tokens
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise RuntimeError(f"unexpected responses: {errors[:10]}")
+    return times
+
+
+def main() -> int:
+    """Parse arguments, run every concurrency level, print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--labels", type=int, default=40, help="labels per client")
+    parser.add_argument("--clients", type=int, nargs="+", default=[1, 20])
+    parser.add_argument("--database-url", default="", help="default: SQLite in a temp folder")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(database_url=args.database_url, data_dir=Path(tmp))
+        needed = sum(args.clients) * args.labels
+        project_id, tokens = seed(settings, needed, max(args.clients) * len(args.clients))
+        port = free_port()
+        server = start_server(settings, port)
+        try:
+            print(
+                f"database: {settings.resolved_database_url.split('://')[0]}, "
+                f"{args.labels} labels per client"
+            )
+            print(
+                f"{'clients':>7} {'endpoint':>8} {'n':>5} {'p50 ms':>8} {'p99 ms':>8}"
+                f" {'labels/s':>9}"
+            )
+            offset = 0
+            for n in args.clients:
+                group, offset = tokens[offset : offset + n], offset + n
+                start = time.perf_counter()
+                times = run_level(f"http://127.0.0.1:{port}", project_id, group, args.labels)
+                rate = len(times["submit"]) / (time.perf_counter() - start)
+                for name, values in times.items():
+                    ms = np.array(values) * 1000
+                    p50, p99 = np.percentile(ms, 50), np.percentile(ms, 99)
+                    print(f"{n:>7} {name:>8} {len(ms):>5} {p50:>8.1f} {p99:>8.1f} {rate:>9.1f}")
+        finally:
+            server.terminate()
+            server.wait(timeout=20)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
