@@ -195,4 +195,6 @@ function renderControls(p) {
   $("play").textContent = p.playing ? "❚❚" : "▶︎";
 }
 
-main();
+main().catch((e) => {
+  $("message").textContent = e.detail || e.message;
+});
