@@ -27,6 +27,9 @@ from recouple_core.benchmarks.maniskill import (
 )
 from recouple_core.dataset import PreferenceData
 
+# ManiSkill 3.0.1 calls np.isnan on torch tensors every step (NumPy 2 deprecation, not ours).
+pytestmark = pytest.mark.filterwarnings("ignore:__array_wrap__ must accept:DeprecationWarning")
+
 RED, BLUE = [1.0, 0.0, 0.0, 1.0], [0.0, 0.0, 1.0, 1.0]
 LARGER_TRAIN_COLOUR = {"pick": RED, "place": BLUE, "push": BLUE, "pull": RED}
 
@@ -141,6 +144,7 @@ def _tiny_suite(cache: Path) -> Any:
         train_pairs=10,
         val_pairs=4,
         progress=False,
+        workers=1,
     )
 
 

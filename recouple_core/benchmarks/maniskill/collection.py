@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing as mp
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
@@ -21,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from recouple_core.benchmarks.maniskill.oracles import Episode, ScriptedOracle, make_env, rollout
+from recouple_core.benchmarks.maniskill.oracles import ScriptedOracle, make_env, rollout
 
 CACHE_FORMAT = 1
 SPLITS = ("train", "val_id", "val_ood")
@@ -29,6 +30,7 @@ TARGETS = ("larger", "smaller")
 PACKAGES = ("mani-skill", "sapien", "numpy")
 STATE_EPISODE_STEPS = 50
 IMAGE_EPISODE_STEPS = 64
+CHUNK = 50  # episodes per fresh environment (and per job of a worker)
 
 
 @dataclass(frozen=True)
@@ -94,6 +96,7 @@ def collection_config(
     """What identifies a collection: a changed value means new trajectories."""
     return {
         "format": CACHE_FORMAT,
+        "chunk": CHUNK,
         "tasks": sorted(tasks),
         "counts": asdict(counts),
         "obs_mode": obs_mode,
@@ -109,13 +112,18 @@ def groups_of(tasks: Iterable[str]) -> list[Group]:
     return [Group(t, s, g) for t in tasks for s in SPLITS for g in TARGETS]
 
 
-def collect_group(
+def collect_episodes(
     group: Group,
-    n: int,
+    indices: Sequence[int],
     config: Mapping[str, Any],
-    on_episode: Callable[[], None] = lambda: None,
 ) -> dict[str, np.ndarray]:
-    """Roll the group's oracle out ``n`` times; arrays keyed as in the cache file."""
+    """Roll the group's oracle out for the given episode indices in one fresh environment.
+
+    Returns:
+        Arrays keyed as in the cache file: ``obs`` (n, L + 1, 52), ``actions`` (n, L, 7),
+        ``success``, ``other_success``, ``seed`` (n,) and, for images, ``images``
+        (n, L + 1, 128, 128, 3) uint8.
+    """
     env = make_env(
         group.task,
         group.target,
@@ -125,24 +133,20 @@ def collect_group(
         episode_steps=config["episode_steps"],
     )
     oracle = ScriptedOracle(group.task)
-    episodes: list[Episode] = []
-    seeds = [group.seed(config["seed"], i) for i in range(n)]
+    seeds = [group.seed(config["seed"], i) for i in indices]
     try:
-        for s in seeds:
-            episodes.append(rollout(env, oracle, s, config["episode_steps"]))
-            on_episode()
+        episodes = [rollout(env, oracle, s, config["episode_steps"]) for s in seeds]
     finally:
         env.close()
     arrays = {
-        "obs": np.stack([e.obs for e in episodes]),  # (n, L + 1, 52)
-        "actions": np.stack([e.actions for e in episodes]),  # (n, L, 7)
+        "obs": np.stack([e.obs for e in episodes]),
+        "actions": np.stack([e.actions for e in episodes]),
         "success": np.array([e.success for e in episodes]),
         "other_success": np.array([e.other_success for e in episodes]),
         "seed": np.array(seeds, dtype=np.int64),
     }
     if config["obs_mode"] == "image":
-        frames = [e.images for e in episodes if e.images is not None]
-        arrays["images"] = np.stack(frames)  # (n, L + 1, 128, 128, 3) uint8
+        arrays["images"] = np.stack([e.images for e in episodes if e.images is not None])
     return arrays
 
 
@@ -152,9 +156,13 @@ def load_or_collect(
     counts: Counts,
     *,
     progress: bool = True,
+    workers: int = 2,
     description: str = "",
 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, Any], bool]:
     """Trajectories of every group, from the cache when it matches ``config``.
+
+    Collection runs ``workers`` processes (fork) over fixed chunks of :data:`CHUNK` episodes;
+    the data do not depend on ``workers``.
 
     Returns:
         (group key -> arrays, the manifest, whether the cache was reused).
@@ -168,13 +176,14 @@ def load_or_collect(
         if manifest.get("config") == dict(config) and all(f.is_file() for f in files):
             return {g.key: _load(f) for g, f in zip(groups, files, strict=True)}, manifest, True
     folder.mkdir(parents=True, exist_ok=True)
-    data, seconds = _collect_all(groups, counts, config, progress)
+    data, seconds = _collect_all(groups, counts, config, progress=progress, workers=workers)
     for key, arrays in data.items():
         np.savez_compressed(folder / f"{key}.npz", **arrays)  # type: ignore[arg-type]
     manifest = {
         "config": dict(config),
         "profile_description": description,
         "collection_seconds": round(seconds, 1),
+        "workers": workers,
         "env_steps": int(sum(a["actions"].shape[0] * a["actions"].shape[1] for a in data.values())),
         "oracle": "scripted end-effector phase machines (oracles.py)",
         "success_rates": {k: float(a["success"].mean()) for k, a in data.items()},
@@ -185,18 +194,64 @@ def load_or_collect(
     return data, manifest, False
 
 
+Job = tuple[Group, tuple[int, ...], Mapping[str, Any]]
+
+
+def _jobs(groups: Sequence[Group], counts: Counts, config: Mapping[str, Any]) -> list[Job]:
+    """Fixed chunks of episodes (each in a fresh environment), whatever the worker count."""
+    return [
+        (g, tuple(range(i, min(i + CHUNK, counts.of(g.split)))), config)
+        for g in groups
+        for i in range(0, counts.of(g.split), CHUNK)
+    ]
+
+
+def _run(job: Job) -> tuple[Job, dict[str, np.ndarray]]:
+    return job, collect_episodes(*job)
+
+
+def _init_worker() -> None:
+    import torch
+
+    # The simulator's tensors are tiny; one thread each keeps two workers off each other.
+    torch.set_num_threads(1)
+
+
+def _results(jobs: Sequence[Job], workers: int) -> Iterator[tuple[Job, dict[str, np.ndarray]]]:
+    if workers <= 1:
+        yield from map(_run, jobs)
+        return
+    # fork: works from scripts without a __main__ guard (spawn would re-run them).
+    with mp.get_context("fork").Pool(workers, initializer=_init_worker) as pool:
+        yield from pool.imap_unordered(_run, jobs)
+
+
 def _collect_all(
-    groups: Sequence[Group], counts: Counts, config: Mapping[str, Any], progress: bool
+    groups: Sequence[Group],
+    counts: Counts,
+    config: Mapping[str, Any],
+    *,
+    progress: bool,
+    workers: int,
 ) -> tuple[dict[str, dict[str, np.ndarray]], float]:
     from tqdm.auto import tqdm
 
-    total = sum(counts.of(g.split) for g in groups)
+    jobs = _jobs(groups, counts, config)
+    parts: dict[tuple[str, int], dict[str, np.ndarray]] = {}
     start = time.perf_counter()
-    with tqdm(total=total, desc="ManiSkill oracle episodes", disable=not progress) as bar:
-        data = {
-            g.key: collect_group(g, counts.of(g.split), config, lambda: bar.update(1))
-            for g in groups
+    total = sum(len(job[1]) for job in jobs)
+    bar = tqdm(total=total, desc="ManiSkill oracle episodes", unit="ep", disable=not progress)
+    with bar:
+        for (group, indices, _), arrays in _results(jobs, workers):
+            parts[group.key, indices[0]] = arrays
+            bar.update(len(indices))
+    data = {
+        g.key: {
+            k: np.concatenate([parts[g.key, i][k] for i in range(0, counts.of(g.split), CHUNK)])
+            for k in parts[g.key, 0]
         }
+        for g in groups
+    }
     return data, time.perf_counter() - start
 
 

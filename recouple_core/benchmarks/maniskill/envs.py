@@ -48,7 +48,6 @@ STATE_LAYOUT: dict[str, slice] = {
     "cube1_half_size": slice(47, 48),
     "cube1_rgba": slice(48, 52),
 }
-STATE_DIM = 52
 BIN_CENTER = (0.18, 0.0)
 BIN_INNER_HALF = 0.03
 BIN_WALL = 0.005
@@ -195,7 +194,6 @@ class TwoCubeEnv(PickCubeEnv):  # type: ignore[misc]
         return {
             "success": done[self.target_index],
             "other_success": done[1 - self.target_index],
-            "is_grasped": self.agent.is_grasping(self.target_cube),
         }
 
 

@@ -102,13 +102,21 @@ def default_annotator(texts: Sequence[str] = (RATIONALE,)) -> SimulatedAnnotator
     return SimulatedAnnotator(rationale=FixedRationale(list(texts)))
 
 
-def _windows(
-    arrays: Mapping[str, np.ndarray], obs_key: str, picks: np.ndarray, length: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Segments (episode, start) of ``length`` steps: observations s_t.. and actions a_t.."""
+def _side(
+    larger: np.ndarray,
+    smaller: np.ndarray,
+    picks: tuple[np.ndarray, np.ndarray],
+    take_larger: np.ndarray,
+    length: int,
+) -> np.ndarray:
+    """One side's segments: ``larger[episode, start:start + length]`` where ``take_larger``,
+    else the smaller-cube episode's; filled in place (image segments are large)."""
+    out = np.empty((len(take_larger), length, *larger.shape[2:]), dtype=larger.dtype)
     steps = np.arange(length)
-    ep, start = picks[:, 0][:, None], picks[:, 1][:, None] + steps
-    return arrays[obs_key][ep, start], arrays["actions"][ep, start]
+    for source, pick, mask in ((larger, picks[0], take_larger), (smaller, picks[1], ~take_larger)):
+        ep, start = pick[mask, 0][:, None], pick[mask, 1][:, None] + steps
+        out[mask] = source[ep, start]
+    return out
 
 
 def _draw_sides(
@@ -156,22 +164,21 @@ def make_pairs(
     if horizon < 1:
         raise ValueError(f"segments of {length} steps do not fit {horizon + length - 1}-step runs")
     picks_l, picks_s = _draw_sides(len(larger["actions"]), len(smaller["actions"]), horizon, n, rng)
-    obs_l, act_l = _windows(larger, obs_key, picks_l, length)
-    obs_s, act_s = _windows(smaller, obs_key, picks_s, length)
     a_is_larger = rng.random(n) < 0.5
-    pick = a_is_larger.reshape((n,) + (1,) * (obs_l.ndim - 1))
-    pick_act = a_is_larger[:, None, None]
     good, bad = SegmentTruth(rewards=np.ones(length)), SegmentTruth(rewards=np.zeros(length))
     judgements = [
         annotator.judge(good, bad, rng) if first else annotator.judge(bad, good, rng)
         for first in a_is_larger
     ]
     keep = np.array([j.label is not None for j in judgements], dtype=bool)
+    picks, a_larger = (picks_l[keep], picks_s[keep]), a_is_larger[keep]
+    obs_l, obs_s = larger[obs_key], smaller[obs_key]
+    act_l, act_s = larger["actions"], smaller["actions"]
     return {
-        "obs_a": np.where(pick, obs_l, obs_s)[keep],
-        "act_a": np.where(pick_act, act_l, act_s)[keep],
-        "obs_b": np.where(pick, obs_s, obs_l)[keep],
-        "act_b": np.where(pick_act, act_s, act_l)[keep],
+        "obs_a": _side(obs_l, obs_s, picks, a_larger, length),
+        "act_a": _side(act_l, act_s, picks, a_larger, length),
+        "obs_b": _side(obs_l, obs_s, picks, ~a_larger, length),
+        "act_b": _side(act_l, act_s, picks, ~a_larger, length),
         "label": np.array([j.label for j in judgements if j.label is not None], np.float32),
         "rationale": np.array([j.rationale for j in judgements if j.label is not None], str),
     }
@@ -198,6 +205,7 @@ def build_maniskill_suite(
     seed: int = 0,
     paraphrases: bool = False,
     progress: bool = True,
+    workers: int = 2,
     shuffle: str = "episode",
     annotator: SimulatedAnnotator | None = None,
     train_episodes: int | None = None,
@@ -215,6 +223,7 @@ def build_maniskill_suite(
         seed: Seeds the episodes and the pair draws.
         paraphrases: Training rationales drawn from 16 paraphrases per task (diversity table).
         progress: Show a tqdm bar while collecting.
+        workers: Processes collecting trajectories (the data do not depend on it).
         shuffle: Cube order in the state reshuffled per ``"episode"`` or per ``"step"``.
         annotator: Labels the pairs; default :func:`default_annotator` (validation pairs always
             use the default).
@@ -239,7 +248,12 @@ def build_maniskill_suite(
     config = collection_config(tasks, counts, obs_mode=obs_mode, seed=seed, shuffle=shuffle)
     description = f"{profile}: {PROFILE_DESCRIPTIONS[profile]}"
     data, manifest, reused = load_or_collect(
-        Path(cache_dir), config, counts, progress=progress, description=description
+        Path(cache_dir),
+        config,
+        counts,
+        progress=progress,
+        workers=workers,
+        description=description,
     )
     length = SEGMENT_LENGTH[obs_mode]
     obs_key = "images" if obs_mode == "image" else "obs"
