@@ -89,7 +89,7 @@ class PreferenceData:
             arr = getattr(self, key)
             if not isinstance(arr, np.ndarray):
                 raise DatasetError(f"field {key}: expected an array, got {type(arr).__name__}")
-            if key.startswith("act"):
+            if key.startswith("act") or (arr.ndim == 3 and arr.dtype.kind in "fiu"):
                 set_(self, key, _as_float(arr, key))
         _validate(self)
 
@@ -310,13 +310,15 @@ def _validate(d: PreferenceData) -> None:
             f"field obs_a: images must be uint8 (N, T, H, W, 3), got {d.obs_a.dtype} "
             f"{d.obs_a.shape}"
         )
-    if obs_ndim == 3 and d.obs_a.dtype.kind not in "fiu":
+    if d.obs_a.dtype.kind not in "fiu":
         raise DatasetError(f"field obs_a: expected numbers, got dtype {d.obs_a.dtype}")
     for key in ARRAY_KEYS:
         arr = getattr(d, key)
         if arr.shape[0] != n:
             raise DatasetError(f"field {key}: {arr.shape[0]} pairs, but label has {n}")
         ref = d.obs_a if key.startswith("obs") else d.act_a
+        if arr.dtype.kind not in "fiu" or (arr.dtype == np.uint8) != (ref.dtype == np.uint8):
+            raise DatasetError(f"field {key}: dtype {arr.dtype} does not match {ref.dtype}")
         if arr.shape != ref.shape:
             raise DatasetError(f"field {key}: shape {arr.shape} differs from {ref.shape}")
         if key.startswith("act") and (arr.ndim != 3 or arr.shape[1] != d.obs_a.shape[1]):

@@ -74,4 +74,6 @@ def test_numpy_example_by_hand() -> None:
     psi = torch.tensor([[0.0, 2.0]])
     v = decompose_return(phi, theta, psi, torch.tensor([True]))
     # R = 5; φ∥ = (0, 2) so R∥ = 2; R⊥ = 3; q = φ·ψ = 4.
-    np.testing.assert_allclose([v.total, v.aligned, v.orthogonal, v.reason_score], [[5], [2], [3], [4]])
+    np.testing.assert_allclose(
+        [v.total, v.aligned, v.orthogonal, v.reason_score], [[5], [2], [3], [4]]
+    )

@@ -51,8 +51,10 @@ def test_label_zero_mirrors_swapped_segments(name: str) -> None:
 
 def test_tie_is_a_soft_target_in_every_bce() -> None:
     out = LOSSES["recouple-ic"]()(A, B, torch.tensor([0.5]), torch.tensor([True]))
+
     def half(x: float) -> float:
         return 0.5 * sp(x) + 0.5 * sp(-x)
+
     expected = half(1.0) + half(0.7) + half(1.3) + RATIO
     assert out.loss.item() == pytest.approx(expected, rel=1e-5)
 

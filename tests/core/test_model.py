@@ -11,11 +11,17 @@ from recouple_core.reward.model import RewardModel
 
 def test_state_mlp_shape_and_init() -> None:
     enc = StateEncoder(52, 7, 384)
-    widths = [(m.in_features, m.out_features) for m in enc.modules() if isinstance(m, torch.nn.Linear)]
+    widths = [
+        (m.in_features, m.out_features) for m in enc.modules() if isinstance(m, torch.nn.Linear)
+    ]
     assert widths == [(59, 512), (512, 512), (512, 384)]
     w = enc.head.weight.detach()
     torch.testing.assert_close(w @ w.T, torch.eye(384), atol=1e-4, rtol=0)  # orthogonal rows
-    assert all(float(m.bias.detach().abs().max()) == 0 for m in enc.modules() if isinstance(m, torch.nn.Linear))
+    assert all(
+        float(m.bias.detach().abs().max()) == 0
+        for m in enc.modules()
+        if isinstance(m, torch.nn.Linear)
+    )
 
 
 @pytest.mark.parametrize("discount", [1.0, 0.9])

@@ -18,14 +18,25 @@ ENC = load_language_encoder("hashing:16")
 
 
 def _train(method: str, data, *, updates: int = 60, seed: int = 0, **kw):  # type: ignore[no-untyped-def]
-    cfg = TrainConfig(method=method, max_updates=updates, batch_size=16, seed=seed,
-                      eval_every=20, hidden=(32, 32), scalar_hidden=(32, 32), lr=3e-3, **kw)
+    cfg = TrainConfig(
+        method=method,
+        max_updates=updates,
+        batch_size=16,
+        seed=seed,
+        eval_every=20,
+        hidden=(32, 32),
+        scalar_hidden=(32, 32),
+        lr=3e-3,
+        **kw,
+    )
     pairs = PairTensors(data, ENC)
     return RewardTrainer(cfg, ENC.dim, progress=False).train(pairs, {"val": pairs})
 
 
-@pytest.mark.parametrize("method", ["bt-multi", "rfp", "recouple-ec", "recouple-ic",
-                                    "recouple-ic-released", "no-consistency"])
+@pytest.mark.parametrize(
+    "method",
+    ["bt-multi", "rfp", "recouple-ec", "recouple-ic", "recouple-ic-released", "no-consistency"],
+)
 def test_overfits_sixteen_pairs(method: str, rng: np.random.Generator) -> None:
     data = make_random_pairs(rng, 16)
     result = _train(method, data, updates=150)
@@ -69,8 +80,9 @@ def test_selection_and_early_stopping_are_reported(rng: np.random.Generator) -> 
 
 def test_per_task_bt_trains_one_scalar_model_per_task(rng: np.random.Generator) -> None:
     data = make_random_pairs(rng, 48, tasks=("a b", "c d", "e f"))
-    cfg = TrainConfig(method="bt", max_updates=20, batch_size=16, eval_every=10,
-                      scalar_hidden=(16, 16))
+    cfg = TrainConfig(
+        method="bt", max_updates=20, batch_size=16, eval_every=10, scalar_hidden=(16, 16)
+    )
     result = fit(data, {"val": data}, cfg, ENC, progress=False)
     assert sorted(result.models) == ["t0", "t1", "t2"]
     assert all(not r.model.conditioned for r in result.models.values())
