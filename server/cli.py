@@ -103,7 +103,7 @@ def run_serve(args: argparse.Namespace) -> int:
         info = seed_demo(state.sessionmaker, state.dispatcher, settings)
         if isinstance(state.dispatcher, ThreadDispatcher):
             state.dispatcher.wait()
-        print(f"\nAnnotator page:   {base}/web/?token={info.annotator_token}")
+        print(f"\nAnnotator page:   {base}/web/#token={info.annotator_token}")
         print(f"Annotator token:  {info.annotator_token}")
         print(f"Admin token:      {info.admin_token}")
         print(f"API docs:         {base}/docs\n", flush=True)

@@ -11,9 +11,10 @@ let player;
 let box;
 
 async function main() {
-  const token = new URLSearchParams(location.search).get("token");
+  // A link may carry the token in its fragment (#token=...), which never reaches the server.
+  const token = new URLSearchParams(location.hash.slice(1)).get("token");
   if (token) {
-    history.replaceState(null, "", location.pathname);
+    history.replaceState(null, "", location.pathname + location.search);
     try {
       await api.signIn(token);
     } catch (e) {

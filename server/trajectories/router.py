@@ -7,7 +7,8 @@ import uuid
 from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse
 from starlette.concurrency import run_in_threadpool
-from starlette.datastructures import UploadFile
+from starlette.datastructures import FormData, UploadFile
+from starlette.types import Message
 
 from server.db.models import Project, RenderStatus
 from server.deps import AdminDep, CurrentAnnotator, SessionDep, SettingsDep
@@ -51,9 +52,21 @@ async def read_limited_body(request: Request, limit: int) -> bytes:
         if size > limit:
             raise PayloadTooLarge(f"body: more than the upload limit of {limit} bytes")
         chunks.append(chunk)
-    body = b"".join(chunks)
-    request._body = body  # lets request.form() parse the bytes already read
-    return body
+    return b"".join(chunks)
+
+
+async def _form_of(request: Request, body: bytes) -> FormData:
+    """Parse a multipart body that was already read, through a replaying ``receive``."""
+    sent = False
+
+    async def receive() -> Message:
+        nonlocal sent
+        if sent:
+            return {"type": "http.disconnect"}
+        sent = True
+        return {"type": "http.request", "body": body, "more_body": False}
+
+    return await Request(request.scope, receive).form()
 
 
 async def _parse(
@@ -63,13 +76,14 @@ async def _parse(
     if content_type.startswith("application/json"):
         return await run_in_threadpool(service.parse_json_upload, body, project, max_steps)
     if content_type.startswith("multipart/form-data"):
-        form = await request.form()
+        form = await _form_of(request, body)
         files = [
             (f.filename or "upload.npz", await f.read())
             for f in form.getlist("files")
             if isinstance(f, UploadFile)
         ]
         source = form.get("source")
+        await form.close()
         source_text = source if isinstance(source, str) and source else "upload"
         return await run_in_threadpool(
             service.parse_npz_upload, files, source_text, project, max_steps
@@ -130,5 +144,5 @@ def read_video(
     path = video_path(settings, traj.video_hash)
     if not path.is_file():
         raise NotFound(f"trajectory_id: the video file of {trajectory_id} is missing")
-    headers = {"Cache-Control": "private, max-age=86400, immutable"}
+    headers = {"Cache-Control": "private, max-age=3600"}
     return FileResponse(path, media_type="video/mp4", headers=headers)

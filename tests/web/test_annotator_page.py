@@ -123,6 +123,10 @@ def test_label_a_pair_in_chromium(page_app: tuple[FastAPI, TestClient], tmp_path
         )
         _wait_playing(page)
         assert "1 labelled" in page.inner_text("#progress")
+        link = browser.new_context().new_page()  # no cookie: the link's fragment signs in
+        link.goto(f"{base}/web/#token={token}")
+        link.wait_for_selector("#pair[data-query-id]", timeout=15_000)
+        assert "token" not in link.url
         browser.close()
     assert errors == []
     assert first is not None and left_src is not None
