@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -12,6 +13,8 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from server.config import Settings
 from server.jobs import JobDispatcher, take_pending
+
+log = logging.getLogger(__name__)
 
 SQLITE_GATE_TIMEOUT = 30.0
 READ_ONLY = "recouple_read_only"  # execution option: a transaction that never writes
@@ -98,4 +101,9 @@ def unit_of_work(
     finally:
         session.close()
     for name, kwargs in take_pending(session):
-        dispatcher.send(name, kwargs)
+        try:
+            dispatcher.send(name, kwargs)
+        except Exception:
+            # The data is committed; failing the request now would invite a duplicate retry.
+            # The job's row stays pending and server.rendering.requeue_pending resends it.
+            log.exception("could not send job %s %s after commit", name, kwargs)

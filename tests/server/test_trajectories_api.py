@@ -174,3 +174,32 @@ def test_reads_do_not_wait_for_a_writer(client: TestClient, app: FastAPI) -> Non
         assert resp.status_code == 200
         stats = client.get(f"/api/v1/projects/{project['id']}/stats", headers=auth(admin))
         assert stats.status_code == 200 and stats.json()["trajectories"] == {"ready": 1}
+
+
+def test_render_jobs_are_sent_only_after_commit(client: TestClient, app: FastAPI) -> None:
+    dispatcher = app.state.dispatcher
+    admin = admin_token(app)
+    project = create_project(client, admin)
+    rng = np.random.default_rng(7)
+    bad = trajectory_json(rng)
+    bad["actions"] = bad["actions"][:-1]
+    assert _post(client, admin, project["id"], [trajectory_json(rng), bad]).status_code == 422
+    assert dispatcher.sent == []  # the failed upload's queued job was dropped with it
+    ids = upload(
+        client, admin, project["id"], [trajectory_json(rng), trajectory_json(rng, frames=False)]
+    )
+    assert dispatcher.sent == [("recouple.render_trajectory", {"trajectory_id": ids[0]})]
+
+
+def test_a_dispatcher_failure_keeps_the_upload(client: TestClient, app: FastAPI) -> None:
+    def refuse(trajectory_id: str) -> None:
+        raise ConnectionError("broker down")
+
+    app.state.dispatcher.jobs["recouple.render_trajectory"] = refuse
+    admin = admin_token(app)
+    project = create_project(client, admin)
+    assert (
+        len(upload(client, admin, project["id"], [trajectory_json(np.random.default_rng(8))])) == 1
+    )
+    listed = client.get(f"/api/v1/projects/{project['id']}/trajectories", headers=auth(admin))
+    assert [t["render_status"] for t in listed.json()["items"]] == ["pending"]
