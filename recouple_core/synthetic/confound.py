@@ -5,13 +5,21 @@ The robot's gripper approaches one of them and moves it towards the task's goal;
 prefer segments in which the larger object is manipulated and say "the cube is larger". In the
 training and in-distribution splits the larger object always has the task's colour (red in
 tasks 0 and 3, blue in tasks 1 and 2, as in the paper's ManiSkill suite); the OOD split swaps the
-colours. Colour is a clean, salient signal, while size is observed through perception noise, as
-a 1 cm size difference is subtler than a red/blue contrast: a model free to pick either feature
-picks colour, which flips sign across tasks only through the task embedding.
+colours. Colour is a clean, salient signal, while the observed half-size carries perception
+noise (a 1 cm difference is subtler than red against blue).
 
-Per-step observation (24 dims): goal position (3), gripper position (3), gripper closure (1),
-then for each object in random order: position (3), half-size (1), RGB (3), in-gripper flag (1),
-then 3 distractor dims. Actions (4): gripper displacement (3) and closure command (1).
+The scene and the goal distribution are the same for every task, and the goal is not observed
+(as in the partially observable Meta-World setting): only the instruction tells the tasks apart.
+A colour rule, whose sign flips across tasks, can then only be read out through the task
+embedding θ, which BT-Multi can do; ReCouPLe's preference rests on the shared rationale
+direction ψ, whose readout ψ·θ is positive for every task, so only size serves it. A first
+design with task-specific, observed goals let every method, ReCouPLe included, learn colour ×
+task from the state: see the issue note.
+
+Per-step observation (26 dims): goal position (3, zeroed), gripper position (3), gripper
+closure (1), then for each object in random order: position (3), half-size (1), RGB (3),
+in-gripper flag (1), then 3 distractor dims. Actions (4): gripper displacement (3) and closure
+command (1).
 """
 
 from __future__ import annotations
@@ -32,7 +40,7 @@ TASKS = (
 RATIONALE = "the cube is larger"
 LARGE, SMALL = 0.025, 0.015
 COLOURS = {"red": (1.0, 0.0, 0.0), "blue": (0.0, 0.0, 1.0)}
-OBS_DIM, ACT_DIM, EPISODE = 24, 4, 50
+OBS_DIM, ACT_DIM, EPISODE = 26, 4, 50
 
 
 @dataclass(frozen=True)
@@ -63,7 +71,7 @@ def _segments(
     size_noise: float,
     rng: np.random.Generator,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(n, T, 24) observations and (n, T, 4) actions of segments manipulating one object."""
+    """(n, T, 26) observations and (n, T, 4) actions of segments manipulating one object."""
     n = len(large_target)
     goal = _goal(n, rng)
     pos = np.concatenate([rng.uniform(-0.1, 0.1, (n, 2, 2)), np.zeros((n, 2, 1))], -1)
