@@ -24,7 +24,11 @@ class ProjectCreate(BaseModel):
     observation_shape: list[int] = Field(min_length=1, max_length=3)
     action_dim: int = Field(ge=1, le=1024)
     segment_length: int = Field(ge=1, le=1000)
-    simulator: str | None = Field(default=None, pattern=r"^[a-z0-9_]+:[A-Za-z0-9_.\-]+$")
+    simulator: str | None = Field(
+        default=None,
+        pattern=r"^[a-z0-9_]+:[A-Za-z0-9_.\-]+$",
+        description="re-renders uploaded states: metaworld:<task> (push, push-wall, ...)",
+    )
 
     @model_validator(mode="after")
     def _check_shape(self) -> ProjectCreate:
@@ -33,7 +37,20 @@ class ProjectCreate(BaseModel):
         is_image = self.observation_kind is ObservationKind.IMAGE
         if is_image and (len(self.observation_shape) != 3 or self.observation_shape[2] != 3):
             raise ValueError("observation_shape: image observations must be [H, W, 3]")
+        if self.simulator is not None:
+            _check_simulator(self.simulator)
         return self
+
+
+def _check_simulator(simulator: str) -> None:
+    """Only simulators the render job can re-render are accepted."""
+    from recouple_core.benchmarks.metaworld import TASKS
+
+    suite, _, task = simulator.partition(":")
+    if suite != "metaworld":
+        raise ValueError(f"simulator: no renderer for {suite!r} (known: metaworld)")
+    if task not in TASKS:
+        raise ValueError(f"simulator: unknown Meta-World task {task!r} (known: {', '.join(TASKS)})")
 
 
 class ProjectRead(BaseModel):

@@ -105,3 +105,21 @@ def test_project_validation_names_the_field(client: TestClient, app: FastAPI) ->
         headers={**auth(admin), "content-type": "application/json"},
     )
     assert resp.status_code == 422 and resp.json()["error"] == "invalid_input"
+
+
+def test_only_renderable_simulators_are_accepted(client: TestClient, app: FastAPI) -> None:
+    admin = admin_token(app)
+    assert create_project(client, admin, simulator="metaworld:push-wall")["simulator"]
+    body = {"name": "s", "task_text": "t", "observation_shape": [39], "action_dim": 4}
+    for simulator, message in [
+        ("maniskill:PickCube", "no renderer"),
+        ("metaworld:fly", "unknown Meta-World task"),
+        ("not a simulator", "pattern"),
+    ]:
+        resp = client.post(
+            "/api/v1/projects",
+            json={**body, "segment_length": 2, "simulator": simulator},
+            headers=auth(admin),
+        )
+        assert resp.status_code == 422 and "simulator" in resp.json()["detail"], resp.json()
+        assert message in resp.json()["detail"]
