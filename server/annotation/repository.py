@@ -170,30 +170,26 @@ def segments_by_id(session: Session, ids: Sequence[uuid.UUID]) -> dict[uuid.UUID
 def annotator_progress(
     session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID, now: datetime
 ) -> tuple[int, int]:
-    """(queries this annotator answered, queries still open to this annotator)."""
-    answered = session.scalar(
-        select(func.count())
-        .select_from(Annotation)
+    """(queries the annotator answered, queries open to it: held by it or with room left)."""
+    mine = (
+        select(Annotation.choice.is_not(None), Annotation.lease_until > now)
         .join(Query, Query.id == Annotation.query_id)
-        .where(
-            Query.project_id == project_id,
-            Annotation.annotator_id == annotator_id,
-            Annotation.choice.is_not(None),
-        )
+        .where(Query.project_id == project_id, Annotation.annotator_id == annotator_id)
     )
+    rows = session.execute(mine).all()
+    answered = sum(1 for done, _ in rows if done)
+    holding = sum(1 for done, leased in rows if not done and leased)
     held = select(func.count()).where(Annotation.query_id == Query.id, _active(now))
-    mine = select(Annotation.id).where(
-        Annotation.query_id == Query.id,
-        Annotation.annotator_id == annotator_id,
-        Annotation.choice.is_not(None),
+    ever_mine = select(Annotation.id).where(
+        Annotation.query_id == Query.id, Annotation.annotator_id == annotator_id
     )
-    open_ = session.scalar(
+    room = session.scalar(
         select(func.count())
         .select_from(Query)
         .where(
             Query.project_id == project_id,
-            ~sa.exists(mine),
+            ~sa.exists(ever_mine),
             held.scalar_subquery() < Query.required_annotations,
         )
     )
-    return int(answered or 0), int(open_ or 0)
+    return answered, holding + int(room or 0)

@@ -145,3 +145,31 @@ def test_shown_time_reports_when_the_page_really_showed_it(
     assert status == 201 and second["shown_at"] < second["answered_at"]  # never before the lease
     status, err = _submit(client, token, q2, seconds_on_screen=-1)
     assert status == 422 and err["detail"].startswith("seconds_on_screen")
+
+
+def test_an_expired_lease_frees_the_query_and_progress_counts_held_ones(
+    client: TestClient, app: FastAPI
+) -> None:
+    admin, project_id, first = labelling_setup(client, app, n_pairs=1)
+    second = create_annotator_token(client, admin, project_id, name="second")
+    held = next_query(client, first, project_id)
+    assert held["progress"] == {"answered": 0, "open": 1}
+    assert next_query(client, second, project_id)["query"] is None
+    with app.state.sessionmaker() as session, session.begin():
+        row = session.scalars(sa.select(Annotation)).one()
+        row.lease_until = row.shown_at
+    taken = next_query(client, second, project_id)["query"]
+    assert taken["query_id"] == held["query"]["query_id"]
+    assert next_query(client, first, project_id)["query"] is None  # never served twice
+
+
+def test_annotators_only_reach_their_own_project(client: TestClient, app: FastAPI) -> None:
+    _, _, token = labelling_setup(client, app, n_pairs=1)
+    _, other_project, other = labelling_setup(client, app, n_pairs=1)
+    resp = client.post(
+        f"/api/v1/projects/{other_project}/queries/next", json={}, headers=auth(token)
+    )
+    assert resp.status_code == 404 and resp.json()["detail"].startswith("project_id")
+    query_id = next_query(client, other, other_project)["query"]["query_id"]
+    status, _ = _submit(client, token, query_id)
+    assert status == 404
