@@ -96,6 +96,13 @@ def _wait_playing(page: Page) -> None:
     )
 
 
+def _check_token_link(page: Page, base: str, token: str) -> None:
+    """A fresh browser (no cookie) signed in by the printed link's fragment."""
+    page.goto(f"{base}/web/#token={token}")
+    page.wait_for_selector("#pair[data-query-id]", timeout=15_000)
+    assert "token" not in page.url
+
+
 def test_label_a_pair_in_chromium(page_app: tuple[FastAPI, TestClient], tmp_path: Path) -> None:
     app, client = page_app
     token = _setup(app, client)
@@ -123,10 +130,7 @@ def test_label_a_pair_in_chromium(page_app: tuple[FastAPI, TestClient], tmp_path
         )
         _wait_playing(page)
         assert "1 labelled" in page.inner_text("#progress")
-        link = browser.new_context().new_page()  # no cookie: the link's fragment signs in
-        link.goto(f"{base}/web/#token={token}")
-        link.wait_for_selector("#pair[data-query-id]", timeout=15_000)
-        assert "token" not in link.url
+        _check_token_link(browser.new_context().new_page(), base, token)
         browser.close()
     assert errors == []
     assert first is not None and left_src is not None
