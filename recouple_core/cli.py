@@ -35,6 +35,8 @@ def register(subparsers: Any) -> None:
     confound.add_argument("--seeds", type=int, default=3, help="number of seeds (0..N-1)")
     confound.add_argument("--out", type=Path, required=True, help="output directory")
     confound.add_argument("--max-updates", type=int, default=300, help="updates per model")
+    confound.add_argument("--n-train", type=int, default=1000, help="training pairs per task")
+    confound.add_argument("--n-val", type=int, default=100, help="validation pairs per split")
     _add_encoder_args(confound)
     confound.set_defaults(handler=run_bench_confound)
 
@@ -269,7 +271,13 @@ def run_bench_confound(args: argparse.Namespace) -> int:
     from recouple_core.benchmarks.confound import ec_margin, timed_run, write_confound_report
 
     encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
-    rows, seconds = timed_run(range(args.seeds), encoder, max_updates=args.max_updates)
+    rows, seconds = timed_run(
+        range(args.seeds),
+        encoder,
+        max_updates=args.max_updates,
+        n_train=args.n_train,
+        n_val=args.n_val,
+    )
     paths = write_confound_report(rows, args.out, seconds=seconds, max_updates=args.max_updates)
     print(paths["md"].read_text())
     margins = ec_margin(rows)
