@@ -7,15 +7,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from server.annotation.repository import query_count
 from server.annotation.schemas import PairsCreate
 from server.annotation.service import make_pairs
 from server.config import Settings
-from server.db.models import Annotator, Project, Query, Role
+from server.db.models import Project, Role
 from server.db.session import unit_of_work
 from server.jobs import JobDispatcher
+from server.projects.repository import annotator_by_token_hash, project_by_name
 from server.projects.schemas import ProjectCreate
 from server.projects.service import create_annotator, create_project
 from server.security import hash_token
@@ -83,10 +84,6 @@ def collect_demo_episodes() -> list[TrajectoryArrays]:
     return out
 
 
-def _demo_project(session: Session) -> Project | None:
-    return session.scalar(select(Project).where(Project.name == DEMO_NAME))
-
-
 def _create_demo_project(session: Session, settings: Settings) -> Project:
     from recouple_core.benchmarks.metaworld import task_spec
 
@@ -111,7 +108,7 @@ def _token(session: Session, path: Path, name: str, role: Role, project: Project
     if path.is_file():
         token = path.read_text().strip()
         digest = hash_token(token)
-        if session.scalar(select(Annotator.id).where(Annotator.token_hash == digest)):
+        if annotator_by_token_hash(session, digest) is not None:
             return token
     _, token = create_annotator(session, name, role, project.id if project else None)
     path.write_text(token + "\n")
@@ -125,12 +122,12 @@ def seed_demo(
     """Create the demo project once (renders are queued), and the demo tokens."""
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     with unit_of_work(factory, dispatcher) as session:
-        project = _demo_project(session) or _create_demo_project(session, settings)
+        project = project_by_name(session, DEMO_NAME) or _create_demo_project(session, settings)
         admin = _token(session, settings.data_dir / "admin_token", "admin", Role.ADMIN, None)
         annotator = _token(
             session, settings.data_dir / "demo_token", "demo annotator", Role.ANNOTATOR, project
         )
-        if not session.scalar(select(func.count()).where(Query.project_id == project.id)):
+        if not query_count(session, project.id):
             make_pairs(session, project, PairsCreate(n_pairs=N_PAIRS, seed=0))
         info = DemoInfo(str(project.id), annotator, admin)
     return info

@@ -7,13 +7,13 @@ from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import Depends, Request
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.config import Settings
 from server.db.models import Annotator, Role
 from server.db.session import unit_of_work
 from server.errors import Forbidden, Unauthorized
+from server.projects.repository import annotator_by_token_hash
 from server.security import hash_token
 
 TOKEN_COOKIE = "recouple_token"
@@ -60,7 +60,7 @@ def get_current_annotator(request: Request, session: SessionDep) -> Annotator:
     token = bearer_token(request)
     if not token:
         raise Unauthorized("missing token: send 'Authorization: Bearer <token>' or sign in")
-    annotator = session.scalar(select(Annotator).where(Annotator.token_hash == hash_token(token)))
+    annotator = annotator_by_token_hash(session, hash_token(token))
     if annotator is None:
         raise Unauthorized("unknown token")
     return annotator

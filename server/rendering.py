@@ -18,13 +18,13 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
-from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from server.config import Settings
 from server.db.models import Project, RenderStatus, Trajectory
 from server.jobs import RENDER_TRAJECTORY, JobDispatcher
 from server.trajectories.arrays import unpack
+from server.trajectories.repository import pending_ids
 from server.video import encode_mp4
 
 log = logging.getLogger(__name__)
@@ -151,11 +151,7 @@ def make_render_job(
 def requeue_pending(factory: sessionmaker[Session], dispatcher: JobDispatcher) -> int:
     """Send a render job for every trajectory still pending (e.g. after a restart)."""
     with factory() as session, session.begin():
-        ids = list(
-            session.scalars(
-                select(Trajectory.id).where(Trajectory.render_status == RenderStatus.PENDING)
-            )
-        )
+        ids = pending_ids(session)
     for traj_id in ids:
         dispatcher.send(RENDER_TRAJECTORY, {"trajectory_id": str(traj_id)})
     return len(ids)

@@ -193,3 +193,8 @@ def annotator_progress(
         )
     )
     return answered, holding + int(room or 0)
+
+
+def query_count(session: Session, project_id: uuid.UUID) -> int:
+    """How many queries the project has."""
+    return int(session.scalar(select(func.count()).where(Query.project_id == project_id)) or 0)

@@ -8,7 +8,6 @@ import uuid
 from datetime import datetime, timedelta
 
 import numpy as np
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.annotation import repository as repo
@@ -20,24 +19,18 @@ from server.db.models import (
     PresentedOrder,
     Project,
     Query,
-    RenderStatus,
     Segment,
-    Trajectory,
 )
 from server.errors import Conflict, InvalidInput, NotFound
+from server.trajectories.repository import renderable_lengths
 
 LOCK_BATCH = 5
 
 
 def make_pairs(session: Session, project: Project, body: PairsCreate) -> list[Query]:
     """Create up to ``n_pairs`` queries from the project's renderable trajectories."""
-    rows = session.execute(
-        select(Trajectory.id, Trajectory.length).where(
-            Trajectory.project_id == project.id,
-            Trajectory.render_status != RenderStatus.NONE,
-        )
-    ).all()
-    candidates = [Candidate(r.id, r.length) for r in rows]
+    lengths = renderable_lengths(session, project.id)
+    candidates = [Candidate(traj_id, length) for traj_id, length in lengths]
     if not candidates:
         raise InvalidInput("project_id", "the project has no trajectories with video to pair")
     sampler = SAMPLERS[body.sampler]

@@ -12,6 +12,7 @@ from fastapi.responses import Response, StreamingResponse
 from server.db.base import utcnow
 from server.deps import AdminDep, SessionDep, SettingsDep
 from server.export import service
+from server.export.repository import answered_rows
 from server.export.stats import ProjectStats, project_stats
 from server.projects.service import get_project
 
@@ -34,7 +35,7 @@ def export_labels(
 ) -> Response:
     """Labels as a recouple_core dataset (.npz; skips and both-bad dropped) or JSON Lines."""
     project = get_project(session, project_id, admin)
-    rows = service.answered_rows(session, project.id)
+    rows = answered_rows(session, project.id)
     stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", project.name) + "-labels"
     if format == "jsonl":
         lines = list(service.jsonl_lines(rows))

@@ -6,28 +6,24 @@ import json
 import tempfile
 import uuid
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
-from sqlalchemy.orm import Session, aliased
+from sqlalchemy.orm import Session
 
 from recouple_core.dataset import PreferenceData
 from server.db.models import (
-    Annotation,
-    Annotator,
     Choice,
     PresentedOrder,
     Project,
-    Query,
     Segment,
-    Trajectory,
 )
 from server.errors import InvalidInput
+from server.export.repository import LabelRow
 from server.trajectories.arrays import unpack
+from server.trajectories.repository import arrays_of
 
 
 def label_for(choice: Choice, order: PresentedOrder) -> float | None:
@@ -38,45 +34,6 @@ def label_for(choice: Choice, order: PresentedOrder) -> float | None:
         return None
     left_is_a = order is PresentedOrder.AB
     return 1.0 if (choice is Choice.LEFT) == left_is_a else 0.0
-
-
-@dataclass(frozen=True)
-class LabelRow:
-    """One answered assignment with everything the exports need."""
-
-    annotation: Annotation
-    query: Query
-    annotator_name: str
-    seg_a: Segment
-    seg_b: Segment
-    hash_a: str
-    hash_b: str
-
-
-def answered_rows(session: Session, project_id: uuid.UUID) -> list[LabelRow]:
-    """Every answered assignment of the project, in answer order."""
-    seg_a, seg_b = aliased(Segment), aliased(Segment)
-    traj_a, traj_b = aliased(Trajectory), aliased(Trajectory)
-    stmt = (
-        select(
-            Annotation,
-            Query,
-            Annotator.name,
-            seg_a,
-            seg_b,
-            traj_a.content_hash,
-            traj_b.content_hash,
-        )
-        .join(Query, Query.id == Annotation.query_id)
-        .join(Annotator, Annotator.id == Annotation.annotator_id)
-        .join(seg_a, seg_a.id == Query.segment_a_id)
-        .join(seg_b, seg_b.id == Query.segment_b_id)
-        .join(traj_a, traj_a.id == seg_a.trajectory_id)
-        .join(traj_b, traj_b.id == seg_b.trajectory_id)
-        .where(Query.project_id == project_id, Annotation.choice.is_not(None))
-        .order_by(Annotation.answered_at, Annotation.id)
-    )
-    return [LabelRow(*row) for row in session.execute(stmt).all()]
 
 
 def jsonl_lines(rows: Sequence[LabelRow]) -> Iterator[str]:
@@ -159,8 +116,7 @@ def _label(row: LabelRow) -> float | None:
 def _trajectory_arrays(
     session: Session, ids: set[uuid.UUID]
 ) -> dict[uuid.UUID, dict[str, np.ndarray]]:
-    blobs = session.execute(select(Trajectory.id, Trajectory.arrays).where(Trajectory.id.in_(ids)))
-    return {row.id: unpack(row.arrays) for row in blobs}
+    return {traj_id: unpack(blob) for traj_id, blob in arrays_of(session, ids).items()}
 
 
 def dataset_bytes(data: PreferenceData, export_dir: Path) -> bytes:

@@ -9,10 +9,12 @@ from collections.abc import Sequence
 from datetime import datetime
 
 from pydantic import BaseModel
-from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from server.db.models import Annotation, Annotator, Choice, Query, Trajectory
+from server.annotation.repository import query_count
+from server.db.models import Choice
+from server.export.repository import assignment_rows
+from server.trajectories.repository import status_counts
 
 MIN_SPAN_SECONDS = 60.0
 
@@ -76,19 +78,9 @@ def _annotator_stats(
 
 def project_stats(session: Session, project_id: uuid.UUID, now: datetime) -> ProjectStats:
     """Statistics computed from the stored rows."""
-    by_status = session.execute(
-        select(Trajectory.render_status, func.count())
-        .where(Trajectory.project_id == project_id)
-        .group_by(Trajectory.render_status)
-    ).all()
-    n_queries = session.scalar(select(func.count()).where(Query.project_id == project_id)) or 0
-    rows = session.execute(
-        select(Annotation.annotator_id, Annotator.name, Annotation.choice)
-        .add_columns(Annotation.shown_at, Annotation.answered_at, Annotation.lease_until)
-        .join(Query, Query.id == Annotation.query_id)
-        .join(Annotator, Annotator.id == Annotation.annotator_id)
-        .where(Query.project_id == project_id)
-    ).all()
+    by_status = status_counts(session, project_id)
+    n_queries = query_count(session, project_id)
+    rows = assignment_rows(session, project_id)
     per_annotator: dict[tuple[uuid.UUID, str], list[tuple[Choice, datetime, datetime]]]
     per_annotator = defaultdict(list)
     leased = 0
@@ -100,8 +92,8 @@ def project_stats(session: Session, project_id: uuid.UUID, now: datetime) -> Pro
     choices = Counter(c.value for items in per_annotator.values() for c, _, _ in items)
     tie, side = _rates(choices)
     return ProjectStats(
-        trajectories={status.value: n for status, n in by_status},
-        queries=int(n_queries),
+        trajectories=by_status,
+        queries=n_queries,
         leased=leased,
         answered=sum(choices.values()),
         choices=dict(choices),

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import uuid
 
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.db.models import Annotator, Project, Role
 from server.errors import Conflict, NotFound, Unauthorized
+from server.projects import repository as repo
 from server.projects.schemas import ProjectCreate
 from server.security import hash_token, new_token
 
 
 def create_project(session: Session, data: ProjectCreate) -> Project:
     """Store a new project; the name must be unused."""
-    if session.scalar(select(Project.id).where(Project.name == data.name)) is not None:
+    if repo.project_by_name(session, data.name) is not None:
         raise Conflict(f"name: a project named {data.name!r} already exists")
     project = Project(**data.model_dump())
     session.add(project)
@@ -25,10 +25,9 @@ def create_project(session: Session, data: ProjectCreate) -> Project:
 
 def visible_projects(session: Session, caller: Annotator) -> list[Project]:
     """All projects for an admin, the annotator's own project otherwise."""
-    stmt = select(Project).order_by(Project.created_at, Project.name)
-    if caller.role is not Role.ADMIN:
-        stmt = stmt.where(Project.id == caller.project_id)
-    return list(session.scalars(stmt))
+    if caller.role is Role.ADMIN:
+        return repo.projects(session)
+    return repo.projects(session, only=caller.project_id) if caller.project_id else []
 
 
 def get_project(session: Session, project_id: uuid.UUID, caller: Annotator) -> Project:
@@ -45,7 +44,7 @@ def create_annotator(
     """A new token holder and its plain token (the only time it is available)."""
     token = token or new_token()
     digest = hash_token(token)
-    if session.scalar(select(Annotator.id).where(Annotator.token_hash == digest)) is not None:
+    if repo.annotator_by_token_hash(session, digest) is not None:
         raise Conflict("token: this token is already in use")
     annotator = Annotator(name=name, role=role, project_id=project_id, token_hash=digest)
     session.add(annotator)
@@ -55,13 +54,12 @@ def create_annotator(
 
 def project_annotators(session: Session, project_id: uuid.UUID) -> list[Annotator]:
     """A project's annotators, oldest first."""
-    stmt = select(Annotator).where(Annotator.project_id == project_id)
-    return list(session.scalars(stmt.order_by(Annotator.created_at)))
+    return repo.annotators_of(session, project_id)
 
 
 def sign_in(session: Session, token: str) -> Annotator:
     """The token's holder; 401 for an unknown token."""
-    annotator = session.scalar(select(Annotator).where(Annotator.token_hash == hash_token(token)))
+    annotator = repo.annotator_by_token_hash(session, hash_token(token))
     if annotator is None:
         raise Unauthorized("token: unknown token")
     return annotator

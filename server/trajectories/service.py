@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.config import Settings
@@ -22,6 +21,7 @@ from server.errors import InvalidInput, NotFound, describe_validation_errors
 from server.jobs import RENDER_TRAJECTORY, enqueue
 from server.rendering import frames_path
 from server.trajectories import arrays
+from server.trajectories import repository as repo
 from server.trajectories.arrays import TrajectoryArrays
 from server.trajectories.schemas import TrajectoryUpload
 
@@ -92,11 +92,7 @@ def store_trajectories(
     seen: dict[str, Trajectory] = {}
     for item in items:
         digest = item.content_hash()
-        existing = seen.get(digest) or session.scalar(
-            select(Trajectory).where(
-                Trajectory.project_id == project.id, Trajectory.content_hash == digest
-            )
-        )
+        existing = seen.get(digest) or repo.trajectory_by_hash(session, project.id, digest)
         if existing is not None:
             duplicates.append(existing.id)
             continue
@@ -148,8 +144,7 @@ def _save_frames(path: Path, frames: np.ndarray) -> None:
 
 def list_trajectories(session: Session, project_id: uuid.UUID) -> list[Trajectory]:
     """A project's trajectories, oldest first."""
-    stmt = select(Trajectory).where(Trajectory.project_id == project_id)
-    return list(session.scalars(stmt.order_by(Trajectory.created_at, Trajectory.id)))
+    return repo.trajectories_of(session, project_id)
 
 
 def get_trajectory(session: Session, trajectory_id: uuid.UUID) -> Trajectory:
