@@ -17,14 +17,19 @@ from server.projects.service import get_project
 from server.rendering import video_path
 from server.trajectories import service
 from server.trajectories.arrays import TrajectoryArrays
-from server.trajectories.schemas import TrajectoryList, TrajectoryRead, UploadResult
+from server.trajectories.schemas import (
+    TrajectoryList,
+    TrajectoryRead,
+    TrajectoryUpload,
+    UploadResult,
+)
 
 router = APIRouter(tags=["trajectories"])
 
 UPLOAD_DOC = {
     "requestBody": {
         "content": {
-            "application/json": {"schema": {"$ref": "#/components/schemas/TrajectoryUpload"}},
+            "application/json": {"schema": TrajectoryUpload.model_json_schema()},
             "multipart/form-data": {
                 "schema": {
                     "type": "object",
