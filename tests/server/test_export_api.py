@@ -16,7 +16,16 @@ from server.annotation.service import shown_segments
 from server.db.models import Annotation, Choice, PresentedOrder, Query, Segment, Trajectory
 from server.export.service import label_for
 from server.trajectories.arrays import unpack
-from tests.server.factories import auth, create_annotator_token, labelling_setup, next_query
+from tests.server.factories import (
+    admin_token,
+    auth,
+    create_annotator_token,
+    create_project,
+    labelling_setup,
+    make_pairs,
+    next_query,
+    upload,
+)
 
 
 def test_label_mapping_follows_the_stored_segments_not_the_screen() -> None:
@@ -130,3 +139,30 @@ def test_stats_report_counts_rates_and_side_bias(client: TestClient, app: FastAP
     (ann,) = stats["annotators"]
     assert ann["answered"] == 5 and ann["choices"] == {"left": 3, "right": 1, "equal": 1}
     assert ann["labels_per_hour"] == 5 * 60.0  # five answers inside the one-minute floor
+
+
+def test_image_projects_render_their_observations_and_export_frames(
+    client: TestClient, app: FastAPI, tmp_path: Path
+) -> None:
+    admin = admin_token(app)
+    project = create_project(
+        client, admin, observation_kind="image", observation_shape=[16, 16, 3], segment_length=4
+    )
+    rng = np.random.default_rng(9)
+    trajs = [
+        {
+            "obs": rng.integers(0, 256, (8, 16, 16, 3)).tolist(),
+            "actions": rng.normal(size=(8, 2)).tolist(),
+        }
+        for _ in range(2)
+    ]
+    upload(client, admin, project["id"], trajs)
+    make_pairs(client, admin, project["id"], 1)
+    token = create_annotator_token(client, admin, project["id"])
+    _answer_all(client, token, project["id"], ["right"])
+    path = tmp_path / "images.npz"
+    path.write_bytes(
+        client.get(f"/api/v1/projects/{project['id']}/export", headers=auth(admin)).content
+    )
+    data = load_preferences(path)
+    assert data.is_image and data.obs_a.shape == (1, 4, 16, 16, 3) and data.obs_a.dtype == np.uint8
