@@ -24,10 +24,10 @@ x-app: &app
       COPY recouple ./recouple
       COPY recouple_core ./recouple_core
       COPY server ./server
-      COPY worker ./worker
       COPY migrations ./migrations
       COPY alembic.ini ./
       COPY web ./web
+      # issue 5 adds: COPY worker ./worker
       RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu \
           && pip install --no-cache-dir -e ".[server,worker]" "metaworld>=3.1"
   environment: *env
