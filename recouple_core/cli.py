@@ -39,6 +39,34 @@ def register(subparsers: Any) -> None:
     confound.add_argument("--n-val", type=int, default=100, help="validation pairs per split")
     _add_encoder_args(confound)
     confound.set_defaults(handler=run_bench_confound)
+    _add_bench_paper(bench)
+
+
+def _add_bench_paper(bench: Any) -> None:
+    from recouple_core.benchmarks.paper import BUDGETS, TABLES
+
+    p = bench.add_parser(
+        "paper",
+        help="reproduce one of the paper's tables (simulated annotators, real simulators)",
+        description="Builds or reuses the table's data (ManiSkill / Meta-World), trains each "
+        "method per seed and writes OUT/results.csv, results.md (ours beside the paper's "
+        "numbers) and results.png. Profiles: " + "; ".join(b.description for b in BUDGETS.values()),
+    )
+    p.add_argument("--table", required=True, choices=list(TABLES))
+    p.add_argument("--profile", default="quick", choices=list(BUDGETS))
+    p.add_argument("--seeds", type=int, default=3, help="training seeds 0..N-1")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument(
+        "--data-dir",
+        type=Path,
+        default=Path(".recouple/benchmarks"),
+        help="where simulator trajectories are cached",
+    )
+    p.add_argument("--max-updates", type=int, help="override the profile's budget")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_encoder_args(p)
+    p.set_defaults(handler=run_bench_paper)
 
 
 def _add_encoder_args(p: argparse.ArgumentParser) -> None:
@@ -282,4 +310,26 @@ def run_bench_confound(args: argparse.Namespace) -> int:
     print(paths["md"].read_text())
     margins = ec_margin(rows)
     print(f"wall time {seconds:.0f} s; EC - BT-Multi OOD margin per seed: {margins}")
+    return 0
+
+
+def run_bench_paper(args: argparse.Namespace) -> int:
+    """``recouple bench paper``."""
+    from recouple_core.benchmarks.paper import run_table
+
+    encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
+    command = "recouple " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
+    paths = run_table(
+        args.table,
+        profile=args.profile,
+        seeds=range(args.seeds),
+        out_dir=args.out,
+        cache_dir=args.data_dir,
+        encoder=encoder,
+        device=args.device,
+        max_updates=args.max_updates,
+        progress=not args.quiet,
+        command=command,
+    )
+    print(paths["md"].read_text())
     return 0

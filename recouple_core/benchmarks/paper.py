@@ -1,0 +1,322 @@
+"""``recouple bench paper --table NAME``: the paper's tables, ours beside theirs.
+
+Every table trains each of its methods for each training seed on one data set (data seed 0:
+the trajectories and pairs are shared across training seeds, the model initialisation and
+batch order differ) with a fixed budget and the final weights: no selection or early stopping
+on validation data. ``paper`` uses the paper's budgets (100k updates ManiSkill, 50k Meta-World:
+for a GPU); ``quick`` cuts the budget so that a state table runs in about an hour on our 2-core
+CPU (the Markdown report states the budget used).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from recouple_core.benchmarks.paper_numbers import PAPER
+from recouple_core.benchmarks.report import write_report
+from recouple_core.config import TrainConfig
+from recouple_core.dataset import PreferenceData, concat_preferences
+from recouple_core.encoders.language import LanguageEncoder
+from recouple_core.training.fit import evaluate, fit
+
+FIVE = ("bt", "bt-multi", "rfp", "recouple-ec", "recouple-ic")
+MULTI = ("bt-multi", "rfp", "recouple-ec", "recouple-ic")
+TWO_TASK, FOUR_TASK = ("pick", "place"), ("pick", "place", "push", "pull")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Training budget of a profile: updates per model and suite."""
+
+    maniskill: int
+    metaworld: int
+    image: int
+    description: str
+
+
+BUDGETS = {
+    "tiny": Budget(5, 5, 2, "tiny: a smoke test (5 updates, a few episodes), not a result"),
+    "quick": Budget(
+        500,
+        300,
+        200,
+        "quick: 500 updates per model (ManiSkill state), 300 "
+        "(Meta-World), 200 (images); batch 256; MLP [512, 512]",
+    ),
+    "paper": Budget(
+        100_000,
+        50_000,
+        100_000,
+        "paper: 100k updates (ManiSkill), 50k (Meta-World); batch 256; MLP [512, 512]",
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One (setting, data) cell group of a table and the methods trained on it."""
+
+    setting: str
+    train: PreferenceData
+    splits: dict[str, PreferenceData]
+    methods: Sequence[str]
+    max_updates: int
+
+
+@dataclass(frozen=True)
+class TableContext:
+    """What a table builder needs: where data is cached, which profile, and the budget."""
+
+    cache_dir: Path
+    profile: str
+    budget: Budget
+    progress: bool
+
+    def suite_profile(self) -> str:
+        """The data profile of the suites (``tiny`` shrinks ``quick``'s collection)."""
+        return "quick" if self.profile == "tiny" else self.profile
+
+    def overrides(self, suite: str) -> dict[str, Any]:
+        """Suite-size overrides for the ``tiny`` profile."""
+        if self.profile != "tiny":
+            return {}
+        if suite == "maniskill":
+            return {"train_episodes": 2, "val_episodes": 2, "val_pairs": 10, "train_pairs": 20}
+        from recouple_core.benchmarks.metaworld import TrajectoryCounts
+
+        return {
+            "train_counts": TrajectoryCounts(1, 1, 1, 1),
+            "val_counts": TrajectoryCounts(1, 1, 1, 1),
+            "train_pairs": 20,
+            "val_pairs": 10,
+            "play_per_task": 10,
+        }
+
+
+def _maniskill(ctx: TableContext, tasks: Sequence[str], obs: str = "state", **kw: Any) -> Any:
+    from recouple_core.benchmarks.maniskill import build_maniskill_suite
+
+    return build_maniskill_suite(
+        ctx.cache_dir / "maniskill",
+        tasks=list(tasks),
+        obs_mode=obs,
+        profile=ctx.suite_profile(),
+        seed=0,
+        progress=ctx.progress,
+        **{**ctx.overrides("maniskill"), **kw},
+    )
+
+
+def _ms_splits(suite: Any) -> dict[str, PreferenceData]:
+    return {
+        "id": concat_preferences(list(suite.val_id.values())),
+        "ood": concat_preferences(list(suite.val_ood.values())),
+    }
+
+
+def maniskill_table(ctx: TableContext, methods: Sequence[str] = FIVE) -> Iterator[Experiment]:
+    """Table 1: 2-task (Pick, Place) and 4-task, ID and colour-swapped OOD."""
+    for setting, tasks in (("2-task", TWO_TASK), ("4-task", FOUR_TASK)):
+        suite = _maniskill(ctx, tasks)
+        yield Experiment(setting, suite.train, _ms_splits(suite), methods, ctx.budget.maniskill)
+
+
+def ablation_table(ctx: TableContext) -> Iterator[Experiment]:
+    """The consistency/ratio ablation on the ManiSkill settings."""
+    yield from maniskill_table(ctx, ("recouple-ec", "no-consistency", "no-consistency-no-ratio"))
+
+
+def diversity_table(ctx: TableContext) -> Iterator[Experiment]:
+    """One rationale against 16 paraphrases per task (2-task, OOD)."""
+    for setting, para, methods in (
+        ("original", False, ("bt", "recouple-ec", "recouple-ic")),
+        ("diversified", True, ("recouple-ec", "recouple-ic")),
+    ):
+        suite = _maniskill(ctx, TWO_TASK, paraphrases=para)
+        yield Experiment(
+            setting, suite.train, {"ood": _ms_splits(suite)["ood"]}, methods, ctx.budget.maniskill
+        )
+
+
+def sparsify(data: PreferenceData, fraction: float, seed: int) -> PreferenceData:
+    """Keep the rationale on a random ``fraction`` of the pairs (the others get "")."""
+    keep = np.random.default_rng(seed).random(data.n_pairs) < fraction
+    return data.with_rationales(np.where(keep, data.rationale, ""))
+
+
+def sparse_table(ctx: TableContext) -> Iterator[Experiment]:
+    """Rationales on 25%, 50% and 100% of the pairs (2-task, OOD)."""
+    suite = _maniskill(ctx, TWO_TASK)
+    for fraction in (0.25, 0.5, 1.0):
+        yield Experiment(
+            f"{fraction:.0%}",
+            sparsify(suite.train, fraction, 0),
+            {"ood": _ms_splits(suite)["ood"]},
+            ("recouple-ec", "recouple-ic"),
+            ctx.budget.maniskill,
+        )
+
+
+def scaling_table(ctx: TableContext) -> Iterator[Experiment]:
+    """200 to 2000 preference queries per task (2-task, OOD)."""
+    for n in (200, 500, 1000, 2000):
+        suite = _maniskill(ctx, TWO_TASK, train_pairs=n)
+        yield Experiment(
+            str(n), suite.train, {"ood": _ms_splits(suite)["ood"]}, MULTI, ctx.budget.maniskill
+        )
+
+
+def maniskill_image_table(ctx: TableContext) -> Iterator[Experiment]:
+    """Image observations (128×128 RGB, T = 64): 2-task (Pick, Push) and 4-task, OOD."""
+    for setting, tasks in (("2-task", ("pick", "push")), ("4-task", FOUR_TASK)):
+        suite = _maniskill(ctx, tasks, obs="image")
+        yield Experiment(
+            setting, suite.train, {"ood": _ms_splits(suite)["ood"]}, FIVE, ctx.budget.image
+        )
+
+
+def metaworld_table(ctx: TableContext) -> Iterator[Experiment]:
+    """Table 2: three training tasks, reward accuracy on all four (pick-place is novel)."""
+    from recouple_core.benchmarks.metaworld import build_metaworld_suite
+
+    suite = build_metaworld_suite(
+        ctx.cache_dir / "metaworld",
+        profile=ctx.suite_profile(),
+        seed=0,
+        progress=ctx.progress,
+        **ctx.overrides("metaworld"),
+    )
+    val = concat_preferences([suite.val[t] for t in suite.val])
+    yield Experiment("", suite.train, {"val": val}, MULTI, ctx.budget.metaworld)
+
+
+TABLES: dict[str, Callable[[TableContext], Iterator[Experiment]]] = {
+    "maniskill": maniskill_table,
+    "metaworld": metaworld_table,
+    "ablation": ablation_table,
+    "diversity": diversity_table,
+    "sparse": sparse_table,
+    "scaling": scaling_table,
+    "maniskill-image": maniskill_image_table,
+}
+MEAN_OVER_TASKS = {"ablation"}  # the paper reports these as means over tasks
+
+
+def run_experiment(
+    exp: Experiment, seeds: Sequence[int], encoder: LanguageEncoder, device: str, bar: Any
+) -> list[dict[str, Any]]:
+    """Train every method of ``exp`` for every seed; rows of per-task accuracies."""
+    rows: list[dict[str, Any]] = []
+    first_split = next(iter(exp.splits))
+    for seed in seeds:
+        for method in exp.methods:
+            config = TrainConfig(
+                method=method,
+                max_updates=exp.max_updates,
+                seed=seed,
+                eval_every=exp.max_updates,
+                select="final",
+                device=device,
+            )
+            result = fit(
+                exp.train, {first_split: exp.splits[first_split]}, config, encoder, progress=False
+            )
+            for split, per_task in evaluate(result, exp.splits, encoder).items():
+                rows += [
+                    {
+                        "setting": exp.setting,
+                        "method": method,
+                        "task": task,
+                        "split": split,
+                        "seed": seed,
+                        "accuracy": acc,
+                    }
+                    for task, acc in per_task.items()
+                ]
+            bar.update()
+    return rows
+
+
+def mean_over_tasks(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Collapse per-task rows into one ``task = "mean"`` row per (setting, method, split, seed)."""
+    groups: dict[tuple, list[float]] = {}
+    for r in rows:
+        groups.setdefault((r["setting"], r["method"], r["split"], r["seed"]), []).append(
+            r["accuracy"]
+        )
+    return [
+        {
+            "setting": s,
+            "method": m,
+            "task": "mean",
+            "split": sp,
+            "seed": seed,
+            "accuracy": float(np.mean(v)),
+        }
+        for (s, m, sp, seed), v in groups.items()
+    ]
+
+
+def run_table(
+    name: str,
+    *,
+    profile: str,
+    seeds: Sequence[int],
+    out_dir: Path,
+    cache_dir: Path,
+    encoder: LanguageEncoder,
+    device: str = "cpu",
+    max_updates: int | None = None,
+    progress: bool = True,
+    command: str = "",
+) -> dict[str, Path]:
+    """Build the data, train, evaluate and write DIR/results.{csv,md,png} for one table."""
+    if name not in TABLES:
+        raise ValueError(f"unknown table {name!r}; known: {', '.join(TABLES)}")
+    budget = BUDGETS[profile]
+    if max_updates is not None:
+        budget = replace(
+            budget,
+            maniskill=max_updates,
+            metaworld=max_updates,
+            image=max_updates,
+            description=f"{budget.description}; overridden: {max_updates} updates",
+        )
+    ctx = TableContext(cache_dir, profile, budget, progress)
+    start = time.perf_counter()
+    experiments = list(TABLES[name](ctx))
+    data_seconds = time.perf_counter() - start
+    total = sum(len(e.methods) for e in experiments) * len(seeds)
+    bar = tqdm(total=total, desc=f"{name} models", disable=not progress)
+    rows = [r for e in experiments for r in run_experiment(e, seeds, encoder, device, bar)]
+    bar.close()
+    if name in MEAN_OVER_TASKS:
+        rows = mean_over_tasks(rows)
+    seconds = time.perf_counter() - start
+    notes = [
+        f"Command: `{command}`" if command else "",
+        f"Profile: {budget.description}. Seeds: {list(seeds)} (training seeds; data seed 0).",
+        "Final weights at the fixed budget; no selection on validation data.",
+        f"Wall time: {seconds / 60:.1f} min ({data_seconds / 60:.1f} min building/loading data).",
+        "Pairs: "
+        + "; ".join(
+            f"{e.setting or 'all'}: {e.train.n_pairs} train, "
+            + ", ".join(f"{k} {v.n_pairs}" for k, v in e.splits.items())
+            for e in experiments
+        )
+        + ".",
+    ]
+    return write_report(
+        rows,
+        out_dir,
+        title=f"Paper table: {name}",
+        notes=[n for n in notes if n],
+        paper=PAPER.get(name),
+    )
