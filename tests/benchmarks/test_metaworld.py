@@ -19,7 +19,7 @@ from recouple_core.benchmarks.metaworld import (
     render_states,
     task_spec,
 )
-from recouple_core.benchmarks.metaworld.collection import TrajectoryCounts, plan_jobs
+from recouple_core.benchmarks.metaworld.collection import TrajectoryCounts, collect_jobs, plan_jobs
 from recouple_core.benchmarks.metaworld.pairs import label_pairs, play_segments, segment_windows
 from recouple_core.benchmarks.metaworld.suite import build_metaworld_suite, default_annotator
 
@@ -146,6 +146,25 @@ def test_job_seeds_are_distinct() -> None:
     assert [j.noise for j in jobs[:6]] == [0.1, 0.3, 0.5, 0.1, 0.3, 0.5]
 
 
+def test_collection_same_with_one_or_two_workers() -> None:
+    counts = {"train": TrajectoryCounts(2, 1, 1, 1, max_steps=40)}
+    jobs = plan_jobs(["push-wall"], counts, seed=3)
+    serial, cpu = collect_jobs(jobs, workers=1, progress=False)
+    parallel, _ = collect_jobs(jobs, workers=2, progress=False)
+    assert cpu > 0
+    key = ("push-wall", "train")
+    assert [e.policy for e in parallel[key]] == [
+        "expert",
+        "expert",
+        "random",
+        "other-init",
+        "sibling",
+    ]
+    for a, b in zip(serial[key], parallel[key], strict=True):
+        np.testing.assert_array_equal(a.obs, b.obs)
+        np.testing.assert_array_equal(a.rewards, b.rewards)
+
+
 def test_build_suite_tiny_and_reuse(tmp_path: Path) -> None:
     kwargs = {
         "train_counts": TrajectoryCounts(3, 1, 1, 1, max_steps=48),
@@ -173,6 +192,7 @@ def test_build_suite_tiny_and_reuse(tmp_path: Path) -> None:
     manifest = suite.manifest
     assert manifest["seed"] == 1 and manifest["counts"]["train"]["expert"] == 3
     assert manifest["packages"]["metaworld"] != "absent"
+    assert manifest["collection_cpu_seconds"] > 0 and manifest["env_steps"]["push/train"] > 0
     assert (suite.cache_path / "manifest.json").is_file()
     again = build_metaworld_suite(tmp_path, seed=1, **kwargs)  # type: ignore[arg-type]
     assert again.reused and again.cache_path == suite.cache_path

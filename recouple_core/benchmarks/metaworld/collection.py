@@ -11,6 +11,7 @@ Worker processes are forked and keep their simulators for their lifetime.
 from __future__ import annotations
 
 import multiprocessing as mp
+import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import metadata
@@ -101,9 +102,10 @@ def _init_worker() -> None:
     _POOL = EnvPool()
 
 
-def _run_job(job: Job) -> tuple[Job, Episode]:
+def _run_job(job: Job) -> tuple[Job, Episode, float]:
     # Worker processes keep one EnvPool for their lifetime (set by _init_worker).
     pool = _POOL if _POOL is not None else EnvPool()
+    start = time.process_time()
     episode = pool.collect(
         job.task,
         policy=job.policy,
@@ -112,10 +114,10 @@ def _run_job(job: Job) -> tuple[Job, Episode]:
         record_states=False,
         max_steps=job.max_steps,
     )
-    return job, episode
+    return job, episode, time.process_time() - start
 
 
-def _results(jobs: Sequence[Job], workers: int) -> Iterator[tuple[Job, Episode]]:
+def _results(jobs: Sequence[Job], workers: int) -> Iterator[tuple[Job, Episode, float]]:
     if workers <= 1:
         _init_worker()
         yield from map(_run_job, jobs)
@@ -128,24 +130,27 @@ def _results(jobs: Sequence[Job], workers: int) -> Iterator[tuple[Job, Episode]]
 
 def collect_jobs(
     jobs: Sequence[Job], *, workers: int = 2, progress: bool = True
-) -> dict[tuple[str, str], list[Episode]]:
+) -> tuple[dict[tuple[str, str], list[Episode]], float]:
     """Roll out every job, ``workers`` processes at a time, with a tqdm progress bar.
 
     Returns:
-        (task, split) -> its episodes in job order.
+        (task, split) -> its episodes in job order, and the CPU seconds the rollouts took (the
+        wall time an otherwise idle machine would need is about that over ``workers``).
     """
     from tqdm.auto import tqdm
 
     found: dict[tuple[str, str, int], Episode] = {}
+    cpu_seconds = 0.0
     bar = tqdm(total=len(jobs), desc="Meta-World episodes", unit="ep", disable=not progress)
     with bar:
-        for job, episode in _results(jobs, workers):
+        for job, episode, cpu in _results(jobs, workers):
             found[(job.task, job.split, job.index)] = episode
+            cpu_seconds += cpu
             bar.update(1)
     out: dict[tuple[str, str], list[Episode]] = {}
     for job in jobs:
         out.setdefault((job.task, job.split), []).append(found[(job.task, job.split, job.index)])
-    return out
+    return out, cpu_seconds
 
 
 def package_versions() -> dict[str, str]:

@@ -13,6 +13,17 @@ Trajectories are collected for all four tasks (pick-place's training trajectorie
 play data: it is the held-out task), cached under ``cache_dir`` in a folder named by the seed
 and a hash of the counts and package versions, with a ``manifest.json``; a second call with the
 same settings reuses them. Pairs and play segments are drawn afresh from the cache (seeded).
+
+Exact ties are labelled "equal" (0.5, no rationale). They are common in pick-place-wall (about
+45% of its pairs in the quick profile): its v2 reward is exactly 0 until the gripper cages and
+closes on the puck (the caging term of ``high_density=False`` is gated), so two segments of
+random, other-init or early expert steps both sum to 0. To redraw such pairs instead, pass an
+annotator with a skip threshold, e.g. ``SimulatedAnnotator(skip_threshold=1e-9, rationale=...)``
+(skipped pairs are redrawn).
+
+Measured collection cost: about 850 environment steps per CPU-second (other-init about 450: it
+steps two simulators); the quick profile is about 460k steps (about 6 minutes on two idle
+cores), the paper profile about twice that.
 """
 
 from __future__ import annotations
@@ -129,6 +140,7 @@ class MetaWorldSuite:
             "cache_path": str(self.cache_path),
             "reused_cache": self.reused,
             "collection_seconds": self.manifest.get("collection_seconds"),
+            "collection_cpu_seconds": self.manifest.get("collection_cpu_seconds"),
             "env_steps": self.manifest.get("env_steps"),
             "train_pairs": _pair_counts(self.train),
             "val_pairs": {t: d.n_pairs for t, d in self.val.items()},
@@ -182,7 +194,7 @@ def _collect(
     counts = {"train": profile.train, "val": profile.val}
     jobs = plan_jobs(list(TASKS), counts, int(config["seed"]))
     start = time.perf_counter()
-    episodes = collect_jobs(jobs, workers=workers, progress=progress)
+    episodes, cpu_seconds = collect_jobs(jobs, workers=workers, progress=progress)
     seconds = time.perf_counter() - start
     for (task, split), eps in episodes.items():
         save_episodes(_episode_file(folder, task, split), eps)
@@ -194,6 +206,7 @@ def _collect(
         "noise_levels": [0.1, 0.3, 0.5],
         "workers": workers,
         "collection_seconds": round(seconds, 1),
+        "collection_cpu_seconds": round(cpu_seconds, 1),
         "env_steps": {
             f"{t}/{s}": int(sum(len(e) for e in eps)) for (t, s), eps in episodes.items()
         },
