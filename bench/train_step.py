@@ -2,7 +2,8 @@
 
 The straightforward one is written the way the authors' release does it: every pair is a dict
 fetched one at a time by a torch DataLoader (default collate), each segment goes through the full
-MLP at every step and is summed afterwards, and segments A and B are encoded in two passes. Ours
+MLP at every step, each step's embedding is projected onto ψ (METHOD.md §2 as written) and the
+parts are summed afterwards, and segments A and B are encoded in two passes. Ours
 keeps the data as tensors (a batch is an ``index_select``), looks the language embeddings up
 from a table, sums the hidden layer over time before the last linear layer, and encodes A and B
 in one pass. Both start from identical weights and see identical batches; the script checks that
@@ -76,15 +77,21 @@ class DictPairs(Dataset):
 
 
 def straightforward_values(
-    mlp: nn.Module, mean: torch.Tensor, std: torch.Tensor, batch: dict[str, torch.Tensor], side: str
+    mlp: nn.Module,
+    mean: torch.Tensor,
+    std: torch.Tensor,
+    batch: dict[str, torch.Tensor],
+    side: str,
 ) -> tuple[torch.Tensor, ...]:
-    """Full MLP at every step, summed afterwards; decomposition written out."""
+    """METHOD.md §2 as written: full MLP per step, per-step projection onto ψ, then sums."""
     x = torch.cat([(batch[f"obs_{side}"] - mean) / std, batch[f"act_{side}"]], -1)
-    phi = mlp(x).sum(1)  # (B, T, D) -> (B, D)
-    theta, psi = batch["theta"], batch["psi"]
-    total = (phi * theta).sum(-1)
-    aligned = (phi * psi).sum(-1) * (psi * theta).sum(-1) / (psi * psi).sum(-1)
-    return total, aligned, total - aligned
+    emb = mlp(x)  # (B, T, D)
+    theta, psi = batch["theta"][:, None], batch["psi"][:, None]  # (B, 1, D)
+    emb_par = (emb * psi).sum(-1, keepdim=True) / (psi * psi).sum(-1, keepdim=True) * psi
+    emb_perp = emb - emb_par
+    aligned = (emb_par * theta).sum(-1).sum(1)  # Σ_t e∥_t·θ
+    orthogonal = (emb_perp * theta).sum(-1).sum(1)  # Σ_t e⊥_t·θ
+    return aligned + orthogonal, aligned, orthogonal
 
 
 def straightforward_loss(

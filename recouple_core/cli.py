@@ -34,7 +34,8 @@ def register(subparsers: Any) -> None:
     confound = bench.add_parser("confound", help="all methods on the fast synthetic confound suite")
     confound.add_argument("--seeds", type=int, default=3, help="number of seeds (0..N-1)")
     confound.add_argument("--out", type=Path, required=True, help="output directory")
-    confound.add_argument("--max-updates", type=int, default=300, help="updates per model")
+    confound.add_argument("--max-updates", type=int, default=200, help="updates per model")
+    confound.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     confound.add_argument("--n-train", type=int, default=1000, help="training pairs per task")
     confound.add_argument("--n-val", type=int, default=100, help="validation pairs per split")
     _add_encoder_args(confound)
@@ -296,8 +297,11 @@ def run_score(args: argparse.Namespace) -> int:
 
 def run_bench_confound(args: argparse.Namespace) -> int:
     """``recouple bench confound``."""
+    import torch
+
     from recouple_core.benchmarks.confound import ec_margin, timed_run, write_confound_report
 
+    torch.set_num_threads(args.threads)
     encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
     rows, seconds = timed_run(
         range(args.seeds),

@@ -2,7 +2,7 @@
 
 Budget (fixed, no selection on validation data): ``max_updates`` updates of batch 256 with the
 final weights kept; the multi-task encoder's MLP is [256, 256] here (METHOD.md's [512, 512] is
-the paper profile) so that 3 seeds of 5 methods run in about two minutes on one CPU core.
+the paper profile) so that 3 seeds of 5 methods run in under three minutes on one CPU core.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def run_confound(
     methods: Sequence[str] = METHODS,
     n_train: int = 1000,
     n_val: int = 100,
-    max_updates: int = 300,
+    max_updates: int = 200,
     hidden: tuple[int, ...] = (256, 256),
     progress: bool = True,
 ) -> list[dict[str, Any]]:
