@@ -158,8 +158,9 @@ class ScriptedOracle:
             self._advance(np.linalg.norm(target - v.tcp_p) < 0.015 or self.timer > 15)
             return servo(v, target, self.yaw, OPEN)
         if self.phase == 1:  # descend around the cube
-            # Near the top face, so that the fingertips stay above the bin walls later.
-            target = np.array([*v.cube_p[:2], max(2 * v.half - 0.012, MIN_TCP_Z)])
+            # Just above the centre: the fingertips then clear the bin walls when the cube goes
+            # in, and the cube does not tilt in the grasp (it does when held 13 mm up).
+            target = np.array([*v.cube_p[:2], max(2 * v.half - 0.022, MIN_TCP_Z)])
             self._advance(abs(target[2] - v.tcp_p[2]) < 0.006 or self.timer > 10)
             return servo(v, target, self.yaw, OPEN)
         if self.phase == 2:  # close
