@@ -7,6 +7,11 @@ that Meta-World 3's ``sawyer_*_v3.py`` use in ``compute_reward`` (``reward_funct
 same observation and action the environment scored. When the object is within the target radius
 the reward is the success bonus S = 10 and every other feature is zero.
 
+Measured on real rollouts of all four tasks, ``Σ_j F_j`` matches the environment's reward to
+within 1e-6: the features are float64, while the environment's gripper term inherits float32 from
+the float32 action, so its sum is rounded to float32 (about 5e-7 at a reward of 5). No task has
+a term that the features miss.
+
 Simulator modules are imported lazily so that importing this module needs numpy only.
 """
 
