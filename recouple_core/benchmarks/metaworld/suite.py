@@ -146,6 +146,7 @@ class MetaWorldSuite:
             "val_pairs": {t: d.n_pairs for t, d in self.val.items()},
             "play_segments": {t: len(p) for t, p in self.play.items()},
             "train_labels": _label_shares(self.train),
+            "val_labels": {t: _label_shares(d)[t] for t, d in self.val.items()},
             "train_rationales": dict(Counter(self.train.rationale.tolist()).most_common()),
             "success_rates": self.manifest.get("success_rates", {}),
         }
@@ -156,8 +157,15 @@ def _pair_counts(data: PreferenceData) -> dict[str, int]:
     return {name: int(c) for name, c in zip(data.task_names, counts, strict=True)}
 
 
-def _label_shares(data: PreferenceData) -> dict[str, float]:
-    return {str(v): float(np.mean(data.label == v)) for v in (1.0, 0.0, 0.5)}
+def _label_shares(data: PreferenceData) -> dict[str, dict[str, float]]:
+    """Task -> share of labels "a" (1), "b" (0) and "equal" (0.5)."""
+    return {
+        name: {
+            key: round(float(np.mean(data.label[data.task_id == i] == v)), 4)
+            for key, v in (("a", 1.0), ("b", 0.0), ("equal", 0.5))
+        }
+        for i, name in enumerate(data.task_names)
+    }
 
 
 def success_rates(episodes: Sequence[Episode]) -> dict[str, float]:
