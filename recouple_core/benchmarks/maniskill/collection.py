@@ -25,6 +25,7 @@ import numpy as np
 from recouple_core.benchmarks.maniskill.oracles import ScriptedOracle, make_env, rollout
 
 CACHE_FORMAT = 1
+ORACLE_VERSION = 2  # bump when oracles.py changes its behaviour: cached trajectories go stale
 SPLITS = ("train", "val_id", "val_ood")
 TARGETS = ("larger", "smaller")
 PACKAGES = ("mani-skill", "sapien", "numpy")
@@ -96,6 +97,7 @@ def collection_config(
     """What identifies a collection: a changed value means new trajectories."""
     return {
         "format": CACHE_FORMAT,
+        "oracle_version": ORACLE_VERSION,
         "chunk": CHUNK,
         "tasks": sorted(tasks),
         "counts": asdict(counts),

@@ -184,18 +184,6 @@ def make_pairs(
     }
 
 
-def _task_data(
-    task: str, pairs: Mapping[str, np.ndarray], meta: Mapping[str, Any]
-) -> PreferenceData:
-    return PreferenceData(
-        **pairs,
-        task_id=np.zeros(len(pairs["label"]), dtype=np.int64),
-        task_texts=(TASK_TEXTS[task],),
-        task_names=(task,),
-        meta=dict(meta),
-    )
-
-
 def build_maniskill_suite(
     cache_dir: Path,
     *,
@@ -238,52 +226,79 @@ def build_maniskill_suite(
     Raises:
         ValueError: On an unknown task, observation mode or profile.
     """
-    unknown = sorted(set(tasks) - set(TASKS))
-    if unknown or not tasks:
-        raise ValueError(f"tasks must be a non-empty subset of {TASKS}, got {list(tasks)}")
-    if (profile, obs_mode) not in PROFILES:
-        raise ValueError(f"unknown profile/obs_mode {profile!r}/{obs_mode!r}")
-    base = PROFILES[profile, obs_mode]
-    counts = Counts(train=train_episodes or base.train, val=val_episodes or base.val)
+    counts = _episode_counts(tasks, obs_mode, profile, train_episodes, val_episodes)
     config = collection_config(tasks, counts, obs_mode=obs_mode, seed=seed, shuffle=shuffle)
-    description = f"{profile}: {PROFILE_DESCRIPTIONS[profile]}"
     data, manifest, reused = load_or_collect(
         Path(cache_dir),
         config,
         counts,
         progress=progress,
         workers=workers,
-        description=description,
+        description=f"{profile}: {PROFILE_DESCRIPTIONS[profile]}",
     )
-    length = SEGMENT_LENGTH[obs_mode]
-    obs_key = "images" if obs_mode == "image" else "obs"
+    draw = _SplitDrawer(data, obs_mode, seed)
     n_train = train_pairs or TRAIN_PAIRS[obs_mode]
     n_val = val_pairs or VAL_PAIRS
-    rng = np.random.default_rng(seed)
-
-    def split(task: str, name: str, n: int, labeller: SimulatedAnnotator) -> PreferenceData:
-        pairs = make_pairs(
-            data[f"{task}-{name}-larger"],
-            data[f"{task}-{name}-smaller"],
-            n=n,
-            length=length,
-            annotator=labeller,
-            rng=rng,
-            obs_key=obs_key,
-        )
-        return _task_data(task, pairs, {"suite": "maniskill", "split": name, "seed": seed})
-
     validator = default_annotator()
     train_labeller = {
         t: annotator or default_annotator(PARAPHRASES[t] if paraphrases else (RATIONALE,))
         for t in tasks
     }
-    train = concat_preferences([split(t, "train", n_train, train_labeller[t]) for t in tasks])
     return ManiSkillSuite(
-        train=train,
-        val_id={t: split(t, "val_id", n_val, validator) for t in tasks},
-        val_ood={t: split(t, "val_ood", n_val, validator) for t in tasks},
+        train=concat_preferences([draw(t, "train", n_train, train_labeller[t]) for t in tasks]),
+        val_id={t: draw(t, "val_id", n_val, validator) for t in tasks},
+        val_ood={t: draw(t, "val_ood", n_val, validator) for t in tasks},
         manifest=manifest,
         cache_path=Path(cache_dir),
         reused=reused,
     )
+
+
+def _episode_counts(
+    tasks: Sequence[str],
+    obs_mode: str,
+    profile: str,
+    train_episodes: int | None,
+    val_episodes: int | None,
+) -> Counts:
+    unknown = sorted(set(tasks) - set(TASKS))
+    if unknown or not tasks:
+        raise ValueError(f"tasks must be a non-empty subset of {TASKS}, got {list(tasks)}")
+    if (profile, obs_mode) not in PROFILES:
+        raise ValueError(f"unknown profile/obs_mode {profile!r}/{obs_mode!r}")
+    base = PROFILES[profile, obs_mode]
+    return Counts(train=train_episodes or base.train, val=val_episodes or base.val)
+
+
+class _SplitDrawer:
+    """Draws one task's pairs of one split from the collected episodes, one rng for all."""
+
+    def __init__(
+        self, data: Mapping[str, Mapping[str, np.ndarray]], obs_mode: str, seed: int
+    ) -> None:
+        self.data = data
+        self.length = SEGMENT_LENGTH[obs_mode]
+        self.obs_key = "images" if obs_mode == "image" else "obs"
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(
+        self, task: str, split: str, n: int, annotator: SimulatedAnnotator
+    ) -> PreferenceData:
+        pairs = make_pairs(
+            self.data[f"{task}-{split}-larger"],
+            self.data[f"{task}-{split}-smaller"],
+            n=n,
+            length=self.length,
+            annotator=annotator,
+            rng=self.rng,
+            obs_key=self.obs_key,
+        )
+        meta = {"suite": "maniskill", "split": split, "seed": self.seed}
+        return PreferenceData(
+            **pairs,
+            task_id=np.zeros(len(pairs["label"]), dtype=np.int64),
+            task_texts=(TASK_TEXTS[task],),
+            task_names=(task,),
+            meta=meta,
+        )
