@@ -18,6 +18,7 @@ from server.export.router import router as export_router
 from server.jobs import RENDER_TRAJECTORY, JobDispatcher, ThreadDispatcher
 from server.projects.router import router as projects_router
 from server.rendering import make_render_job
+from server.training.router import router as training_router
 from server.trajectories.router import router as trajectories_router
 
 API_PREFIX = "/api/v1"
@@ -68,4 +69,5 @@ def _api_router() -> APIRouter:
 
     for router in (projects_router, trajectories_router, annotation_router, export_router):
         api.include_router(router)
+    api.include_router(training_router)
     return api

@@ -17,7 +17,7 @@ from typing import Any
 import sqlalchemy as sa
 from sqlalchemy.orm import Mapped, mapped_column
 
-from server.db.base import Base, IDMixin, TimestampMixin, UTCDateTime
+from server.db.base import Base, IDMixin, TimestampMixin, UTCDateTime, utcnow
 
 
 def _enum(cls: type[enum.Enum], name: str) -> sa.Enum:
@@ -143,3 +143,42 @@ class ScoringKey(IDMixin, TimestampMixin, Base):
     )
     name: Mapped[str] = mapped_column(sa.String(200), nullable=False)
     token_hash: Mapped[str] = mapped_column(sa.String(64), nullable=False, unique=True)
+
+
+def active_version(project_id: uuid.UUID) -> sa.Select[ModelVersion]:
+    """The version named by the project's newest promotion that was not rolled back."""
+    return (
+        sa.select(ModelVersion)
+        .join(ModelPromotion, ModelPromotion.version_id == ModelVersion.id)
+        .where(ModelPromotion.project_id == project_id, ModelPromotion.rolled_back_at.is_(None))
+        .order_by(ModelPromotion.created_at.desc(), ModelPromotion.id.desc())
+        .limit(1)
+    )
+
+
+DEFAULT_ENCODER = "minilm"
+DEFAULT_HOLDOUT_FRACTION = 0.2
+DEFAULT_MAX_ATTEMPTS = 3
+
+
+def new_run(
+    project_id: uuid.UUID,
+    trigger: TrainingTrigger,
+    request: dict[str, Any],
+    *,
+    trigger_label_count: int | None = None,
+) -> TrainingRun:
+    """A queued run from a request ``{config, encoder, holdout_fraction, max_attempts}``."""
+    return TrainingRun(
+        project_id=project_id,
+        status=TrainingRunStatus.QUEUED,
+        trigger=trigger,
+        trigger_label_count=trigger_label_count,
+        config=dict(request.get("config") or {}),
+        encoder=str(request.get("encoder") or DEFAULT_ENCODER),
+        holdout_fraction=float(request.get("holdout_fraction", DEFAULT_HOLDOUT_FRACTION)),
+        max_attempts=int(request.get("max_attempts", DEFAULT_MAX_ATTEMPTS)),
+        attempts=0,
+        progress={},
+        dispatched_at=utcnow(),
+    )

@@ -1,0 +1,1 @@
+"""Training runs: request one, read its progress, set a project's training triggers."""

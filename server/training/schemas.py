@@ -1,0 +1,92 @@
+"""Request and response bodies of training runs and project training settings."""
+
+from __future__ import annotations
+
+import uuid
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.db.training_models import (
+    DEFAULT_ENCODER,
+    DEFAULT_HOLDOUT_FRACTION,
+    DEFAULT_MAX_ATTEMPTS,
+    TrainingRunStatus,
+    TrainingTrigger,
+)
+
+
+class TrainingRunCreate(BaseModel):
+    """What to train: ``config`` holds ``recouple_core.config.TrainConfig`` fields."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    method: str | None = Field(
+        default=None,
+        description="bt-multi, recouple-ec, recouple-ic, ...; default: recouple-ec when the "
+        "labels carry rationales, bt-multi otherwise",
+    )
+    config: dict[str, Any] = Field(
+        default_factory=dict, description="TrainConfig fields: max_updates, lr, seed, hidden, ..."
+    )
+    encoder: str = Field(default=DEFAULT_ENCODER, min_length=1, max_length=500)
+    holdout_fraction: float = Field(default=DEFAULT_HOLDOUT_FRACTION, ge=0.0, le=0.9)
+    max_attempts: int = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=10)
+
+
+class LabelSnapshotRead(BaseModel):
+    """The labels a run used: how many, their hash, the training / held-out counts."""
+
+    count: int
+    hash: str
+    n_train: int
+    n_holdout: int
+    holdout_fraction: float
+    annotation_ids: list[str]
+    holdout_ids: list[str]
+
+
+class TrainingRunRead(BaseModel):
+    """A run, its progress and outcome."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: uuid.UUID
+    project_id: uuid.UUID
+    status: TrainingRunStatus
+    trigger: TrainingTrigger
+    trigger_label_count: int | None
+    config: dict[str, Any]
+    encoder: str
+    holdout_fraction: float
+    attempts: int
+    max_attempts: int
+    worker: str | None
+    progress: dict[str, Any]
+    label_snapshot: LabelSnapshotRead | None
+    error: str | None
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+
+
+class TrainingRunList(BaseModel):
+    """A project's runs, newest first."""
+
+    items: list[TrainingRunRead]
+    total: int
+
+
+class TrainingSettings(BaseModel):
+    """When a project trains by itself, and whether better models are promoted."""
+
+    model_config = ConfigDict(extra="forbid", from_attributes=True)
+
+    train_every: int | None = Field(
+        default=None, ge=1, description="start a run every N new labels (null: on demand only)"
+    )
+    auto_promote: bool = True
+    defaults: TrainingRunCreate = Field(
+        default_factory=TrainingRunCreate, description="the request label-triggered runs use"
+    )

@@ -1,0 +1,1 @@
+"""The Celery worker: trains reward models on projects' labels and registers them."""

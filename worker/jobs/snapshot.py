@@ -1,0 +1,137 @@
+"""A project's labels frozen for one run: the pairs, their ids and hash, the held-out split.
+
+The held-out split is a pure function of each annotation's id, so every run of a project
+holds out the same labels (those it has): a new model and the active one are compared on
+labels neither was trained on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import sqlalchemy as sa
+from sqlalchemy.orm import Session, aliased
+
+from recouple_core.dataset import PreferenceData
+from server.db.models import Annotation, Choice, PresentedOrder, Project, Query, Segment, Trajectory
+
+LABELLED = (Choice.LEFT, Choice.RIGHT, Choice.EQUAL)
+
+
+class SnapshotError(ValueError):
+    """The project's labels cannot make a training set (a domain error: not retried)."""
+
+
+@dataclass(frozen=True)
+class LabelSnapshot:
+    """The labelled pairs split into training and held-out parts, with their record."""
+
+    train: PreferenceData
+    holdout: PreferenceData | None
+    record: dict[str, Any]
+
+
+def label_value(choice: Choice, order: PresentedOrder) -> float:
+    """1 when segment A was preferred, 0 when B was, 0.5 for equal."""
+    if choice is Choice.EQUAL:
+        return 0.5
+    return 1.0 if (choice is Choice.LEFT) == (order is PresentedOrder.AB) else 0.0
+
+
+def is_held_out(annotation_id: uuid.UUID, fraction: float) -> bool:
+    """Whether this label belongs to the project's held-out share (stable across runs)."""
+    bucket = int(hashlib.sha256(annotation_id.bytes).hexdigest()[:8], 16) % 10_000
+    return bucket < round(fraction * 10_000)
+
+
+def count_labels(session: Session, project_id: uuid.UUID) -> int:
+    """Answers of the project that enter training (left, right, equal)."""
+    stmt = (
+        sa.select(sa.func.count())
+        .select_from(Annotation)
+        .join(Query, Query.id == Annotation.query_id)
+        .where(Query.project_id == project_id, Annotation.choice.in_(LABELLED))
+    )
+    return int(session.scalar(stmt) or 0)
+
+
+def _label_rows(session: Session, project_id: uuid.UUID) -> list[Any]:
+    seg_a, seg_b = aliased(Segment), aliased(Segment)
+    stmt = (
+        sa.select(Annotation, seg_a, seg_b)
+        .join(Query, Query.id == Annotation.query_id)
+        .join(seg_a, seg_a.id == Query.segment_a_id)
+        .join(seg_b, seg_b.id == Query.segment_b_id)
+        .where(Query.project_id == project_id, Annotation.choice.in_(LABELLED))
+        .order_by(Annotation.id)
+    )
+    return list(session.execute(stmt).all())
+
+
+def _arrays(session: Session, ids: set[uuid.UUID]) -> dict[uuid.UUID, dict[str, np.ndarray]]:
+    stmt = sa.select(Trajectory.id, Trajectory.arrays).where(Trajectory.id.in_(ids))
+    out = {}
+    for traj_id, blob in session.execute(stmt).all():
+        with np.load(io.BytesIO(blob), allow_pickle=False) as archive:
+            out[traj_id] = {"obs": archive["obs"], "actions": archive["actions"]}
+    return out
+
+
+def take_snapshot(
+    session: Session, project_id: uuid.UUID, holdout_fraction: float
+) -> LabelSnapshot:
+    """Read every label of the project now and split it (raises :class:`SnapshotError`)."""
+    project = session.get(Project, project_id)
+    if project is None:
+        raise SnapshotError(f"project {project_id} does not exist")
+    rows = _label_rows(session, project_id)
+    held = [is_held_out(r[0].id, holdout_fraction) for r in rows]
+    train_rows = [r for r, h in zip(rows, held, strict=True) if not h]
+    if not train_rows:
+        raise SnapshotError(f"project has {len(rows)} labels, none left to train on")
+    arrays = _arrays(session, {s.trajectory_id for r in rows for s in r[1:]})
+    hold_rows = [r for r, h in zip(rows, held, strict=True) if h]
+    ids = [str(r[0].id) for r in rows]
+    digest = hashlib.sha256()
+    for r in rows:
+        a = r[0]
+        digest.update(f"{a.id}:{a.choice}:{a.presented_order}:{a.rationale}\n".encode())
+    record = {
+        "count": len(rows),
+        "hash": digest.hexdigest(),
+        "annotation_ids": ids,
+        "holdout_ids": [str(r[0].id) for r in hold_rows],
+        "n_train": len(train_rows),
+        "n_holdout": len(hold_rows),
+        "holdout_fraction": holdout_fraction,
+    }
+    train = _dataset(project, train_rows, arrays)
+    holdout = _dataset(project, hold_rows, arrays) if hold_rows else None
+    return LabelSnapshot(train, holdout, record)
+
+
+def _dataset(
+    project: Project, rows: Sequence[Any], arrays: dict[uuid.UUID, dict[str, np.ndarray]]
+) -> PreferenceData:
+    def cut(segment: Segment, key: str) -> np.ndarray:
+        return arrays[segment.trajectory_id][key][segment.start : segment.end]
+
+    annotations = [r[0] for r in rows]
+    return PreferenceData(
+        obs_a=np.stack([cut(r[1], "obs") for r in rows]),
+        act_a=np.stack([cut(r[1], "actions") for r in rows]).astype(np.float32),
+        obs_b=np.stack([cut(r[2], "obs") for r in rows]),
+        act_b=np.stack([cut(r[2], "actions") for r in rows]).astype(np.float32),
+        label=np.array([label_value(a.choice, a.presented_order) for a in annotations], np.float32),
+        task_id=np.zeros(len(rows), dtype=np.int64),
+        task_texts=(project.task_text,),
+        task_names=(project.name,),
+        rationale=np.array([a.rationale for a in annotations], dtype=str),
+        meta={"project_id": str(project.id), "annotation_ids": [str(a.id) for a in annotations]},
+    )

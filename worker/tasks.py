@@ -1,0 +1,51 @@
+"""Celery tasks: thin wrappers that parse ids and call the plain jobs.
+
+Only transient infrastructure errors (the database or the broker unreachable) are retried,
+with back-off; domain errors are recorded on the run by the job and the task returns.
+"""
+
+from __future__ import annotations
+
+import socket
+import uuid
+
+import sqlalchemy as sa
+from celery import Task, shared_task
+from celery.exceptions import SoftTimeLimitExceeded
+from kombu.exceptions import OperationalError as BrokerError
+
+from worker.celery_app import TRAIN_REWARD_MODEL
+from worker.jobs.training import JobContext, run_training
+from worker.resources import language_encoder, session_factory
+from worker.settings import get_worker_settings
+
+TRANSIENT = (sa.exc.OperationalError, sa.exc.InterfaceError, BrokerError, ConnectionError)
+
+
+def job_context(worker: str) -> JobContext:
+    """The job's context from the worker's settings."""
+    settings = get_worker_settings()
+    return JobContext(
+        data_dir=settings.data_dir,
+        load_encoder=language_encoder,
+        worker=worker,
+        heartbeat_seconds=settings.heartbeat_seconds,
+        stale_after_seconds=settings.stale_after_seconds,
+        fatal_errors=(SoftTimeLimitExceeded,),
+    )
+
+
+@shared_task(
+    name=TRAIN_REWARD_MODEL,
+    bind=True,
+    acks_late=True,
+    reject_on_worker_lost=True,
+    autoretry_for=TRANSIENT,
+    retry_backoff=5,
+    retry_backoff_max=300,
+    max_retries=8,
+)
+def train_reward_model(self: Task, run_id: str) -> str:
+    """Train, evaluate and register the model of one training run (idempotent)."""
+    worker = f"{self.request.hostname or socket.gethostname()}:{self.request.id}"
+    return run_training(session_factory(), uuid.UUID(run_id), job_context(worker)).value
