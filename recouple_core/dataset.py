@@ -141,6 +141,28 @@ class PreferenceData:
             meta=dict(self.meta),
         )
 
+    def select_tasks(self, names: Sequence[str]) -> PreferenceData:
+        """The pairs of the tasks called ``names``, with the task table reduced to them.
+
+        Raises:
+            DatasetError: If a name is not one of the dataset's tasks.
+        """
+        missing = [n for n in names if n not in self.task_names]
+        if missing:
+            raise DatasetError(f"field task_names: no task called {', '.join(missing)}")
+        old = [self.task_names.index(n) for n in names]
+        remap = np.full(len(self.task_names), -1, np.int64)
+        remap[old] = np.arange(len(old))
+        sub = self.subset(np.flatnonzero(np.isin(self.task_id, old)))
+        return PreferenceData(
+            **{
+                **sub._fields(),
+                "task_id": remap[sub.task_id],
+                "task_texts": tuple(self.task_texts[i] for i in old),
+                "task_names": tuple(names),
+            }
+        )
+
     def with_rationales(self, rationale: np.ndarray | Sequence[str]) -> PreferenceData:
         """A copy whose rationale column is replaced (e.g. sparse or paraphrased reasons)."""
         return PreferenceData(

@@ -114,18 +114,40 @@ def _maniskill(ctx: TableContext, tasks: Sequence[str], obs: str = "state", **kw
     )
 
 
-def _ms_splits(suite: Any) -> dict[str, PreferenceData]:
-    return {
-        "id": concat_preferences(list(suite.val_id.values())),
-        "ood": concat_preferences(list(suite.val_ood.values())),
-    }
+@dataclass(frozen=True)
+class Pairs:
+    """Training pairs and validation splits of the requested tasks."""
+
+    train: PreferenceData
+    id: PreferenceData
+    ood: PreferenceData
+
+    def splits(self, *names: str) -> dict[str, PreferenceData]:
+        """The named validation splits (``id``, ``ood``)."""
+        return {n: getattr(self, n) for n in names}
+
+
+def _ms_pairs(ctx: TableContext, tasks: Sequence[str], obs: str = "state", **kw: Any) -> Pairs:
+    """One collection of all four tasks serves every setting: its pairs, cut to ``tasks``.
+
+    The pairs of a task do not depend on which other tasks were collected with it, so the
+    2-task setting is the 4-task data restricted to Pick and Place.
+    """
+    suite = _maniskill(ctx, FOUR_TASK, obs, **kw)
+    return Pairs(
+        suite.train.select_tasks(tasks),
+        concat_preferences([suite.val_id[t] for t in tasks]),
+        concat_preferences([suite.val_ood[t] for t in tasks]),
+    )
 
 
 def maniskill_table(ctx: TableContext, methods: Sequence[str] = FIVE) -> Iterator[Experiment]:
     """Table 1: 2-task (Pick, Place) and 4-task, ID and colour-swapped OOD."""
     for setting, tasks in (("2-task", TWO_TASK), ("4-task", FOUR_TASK)):
-        suite = _maniskill(ctx, tasks)
-        yield Experiment(setting, suite.train, _ms_splits(suite), methods, ctx.budget.maniskill)
+        pairs = _ms_pairs(ctx, tasks)
+        yield Experiment(
+            setting, pairs.train, pairs.splits("id", "ood"), methods, ctx.budget.maniskill
+        )
 
 
 def ablation_table(ctx: TableContext) -> Iterator[Experiment]:
@@ -139,10 +161,8 @@ def diversity_table(ctx: TableContext) -> Iterator[Experiment]:
         ("original", False, ("bt", "recouple-ec", "recouple-ic")),
         ("diversified", True, ("recouple-ec", "recouple-ic")),
     ):
-        suite = _maniskill(ctx, TWO_TASK, paraphrases=para)
-        yield Experiment(
-            setting, suite.train, {"ood": _ms_splits(suite)["ood"]}, methods, ctx.budget.maniskill
-        )
+        pairs = _ms_pairs(ctx, TWO_TASK, paraphrases=para)
+        yield Experiment(setting, pairs.train, pairs.splits("ood"), methods, ctx.budget.maniskill)
 
 
 def sparsify(data: PreferenceData, fraction: float, seed: int) -> PreferenceData:
@@ -153,12 +173,12 @@ def sparsify(data: PreferenceData, fraction: float, seed: int) -> PreferenceData
 
 def sparse_table(ctx: TableContext) -> Iterator[Experiment]:
     """Rationales on 25%, 50% and 100% of the pairs (2-task, OOD)."""
-    suite = _maniskill(ctx, TWO_TASK)
+    pairs = _ms_pairs(ctx, TWO_TASK)
     for fraction in (0.25, 0.5, 1.0):
         yield Experiment(
             f"{fraction:.0%}",
-            sparsify(suite.train, fraction, 0),
-            {"ood": _ms_splits(suite)["ood"]},
+            sparsify(pairs.train, fraction, 0),
+            pairs.splits("ood"),
             ("recouple-ec", "recouple-ic"),
             ctx.budget.maniskill,
         )
@@ -167,19 +187,15 @@ def sparse_table(ctx: TableContext) -> Iterator[Experiment]:
 def scaling_table(ctx: TableContext) -> Iterator[Experiment]:
     """200 to 2000 preference queries per task (2-task, OOD)."""
     for n in (200, 500, 1000, 2000):
-        suite = _maniskill(ctx, TWO_TASK, train_pairs=n)
-        yield Experiment(
-            str(n), suite.train, {"ood": _ms_splits(suite)["ood"]}, MULTI, ctx.budget.maniskill
-        )
+        pairs = _ms_pairs(ctx, TWO_TASK, train_pairs=n)
+        yield Experiment(str(n), pairs.train, pairs.splits("ood"), MULTI, ctx.budget.maniskill)
 
 
 def maniskill_image_table(ctx: TableContext) -> Iterator[Experiment]:
     """Image observations (128×128 RGB, T = 64): 2-task (Pick, Push) and 4-task, OOD."""
     for setting, tasks in (("2-task", ("pick", "push")), ("4-task", FOUR_TASK)):
-        suite = _maniskill(ctx, tasks, obs="image")
-        yield Experiment(
-            setting, suite.train, {"ood": _ms_splits(suite)["ood"]}, FIVE, ctx.budget.image
-        )
+        pairs = _ms_pairs(ctx, tasks, obs="image")
+        yield Experiment(setting, pairs.train, pairs.splits("ood"), FIVE, ctx.budget.image)
 
 
 def metaworld_table(ctx: TableContext) -> Iterator[Experiment]:

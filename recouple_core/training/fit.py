@@ -10,8 +10,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from recouple_core.config import TrainConfig
 from recouple_core.dataset import PreferenceData
 from recouple_core.encoders.language import LanguageEncoder
@@ -35,16 +33,7 @@ class FitResult:
 
 def task_subset(data: PreferenceData, name: str) -> PreferenceData:
     """The pairs of the task called ``name``, with a one-task table."""
-    k = data.task_names.index(name)
-    sub = data.subset(np.flatnonzero(data.task_id == k))
-    return PreferenceData(
-        **{
-            **sub._fields(),
-            "task_id": np.zeros(sub.n_pairs, np.int64),
-            "task_texts": (data.task_texts[k],),
-            "task_names": (name,),
-        }
-    )
+    return data.select_tasks([name])
 
 
 def fit(
