@@ -17,7 +17,9 @@ from server.errors import register_exception_handlers
 from server.export.router import router as export_router
 from server.jobs import RENDER_TRAJECTORY, JobDispatcher, ThreadDispatcher
 from server.projects.router import router as projects_router
+from server.registry.router import router as registry_router
 from server.rendering import make_render_job
+from server.scoring.router import router as scoring_router
 from server.training.router import router as training_router
 from server.trajectories.router import router as trajectories_router
 
@@ -70,4 +72,6 @@ def _api_router() -> APIRouter:
     for router in (projects_router, trajectories_router, annotation_router, export_router):
         api.include_router(router)
     api.include_router(training_router)
+    api.include_router(registry_router)
+    api.include_router(scoring_router)
     return api

@@ -1,0 +1,58 @@
+"""Registry operations: list, promote by hand, roll back (the unit of work commits)."""
+
+from __future__ import annotations
+
+import uuid
+
+from sqlalchemy.orm import Session
+
+from server.db.base import utcnow
+from server.db.models import Annotator
+from server.db.training_models import ModelPromotion, ModelVersion, PromotionReason
+from server.errors import Conflict, NotFound
+from server.projects.service import get_project
+from server.registry import repository as repo
+from server.registry.schemas import ModelVersionList, ModelVersionRead
+
+
+def _read(version: ModelVersion, active: ModelVersion | None) -> ModelVersionRead:
+    out = ModelVersionRead.model_validate(version)
+    out.active = active is not None and active.id == version.id
+    return out
+
+
+def list_versions(session: Session, project_id: uuid.UUID, caller: Annotator) -> ModelVersionList:
+    """Every version of the project, newest first, flagged active or not."""
+    project = get_project(session, project_id, caller)
+    active = repo.active(session, project.id)
+    items = [_read(v, active) for v in repo.versions_of(session, project.id)]
+    number = active.version if active is not None else None
+    return ModelVersionList(items=items, total=len(items), active_version=number)
+
+
+def promote(
+    session: Session, project_id: uuid.UUID, number: int, caller: Annotator
+) -> ModelVersionRead:
+    """Make version ``number`` the active model (scoring switches on its next request)."""
+    project = get_project(session, project_id, caller)
+    version = repo.version_by_number(session, project.id, number)
+    if version is None:
+        raise NotFound(f"version: project has no model version {number}")
+    repo.live_promotions(session, project.id, 1)  # lock: promotions are ordered
+    session.add(
+        ModelPromotion(project_id=project.id, version_id=version.id, reason=PromotionReason.MANUAL)
+    )
+    session.flush()
+    return _read(version, version)
+
+
+def roll_back(session: Session, project_id: uuid.UUID, caller: Annotator) -> ModelVersionRead:
+    """Undo the newest promotion: the version active before it is active again."""
+    project = get_project(session, project_id, caller)
+    live = repo.live_promotions(session, project.id, 2)
+    if len(live) < 2:
+        raise Conflict("version: there is no earlier promoted version to roll back to")
+    live[0].rolled_back_at = utcnow()
+    session.flush()
+    previous = session.get_one(ModelVersion, live[1].version_id)
+    return _read(previous, previous)

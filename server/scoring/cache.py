@@ -1,0 +1,49 @@
+"""Scorers kept in the API process, one per model version, swapped by promotion.
+
+Each request looks up the project's active version and takes that version's scorer from the
+cache (loading it on first use). A promotion changes the answer of the look-up: new requests
+get the new scorer while requests already running finish with the one they hold, so nothing
+is dropped. Language encoders are shared between versions with the same spec.
+"""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from collections import OrderedDict
+from pathlib import Path
+
+from recouple_core.checkpoint import load_checkpoint
+from recouple_core.encoders.language import LanguageEncoder, load_language_encoder
+from recouple_core.inference import RewardScorer
+
+
+class ScorerCache:
+    """At most ``capacity`` loaded model versions (least recently used evicted)."""
+
+    def __init__(self, data_dir: Path, capacity: int = 4) -> None:
+        self.data_dir = data_dir
+        self.capacity = capacity
+        self._scorers: OrderedDict[uuid.UUID, RewardScorer] = OrderedDict()
+        self._encoders: dict[str, LanguageEncoder] = {}
+        self._lock = threading.Lock()
+        self.loads = 0
+
+    def get(self, version_id: uuid.UUID, checkpoint: str, encoder_spec: str) -> RewardScorer:
+        """The scorer of a version, loaded from ``data_dir / checkpoint`` on first use."""
+        with self._lock:
+            scorer = self._scorers.get(version_id)
+            if scorer is not None:
+                self._scorers.move_to_end(version_id)
+                return scorer
+            # Loading under the lock: concurrent first requests load a version once.
+            ckpt = load_checkpoint(self.data_dir / checkpoint)
+            encoder = self._encoders.get(encoder_spec)
+            if encoder is None:
+                encoder = self._encoders[encoder_spec] = load_language_encoder(encoder_spec)
+            scorer = RewardScorer.from_checkpoint(ckpt, encoder)
+            self._scorers[version_id] = scorer
+            self.loads += 1
+            while len(self._scorers) > self.capacity:
+                self._scorers.popitem(last=False)
+            return scorer

@@ -1,0 +1,106 @@
+"""Routes: score trajectories with a project's active model; create scoring API keys."""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Request
+from pydantic import ValidationError
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
+
+from server.db.session import unit_of_work
+from server.deps import AdminDep, SessionDep, SettingsDep, bearer_token
+from server.errors import InvalidInput, describe_validation_errors
+from server.projects.service import get_project
+from server.scoring import service
+from server.scoring.cache import ScorerCache
+from server.scoring.schemas import ScoreRequest, ScoreResponse, ScoringKeyCreate, ScoringKeyCreated
+from server.trajectories.router import read_limited_body
+
+router = APIRouter(tags=["scoring"])
+_CACHE_LOCK = threading.Lock()
+NPZ_TYPES = ("application/x-npz", "application/octet-stream", "application/zip")
+
+SCORE_DOC = {
+    "requestBody": {
+        "content": {
+            "application/json": {"schema": ScoreRequest.model_json_schema()},
+            "application/x-npz": {"schema": {"type": "string", "format": "binary"}},
+        },
+        "required": True,
+    }
+}
+
+
+def get_scorer_cache(request: Request, settings: SettingsDep) -> ScorerCache:
+    """The app's scorer cache (created on first use)."""
+    state = request.app.state
+    with _CACHE_LOCK:
+        if getattr(state, "scorer_cache", None) is None:
+            state.scorer_cache = ScorerCache(settings.data_dir)
+    cache: ScorerCache = state.scorer_cache
+    return cache
+
+
+def get_read_session(request: Request) -> Iterator[Session]:
+    """A read-only unit of work: scoring never takes SQLite's write lock."""
+    state = request.app.state
+    with unit_of_work(state.sessionmaker, state.dispatcher, read_only=True) as session:
+        yield session
+
+
+CacheDep = Annotated[ScorerCache, Depends(get_scorer_cache)]
+ReadSessionDep = Annotated[Session, Depends(get_read_session, scope="function")]
+
+
+def _parse(content: bytes, content_type: str) -> tuple[list[service.Item], ScoreRequest]:
+    if content_type.startswith(NPZ_TYPES):
+        return service.items_from_npz(content), ScoreRequest()
+    if not content_type.startswith("application/json"):
+        raise InvalidInput("content-type", "send application/json or application/x-npz")
+    try:
+        body = ScoreRequest.model_validate_json(content)
+    except ValidationError as exc:
+        raise InvalidInput("body", describe_validation_errors(exc.errors())) from exc
+    return service.items_from_json(body), body
+
+
+@router.post("/projects/{project_id}/score", response_model=ScoreResponse, openapi_extra=SCORE_DOC)
+async def score_trajectories(
+    project_id: uuid.UUID,
+    request: Request,
+    session: ReadSessionDep,
+    settings: SettingsDep,
+    cache: CacheDep,
+) -> ScoreResponse:
+    """Per-step rewards and returns (and, with a rationale, their parts) with the active model."""
+    token = bearer_token(request)
+    content = await read_limited_body(request, settings.max_upload_bytes)
+    rationale = request.query_params.get("rationale")
+
+    def work() -> ScoreResponse:
+        project = service.authorise(session, token, project_id)
+        items, body = _parse(content, request.headers.get("content-type", ""))
+        service.validate(items, project, settings.max_trajectory_steps)
+        version = service.active_model(session, project)
+        return service.score(
+            cache, version, project, items, body.rationale or rationale, body.task_text
+        )
+
+    return await run_in_threadpool(work)
+
+
+@router.post(
+    "/projects/{project_id}/scoring-keys", response_model=ScoringKeyCreated, status_code=201
+)
+def create_scoring_key(
+    project_id: uuid.UUID, body: ScoringKeyCreate, session: SessionDep, admin: AdminDep
+) -> ScoringKeyCreated:
+    """A new API key for the project's scoring endpoint; the key is shown only now (admin)."""
+    project = get_project(session, project_id, admin)
+    row, key = service.create_key(session, project, body.name)
+    return ScoringKeyCreated(id=row.id, project_id=project.id, name=row.name, key=key)

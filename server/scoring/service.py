@@ -1,0 +1,178 @@
+"""Scoring: request → validated arrays → ``RewardScorer`` → response, plus API keys."""
+
+from __future__ import annotations
+
+import io
+import uuid
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from server.db.models import Annotator, ObservationKind, Project, Role
+from server.db.training_models import ModelVersion, ScoringKey, active_version
+from server.errors import Conflict, Forbidden, InvalidInput, NotFound, Unauthorized
+from server.projects.repository import annotator_by_token_hash
+from server.scoring.cache import ScorerCache
+from server.scoring.schemas import ScoreRequest, ScoreResponse, TrajectoryScore
+from server.security import hash_token, new_token
+
+
+@dataclass(frozen=True)
+class Item:
+    """One trajectory to score."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rationale: str | None
+
+
+def create_key(session: Session, project: Project, name: str) -> tuple[ScoringKey, str]:
+    """A new scoring key for the project and its plain text (stored hashed)."""
+    key = new_token()
+    row = ScoringKey(project_id=project.id, name=name, token_hash=hash_token(key))
+    session.add(row)
+    session.flush()
+    return row, key
+
+
+def authorise(session: Session, token: str | None, project_id: uuid.UUID) -> Project:
+    """The project, if ``token`` is one of its scoring keys or an admin token."""
+    if not token:
+        raise Unauthorized("missing API key: send 'Authorization: Bearer <key>'")
+    digest = hash_token(token)
+    key = session.scalars(sa.select(ScoringKey).where(ScoringKey.token_hash == digest)).first()
+    holder: Annotator | None = None if key is not None else annotator_by_token_hash(session, digest)
+    if key is None and holder is None:
+        raise Unauthorized("unknown API key")
+    project = session.get(Project, project_id)
+    if key is not None and key.project_id != project_id:
+        raise NotFound(f"project_id: no project {project_id}")
+    if holder is not None and holder.role is not Role.ADMIN:
+        raise Forbidden("scoring needs a scoring key of the project or an admin token")
+    if project is None:
+        raise NotFound(f"project_id: no project {project_id}")
+    return project
+
+
+def active_model(session: Session, project: Project) -> ModelVersion:
+    """The project's active version; 409 when it has none yet."""
+    version = session.scalars(active_version(project.id)).first()
+    if version is None:
+        raise Conflict("project_id: the project has no active model yet (train one first)")
+    return version
+
+
+def items_from_json(body: ScoreRequest) -> list[Item]:
+    """The trajectories of a JSON body."""
+    if body.trajectories is not None:
+        if body.obs is not None or body.actions is not None:
+            raise InvalidInput("body", "send either obs/actions or trajectories, not both")
+        if not body.trajectories:
+            raise InvalidInput("trajectories", "must hold at least one trajectory")
+        return [
+            Item(
+                _array(t.obs, f"trajectories[{i}].obs"),
+                _array(t.actions, f"trajectories[{i}].actions"),
+                t.rationale,
+            )
+            for i, t in enumerate(body.trajectories)
+        ]
+    if body.obs is None or body.actions is None:
+        raise InvalidInput("body", "send obs and actions (one trajectory) or trajectories")
+    return [Item(_array(body.obs, "obs"), _array(body.actions, "actions"), None)]
+
+
+def items_from_npz(content: bytes) -> list[Item]:
+    """An .npz body: ``obs`` (T, ...) or (N, T, ...), ``actions`` (or ``act``) to match."""
+    try:
+        with np.load(io.BytesIO(content), allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError) as exc:
+        raise InvalidInput("body", f"not a readable .npz file ({exc})") from exc
+    if "act" in arrays and "actions" not in arrays:
+        arrays["actions"] = arrays.pop("act")
+    for key in ("obs", "actions"):
+        if key not in arrays:
+            raise InvalidInput(key, "missing from the .npz file")
+    obs, actions = arrays["obs"], arrays["actions"]
+    if actions.ndim == 2:
+        return [Item(obs, actions, None)]
+    if actions.ndim != 3 or len(obs) != len(actions):
+        raise InvalidInput(
+            "actions", f"expected (T, A) or (N, T, A) matching obs, got {actions.shape}"
+        )
+    return [Item(obs[i], actions[i], None) for i in range(len(actions))]
+
+
+def _array(value: Any, field: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (ValueError, TypeError) as exc:
+        raise InvalidInput(field, "must be a rectangular array of numbers") from exc
+    return arr
+
+
+def validate(items: list[Item], project: Project, max_steps: int) -> None:
+    """Shapes match the project, values are finite, lengths within limits."""
+    shape = tuple(project.observation_shape)
+    for i, item in enumerate(items):
+        where = f"trajectories[{i}]" if len(items) > 1 else ""
+        prefix = f"{where}." if where else ""
+        steps = item.obs.shape[0] if item.obs.ndim else 0
+        if item.obs.shape[1:] != shape or not 1 <= steps <= max_steps:
+            raise InvalidInput(
+                f"{prefix}obs",
+                f"expected shape (T, {', '.join(map(str, shape))}) with 1 <= T <= {max_steps}, "
+                f"got {item.obs.shape}",
+            )
+        if item.actions.shape != (steps, project.action_dim):
+            raise InvalidInput(
+                f"{prefix}actions",
+                f"expected shape ({steps}, {project.action_dim}), got {item.actions.shape}",
+            )
+        for key, arr in (("obs", item.obs), ("actions", item.actions)):
+            if arr.dtype.kind not in "fiu" or not np.isfinite(arr).all():
+                raise InvalidInput(f"{prefix}{key}", "contains NaN, Inf or non-numbers")
+
+
+def score(
+    cache: ScorerCache,
+    version: ModelVersion,
+    project: Project,
+    items: list[Item],
+    body_rationale: str | None,
+    task_text: str | None,
+) -> ScoreResponse:
+    """Score the items with the version's scorer, batching trajectories of equal length."""
+    scorer = cache.get(version.id, version.checkpoint, version.encoder)
+    image = project.observation_kind is ObservationKind.IMAGE
+    groups: dict[tuple[int, bool], list[int]] = defaultdict(list)
+    for i, item in enumerate(items):
+        groups[(item.obs.shape[0], (item.rationale or body_rationale) is not None)].append(i)
+    out: list[TrajectoryScore | None] = [None] * len(items)
+    for (_, with_reason), index in groups.items():
+        obs = np.stack([items[i].obs for i in index]).astype(np.uint8 if image else np.float32)
+        act = np.stack([items[i].actions for i in index]).astype(np.float32)
+        reasons = (
+            [items[i].rationale or body_rationale or "" for i in index] if with_reason else None
+        )
+        result = scorer.score(obs, act, task_text or project.task_text, reasons)
+        for k, i in enumerate(index):
+            out[i] = _item(result, k)
+    return ScoreResponse(
+        model_version=version.version, model_id=version.id, items=[o for o in out if o is not None]
+    )
+
+
+def _item(result: Any, k: int) -> TrajectoryScore:
+    score = TrajectoryScore(
+        step_rewards=result.step_rewards[k].tolist(), total=float(result.returns[k])
+    )
+    if result.aligned is not None:
+        score.aligned, score.orthogonal = float(result.aligned[k]), float(result.orthogonal[k])
+        score.step_aligned = result.step_aligned[k].tolist()
+    return score
