@@ -29,6 +29,7 @@ def make_celery(settings: WorkerSettings) -> Celery:
         task_serializer="json",
         result_serializer="json",
         accept_content=["json"],
+        task_default_queue=settings.queue,
         task_acks_late=True,
         task_reject_on_worker_lost=True,
         worker_prefetch_multiplier=1,

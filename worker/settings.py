@@ -19,6 +19,7 @@ class WorkerSettings(Settings):
     result_backend: str = Field(
         default="", description="Celery results; empty means SQLite in data_dir/results.sqlite3"
     )
+    queue: str = Field(default="recouple", description="the Celery queue tasks are sent to")
     broker_polling_interval: float = Field(default=0.1, gt=0, description="SQLite broker poll")
     encoder_cache_dir: Path | None = Field(default=None, description="text embedding cache")
     training_soft_time_limit: int = Field(default=3600, gt=0, description="seconds per attempt")

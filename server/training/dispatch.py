@@ -24,16 +24,18 @@ class CeleryDispatcher:
         broker_url: str,
         fallback: JobDispatcher,
         routed: Iterable[str] = (TRAIN_REWARD_MODEL,),
+        queue: str = "recouple",
         connect_timeout: float = 2.0,
     ) -> None:
         self.app = Celery("recouple-api", broker=broker_url, set_as_current=False)
         self.app.conf.update(task_serializer="json", broker_connection_timeout=connect_timeout)
         self.fallback = fallback
         self.routed = frozenset(routed)
+        self.queue = queue
 
     def send(self, name: str, kwargs: JobKwargs) -> None:
         """Publish job ``name`` (one quick try: the relay covers a broker outage)."""
         if name not in self.routed:
             self.fallback.send(name, kwargs)
             return
-        self.app.send_task(name, kwargs=dict(kwargs), retry=False)
+        self.app.send_task(name, kwargs=dict(kwargs), queue=self.queue, retry=False)
