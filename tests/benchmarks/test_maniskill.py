@@ -173,6 +173,25 @@ def test_suite_builds_end_to_end_and_reuses_its_cache(tmp_path: Path) -> None:
     np.testing.assert_array_equal(again.train.obs_a, train.obs_a)
 
 
+@pytest.mark.sim
+def test_collection_does_not_depend_on_the_worker_count(tmp_path: Path) -> None:
+    built = [
+        build_maniskill_suite(
+            tmp_path / f"workers{workers}",
+            tasks=["pull"],
+            train_episodes=1,
+            val_episodes=1,
+            train_pairs=4,
+            val_pairs=2,
+            progress=False,
+            workers=workers,
+        )
+        for workers in (1, 2)
+    ]
+    np.testing.assert_array_equal(built[0].train.obs_a, built[1].train.obs_a)
+    np.testing.assert_array_equal(built[0].val_ood["pull"].obs_b, built[1].val_ood["pull"].obs_b)
+
+
 def _fake_episodes(value: float, n: int = 3, steps: int = 10) -> dict[str, np.ndarray]:
     obs = np.full((n, steps + 1, 52), value, dtype=np.float32)
     obs[:, :, 0] = np.arange(steps + 1)  # step index, to check the windows

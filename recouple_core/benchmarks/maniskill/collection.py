@@ -163,7 +163,7 @@ def load_or_collect(
 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, Any], bool]:
     """Trajectories of every group, from the cache when it matches ``config``.
 
-    Collection runs ``workers`` processes (fork) over fixed chunks of :data:`CHUNK` episodes;
+    Collection runs ``workers`` processes (spawned) over fixed chunks of :data:`CHUNK` episodes;
     the data do not depend on ``workers``.
 
     Returns:
@@ -223,8 +223,9 @@ def _results(jobs: Sequence[Job], workers: int) -> Iterator[tuple[Job, dict[str,
     if workers <= 1:
         yield from map(_run, jobs)
         return
-    # fork: works from scripts without a __main__ guard (spawn would re-run them).
-    with mp.get_context("fork").Pool(workers, initializer=_init_worker) as pool:
+    # spawn, not fork: a child forked after SAPIEN started in the parent hangs (measured).
+    # Scripts calling this need the usual ``if __name__ == "__main__":`` guard.
+    with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
         yield from pool.imap_unordered(_run, jobs)
 
 

@@ -12,7 +12,9 @@ Profiles (oracle episodes per task and target; pair counts are the same in both)
   training pair on average) and 50 per target in each validation split; images 50 / 10.
 - ``quick``: state 100 / 25, images 25 / 8: segments of the 1000 training pairs are drawn from a
   fifth as many episodes (about 47 windows of T = 4 each), validation pairs from half as many.
-  Collecting the state data of the four tasks takes about 7 minutes on our 2-core CPU.
+  Collecting the quick state data of the four tasks (1200 episodes, 60 000 steps) took 8.2
+  minutes with 2 workers and 12.3 with 1 on our 2-core CPU while other jobs shared it; image
+  episodes cost about 6 s each (64 rendered steps).
 
 Observations: ``obs_mode="state"`` gives 52-d states, 50-step episodes, T = 4, 1000 training
 pairs per task; ``"image"`` gives 128×128 RGB frames, T = 64 and 500 training pairs per task.
