@@ -7,9 +7,13 @@ privileged simulator state (TCP pose, target cube pose, goal), acting through
 gripper pointing down, and the gripper command.
 
 - pick: above the cube, descend, close, carry to the goal sphere and hold it there.
-- place: pick, lift, carry above the bin with the cube's faces aligned to the bin, open.
+- place: pick, lift, carry over the bin turning the cube square to its walls, lower it in, open.
 - push: behind the cube (−x side) at table height with a closed gripper, push to x = 0.2.
 - pull: beyond the cube (+x side), descend, pull back to x = −0.25.
+
+Measured success (quick profile, seed 0: per task and target 125 episodes in the training
+colours, 25 colour-swapped): 100% everywhere except place with the larger cube, 99% (training
+colours) and 96% (swapped). The other cube met the success test in 1 of the 1200 episodes.
 """
 
 from __future__ import annotations
