@@ -18,13 +18,14 @@ EVALUATE_MODEL = "recouple.evaluate_model"
 
 def make_celery(settings: WorkerSettings) -> Celery:
     """A Celery app for ``settings``; connects to nothing until used."""
-    broker = settings.resolved_broker_url
-    if broker.startswith("sqla+"):
+    broker, backend = settings.resolved_broker_url, settings.resolved_result_backend
+    if broker.startswith("sqla+sqlite") or backend.startswith("db+sqlite"):
         settings.data_dir.mkdir(parents=True, exist_ok=True)
+    if broker.startswith("sqla+"):
         # Passing polling_interval through broker_transport_options breaks (kombu hands it to
         # create_engine); the class attribute is what the transport reads.
         kombu_sqlalchemy.Transport.polling_interval = settings.broker_polling_interval
-    app = Celery("recouple", broker=broker, backend=settings.resolved_result_backend)
+    app = Celery("recouple", broker=broker, backend=backend)
     app.conf.update(
         task_serializer="json",
         result_serializer="json",

@@ -6,9 +6,6 @@ Embedded stack: SQLite database and the SQLite broker. Production stack: Postgre
 
 from __future__ import annotations
 
-import os
-import uuid
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,32 +19,9 @@ from recouple_core.inference import RewardScorer
 from tests.server.factories import auth
 from tests.server.test_training_api import RUN_BODY
 from tests.worker.live import celery_worker, wait_for, worker_env
-from tests.worker.stack import Stack, api_app, label_through_api, migrated_database
+from tests.worker.stack import Stack, api_app, label_through_api
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(params=["embedded", pytest.param("production", marks=pytest.mark.postgres)])
-def stack(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Stack]:
-    """SQLite + SQLite broker, or PostgreSQL + Redis."""
-    queue = f"test-{uuid.uuid4().hex[:8]}"
-    if request.param == "embedded":
-        with migrated_database(None, tmp_path) as url:
-            yield Stack(
-                url, tmp_path / "data", f"sqla+sqlite:///{tmp_path / 'broker.sqlite3'}", queue
-            )
-        return
-    pg, redis = (
-        os.environ.get("RECOUPLE_TEST_DATABASE_URL"),
-        os.environ.get("RECOUPLE_TEST_REDIS_URL"),
-    )
-    if not pg or not redis:
-        pytest.skip(
-            "RECOUPLE_TEST_DATABASE_URL or RECOUPLE_TEST_REDIS_URL is not set "
-            "(scripts/test.sh sets both)"
-        )
-    with migrated_database(pg, tmp_path) as url:
-        yield Stack(url, tmp_path / "data", redis, queue)
 
 
 def run_status(client: TestClient, admin: str, run_id: str) -> dict[str, Any] | None:
