@@ -25,6 +25,7 @@ from recouple_core.benchmarks.maniskill import (
     make_pairs,
     rollout,
 )
+from recouple_core.benchmarks.maniskill.suite import _SplitDrawer
 from recouple_core.dataset import PreferenceData
 
 # ManiSkill 3.0.1 calls np.isnan on torch tensors every step (NumPy 2 deprecation, not ours).
@@ -233,6 +234,21 @@ def test_paraphrases_are_sixteen_per_task_and_used() -> None:
         rng=np.random.default_rng(1),
     )
     assert set(pairs["rationale"].tolist()) == set(PARAPHRASES["push"])
+
+
+def test_a_tasks_pairs_do_not_depend_on_the_other_tasks() -> None:
+    groups = {
+        f"{task}-train-{target}": _fake_episodes(1.0 if target == "larger" else -1.0)
+        for task in ("pick", "pull")
+        for target in ("larger", "smaller")
+    }
+    alone = _SplitDrawer(groups, "state", seed=3)
+    after_pick = _SplitDrawer(groups, "state", seed=3)
+    after_pick("pick", "train", 30, default_annotator())
+    first = alone("pull", "train", 30, default_annotator())
+    second = after_pick("pull", "train", 30, default_annotator())
+    np.testing.assert_array_equal(first.obs_a, second.obs_a)
+    np.testing.assert_array_equal(first.label, second.label)
 
 
 def test_whole_episode_segments_pair_distinct_episodes() -> None:

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from recouple_core.benchmarks.maniskill.collection import (
+    SPLITS,
     Counts,
     collection_config,
     load_or_collect,
@@ -273,7 +274,11 @@ def _episode_counts(
 
 
 class _SplitDrawer:
-    """Draws one task's pairs of one split from the collected episodes, one rng for all."""
+    """Draws one task's pairs of one split from the collected episodes.
+
+    Each (task, split) has its own rng, seeded by the suite seed and the names, so a task's
+    pairs do not depend on which other tasks the suite holds.
+    """
 
     def __init__(
         self, data: Mapping[str, Mapping[str, np.ndarray]], obs_mode: str, seed: int
@@ -282,7 +287,6 @@ class _SplitDrawer:
         self.length = SEGMENT_LENGTH[obs_mode]
         self.obs_key = "images" if obs_mode == "image" else "obs"
         self.seed = seed
-        self.rng = np.random.default_rng(seed)
 
     def __call__(
         self, task: str, split: str, n: int, annotator: SimulatedAnnotator
@@ -293,7 +297,7 @@ class _SplitDrawer:
             n=n,
             length=self.length,
             annotator=annotator,
-            rng=self.rng,
+            rng=np.random.default_rng([self.seed, TASKS.index(task), SPLITS.index(split)]),
             obs_key=self.obs_key,
         )
         meta = {"suite": "maniskill", "split": split, "seed": self.seed}
