@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import socket
 import uuid
+from typing import Any
 
 import sqlalchemy as sa
 from celery import Task, shared_task
 from celery.exceptions import SoftTimeLimitExceeded
 from kombu.exceptions import OperationalError as BrokerError
 
-from worker.celery_app import TRAIN_REWARD_MODEL
+from worker.celery_app import EVALUATE_MODEL, TRAIN_REWARD_MODEL
+from worker.jobs.evaluation import evaluate_version
 from worker.jobs.training import JobContext, run_training
 from worker.resources import language_encoder, session_factory
 from worker.settings import get_worker_settings
@@ -49,3 +51,17 @@ def train_reward_model(self: Task, run_id: str) -> str:
     """Train, evaluate and register the model of one training run (idempotent)."""
     worker = f"{self.request.hostname or socket.gethostname()}:{self.request.id}"
     return run_training(session_factory(), uuid.UUID(run_id), job_context(worker)).value
+
+
+@shared_task(
+    name=EVALUATE_MODEL,
+    bind=True,
+    acks_late=True,
+    autoretry_for=TRANSIENT,
+    retry_backoff=5,
+    max_retries=8,
+)
+def evaluate_model(self: Task, version_id: str) -> dict[str, Any]:
+    """Re-measure a registered version on the project's held-out labels (safe to repeat)."""
+    worker = f"{self.request.hostname or socket.gethostname()}:{self.request.id}"
+    return evaluate_version(session_factory(), uuid.UUID(version_id), job_context(worker))

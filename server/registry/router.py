@@ -35,3 +35,15 @@ def roll_back_model(
 ) -> ModelVersionRead:
     """Undo the newest promotion; returns the version active again (admin)."""
     return service.roll_back(session, project_id, admin)
+
+
+@router.post(
+    "/projects/{project_id}/models/{version}/evaluate",
+    response_model=ModelVersionRead,
+    status_code=202,
+)
+def evaluate_model_version(
+    project_id: uuid.UUID, version: int, session: SessionDep, admin: AdminDep
+) -> ModelVersionRead:
+    """Queue a re-measurement on the held-out labels now (admin); see ``metrics.evaluations``."""
+    return service.request_evaluation(session, project_id, version, admin)

@@ -10,9 +10,13 @@ from server.db.base import utcnow
 from server.db.models import Annotator
 from server.db.training_models import ModelPromotion, ModelVersion, PromotionReason
 from server.errors import Conflict, NotFound
+from server.jobs import enqueue
 from server.projects.service import get_project
 from server.registry import repository as repo
 from server.registry.schemas import ModelVersionList, ModelVersionRead
+
+# The worker's task name; the server names it and never imports the worker.
+EVALUATE_MODEL = "recouple.evaluate_model"
 
 
 def _read(version: ModelVersion, active: ModelVersion | None) -> ModelVersionRead:
@@ -56,3 +60,15 @@ def roll_back(session: Session, project_id: uuid.UUID, caller: Annotator) -> Mod
     session.flush()
     previous = session.get_one(ModelVersion, live[1].version_id)
     return _read(previous, previous)
+
+
+def request_evaluation(
+    session: Session, project_id: uuid.UUID, number: int, caller: Annotator
+) -> ModelVersionRead:
+    """Queue a re-measurement of version ``number`` on the project's held-out labels."""
+    project = get_project(session, project_id, caller)
+    version = repo.version_by_number(session, project.id, number)
+    if version is None:
+        raise NotFound(f"version: project has no model version {number}")
+    enqueue(session, EVALUATE_MODEL, {"version_id": str(version.id)})
+    return _read(version, repo.active(session, project.id))

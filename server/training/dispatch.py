@@ -13,6 +13,7 @@ from collections.abc import Iterable
 from celery import Celery
 
 from server.jobs import JobDispatcher, JobKwargs
+from server.registry.service import EVALUATE_MODEL
 from server.training.service import TRAIN_REWARD_MODEL
 
 
@@ -23,7 +24,7 @@ class CeleryDispatcher:
         self,
         broker_url: str,
         fallback: JobDispatcher,
-        routed: Iterable[str] = (TRAIN_REWARD_MODEL,),
+        routed: Iterable[str] = (TRAIN_REWARD_MODEL, EVALUATE_MODEL),
         queue: str = "recouple",
         connect_timeout: float = 2.0,
     ) -> None:

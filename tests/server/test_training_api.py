@@ -10,10 +10,12 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from server.config import Settings
+from server.registry.service import EVALUATE_MODEL
 from server.training.service import TRAIN_REWARD_MODEL
 from tests.server.factories import admin_token, auth, create_annotator_token, create_project
 from tests.worker.conftest import hashing_only
 from tests.worker.factories import TINY_CONFIG, labelled_project
+from worker.celery_app import EVALUATE_MODEL as WORKER_EVALUATE
 from worker.celery_app import TRAIN_REWARD_MODEL as WORKER_TASK_NAME
 from worker.jobs.training import JobContext, run_training
 
@@ -40,6 +42,7 @@ def queue(client: TestClient, admin: str, project_id: str, **body: Any) -> dict[
 
 def test_the_server_and_worker_agree_on_the_task_name() -> None:
     assert TRAIN_REWARD_MODEL == WORKER_TASK_NAME
+    assert EVALUATE_MODEL == WORKER_EVALUATE
 
 
 def test_a_run_is_queued_and_sent_after_commit(client: TestClient, app: FastAPI) -> None:
@@ -127,3 +130,17 @@ def test_training_settings_round_trip(client: TestClient, app: FastAPI) -> None:
     assert read["defaults"]["method"] == "recouple-ic"
     bad = client.put(url, json={"train_every": 0}, headers=auth(admin))
     assert bad.status_code == 422 and "train_every" in bad.json()["detail"]
+
+
+def test_an_evaluation_is_queued_by_name(
+    client: TestClient, app: FastAPI, settings: Settings
+) -> None:
+    admin = admin_token(app)
+    pid = str(labelled_project(app.state.sessionmaker, 20).project_id)
+    train(app, queue(client, admin, pid)["id"], settings.data_dir)
+    resp = client.post(f"/api/v1/projects/{pid}/models/1/evaluate", headers=auth(admin))
+    assert resp.status_code == 202, resp.text
+    assert (
+        "recouple.evaluate_model",
+        {"version_id": resp.json()["id"]},
+    ) in app.state.dispatcher.sent

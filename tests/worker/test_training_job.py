@@ -143,3 +143,21 @@ def test_a_superseded_attempt_registers_nothing(
     assert claim_run(factory, run_id, "other", stale_after=30.0) is not None
     assert run_training(factory, run_id, ctx) is Outcome.SKIPPED  # held by a live worker
     assert _versions(factory) == [] and _run(factory, run_id).worker == "other"
+
+
+def test_a_version_is_re_evaluated_on_the_held_out_labels_of_now(
+    factory: sessionmaker[Session], ctx: JobContext
+) -> None:
+    from tests.worker.factories import add_labels
+    from worker.jobs.evaluation import evaluate_version
+
+    seeded = labelled_project(factory, 30)
+    run_training(factory, queue_run(factory, seeded.project_id), ctx)
+    (version,) = _versions(factory)
+    with factory.begin() as session:
+        add_labels(session, seeded, 30, seed=1)
+    record = evaluate_version(factory, version.id, ctx)
+    assert record["n_holdout"] > version.label_snapshot["n_holdout"]
+    assert record["accuracy"] is not None and 0.0 <= record["accuracy"] <= 1.0
+    (version,) = _versions(factory)
+    assert version.metrics["evaluations"] == [record]
