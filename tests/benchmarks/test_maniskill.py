@@ -131,6 +131,19 @@ def test_oracle_moves_the_intended_cube(task: str) -> None:
         assert episodes[0].obs.shape == (51, 52) and episodes[0].actions.shape == (50, 7)
 
 
+@pytest.mark.sim
+def test_image_observations_come_with_the_state() -> None:
+    env = make_env("push", "larger", obs_mode="image", episode_steps=2)
+    try:
+        episode = rollout(env, ScriptedOracle("push"), seed=0, steps=2)
+    finally:
+        env.close()
+    assert episode.images is not None
+    assert episode.images.shape == (3, 128, 128, 3) and episode.images.dtype == np.uint8
+    assert episode.images.std() > 10  # a rendered scene, not a blank frame
+    assert episode.obs.shape == (3, 52)
+
+
 def _rows(arrays: np.ndarray) -> set[bytes]:
     return {row.tobytes() for row in arrays.reshape(-1, arrays.shape[-1])}
 
