@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 # Modules that add sub-commands. The library's own (train, eval, score, bench) come first.
-COMMAND_MODULES = ("recouple_core.cli", "server.cli")
+COMMAND_MODULES = ("recouple_core.cli", "server.cli", "worker.cli", "worker.simulate")
 OPTIONAL = {"fastapi", "sqlalchemy", "uvicorn", "alembic", "pydantic_settings", "celery"}
 
 
