@@ -27,7 +27,7 @@ x-app: &app
       COPY migrations ./migrations
       COPY alembic.ini ./
       COPY web ./web
-      # issue 5 adds: COPY worker ./worker
+      COPY worker ./worker
       RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu \
           && pip install --no-cache-dir -e ".[server,worker]" "metaworld>=3.1"
   environment: *env
@@ -83,6 +83,28 @@ services:
       interval: 10s
       timeout: 5s
       retries: 6
+
+  # Training workers: `docker compose up --scale worker=3` for more. They share the data
+  # volume with the api (checkpoints in /data/models); on other machines mount the same
+  # storage at /data and point RECOUPLE_DATABASE_URL / RECOUPLE_BROKER_URL here (docs/worker.md).
+  worker:
+    <<: *app
+    environment:
+      <<: *env
+      RECOUPLE_REDISPATCH_SECONDS: ${RECOUPLE_REDISPATCH_SECONDS:-15}
+    command: ["celery", "-A", "worker.celery_app", "worker", "--loglevel=INFO", "--concurrency=1"]
+    depends_on:
+      db:
+        condition: service_healthy
+      broker:
+        condition: service_healthy
+      api:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD-SHELL", "celery -A worker.celery_app inspect ping -d celery@$$HOSTNAME --timeout 10"]
+      interval: 30s
+      timeout: 20s
+      retries: 3
 
 volumes:
   db-data:
