@@ -21,7 +21,9 @@ pairs per task; ``"image"`` gives 128×128 RGB frames, T = 64 and 500 training p
 An image segment of T = 64 needs 64-step episodes, so image collection runs episodes of 64 steps
 (the oracle holds the cube at its goal after finishing) and each segment is a whole episode.
 Validation: 50 in-distribution and 50 colour-swapped pairs per task, from separately collected
-episodes.
+episodes. Memory: an image training set holds 2 × 500 × 64 frames of 48 KiB per task, 3.1 GB
+(the 4-task set 12.6 GB, and concatenating the tasks copies it once more); measured for one
+task (push, quick): 7.7 minutes of collection with 2 workers, 6.5 GB peak memory.
 """
 
 from __future__ import annotations
