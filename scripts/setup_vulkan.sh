@@ -47,9 +47,9 @@ add_backports_source() {
     awk -v RS='' -v ORS='\n\n' '/\nSuites:[^\n]*bookworm( |\n|$)/ && !/security/' "$src" |
       sed -E 's/^Suites:.*/Suites: bookworm-backports/' | awk -v RS='' -v ORS='\n\n' 'NR==1' >"$BPO_LIST"
   else
-    log "adding bookworm-backports (deb.debian.org)"
-    printf '%s\n' 'Types: deb' 'URIs: http://deb.debian.org/debian' 'Suites: bookworm-backports' \
-      'Components: main' 'Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg' >"$BPO_LIST"
+    log "no deb822 bookworm entry under /etc/apt/sources.list.d: add bookworm-backports to apt's"
+    log "sources by hand (same mirror as bookworm), then run this script again"
+    return 1
   fi
 }
 
