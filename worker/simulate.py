@@ -25,6 +25,7 @@ import tempfile
 import time
 import uuid
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -59,10 +60,11 @@ def register(subparsers: Any) -> None:
 class Api:
     """A small JSON client of the service that fails loudly with the server's error body."""
 
-    def __init__(self, url: str, token: str) -> None:
+    def __init__(self, url: str, token: str, client: Any = None) -> None:
         import httpx
 
-        self.client = httpx.Client(base_url=url.rstrip("/") + "/api/v1", timeout=120)
+        base = url.rstrip("/") + "/api/v1"
+        self.client = client or httpx.Client(base_url=base, timeout=120)
         self.token = token
 
     def call(self, method: str, path: str, token: str | None = None, **kwargs: Any) -> Any:
@@ -231,28 +233,31 @@ def batch_reference(api: Api, pid: str, run: dict[str, Any], val: Any, encoder: 
     return pair_accuracy(ret_a, scorer.score(val.obs_b, val.act_b, text).returns, val.label)
 
 
-def run_simulate(args: argparse.Namespace) -> int:
-    """``recouple simulate``."""
+@dataclass(frozen=True)
+class Simulation:
+    """What one simulated loop measured."""
+
+    project_id: str
+    answers: int
+    run: dict[str, Any]
+    http_accuracy: float
+    batch_accuracy: float
+
+
+def simulate(api: Api, args: argparse.Namespace) -> Simulation:
+    """The loop of the module docstring against the service behind ``api``."""
     from recouple_core.benchmarks.metaworld import default_annotator, task_spec
     from recouple_core.benchmarks.metaworld.pairs import label_pairs
     from recouple_core.encoders.language import load_language_encoder
 
-    if not args.admin_token:
-        print("recouple: error: --admin-token or RECOUPLE_ADMIN_TOKEN is required", file=sys.stderr)
-        return 2
-    api = Api(args.url, args.admin_token)
-    started = time.monotonic()
     episodes = collect(args.task, args.episodes, args.seed, args.max_steps)
     val_eps = collect(args.task, args.val_episodes, args.seed + 10_000, args.max_steps)
     rng = np.random.default_rng(args.seed + 1)
-    val = label_pairs(
-        val_eps, args.val_pairs, default_annotator(task_spec(args.task)), rng, args.segment
-    )
+    annotator = default_annotator(task_spec(args.task))
+    val = label_pairs(val_eps, args.val_pairs, annotator, rng, args.segment)
     pid = create_project(api, args.task, args.segment, args.seed)
     answered = label(api, pid, upload(api, pid, episodes), args)
-    print(
-        f"project {pid}: {answered} answers from {args.annotators} simulated annotators", flush=True
-    )
+    print(f"project {pid}: {answered} answers from {args.annotators} simulated annotators")
     run = train(api, pid, args)
     key = api.call("POST", f"/projects/{pid}/scoring-keys", json={"name": "simulate"})["key"]
     http_acc = pair_accuracy(
@@ -261,10 +266,21 @@ def run_simulate(args: argparse.Namespace) -> int:
         val.label,
     )
     batch_acc = batch_reference(api, pid, run, val, load_language_encoder(args.encoder))
-    snapshot, method = run["label_snapshot"], run["config"].get("method") or "auto"
+    return Simulation(pid, answered, run, http_acc, batch_acc)
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    """``recouple simulate``."""
+    if not args.admin_token:
+        print("recouple: error: --admin-token or RECOUPLE_ADMIN_TOKEN is required", file=sys.stderr)
+        return 2
+    started = time.monotonic()
+    result = simulate(Api(args.url, args.admin_token), args)
+    run, snapshot = result.run, result.run["label_snapshot"]
     print(f"run {run['id']}: {snapshot['n_train']} trained on, {snapshot['n_holdout']} held out")
-    print(f"method: {method}")
-    print(f"validation accuracy through the API: {http_acc:.3f} ({args.val_pairs} pairs)")
-    print(f"batch benchmark, same labels and seed: {batch_acc:.3f}")
+    print(
+        f"validation accuracy through the API: {result.http_accuracy:.3f} ({args.val_pairs} pairs)"
+    )
+    print(f"batch benchmark, same labels and seed: {result.batch_accuracy:.3f}")
     print(f"wall time {time.monotonic() - started:.0f} s")
     return 0
