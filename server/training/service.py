@@ -73,7 +73,9 @@ def read_settings(session: Session, project_id: uuid.UUID, caller: Annotator) ->
     row = repo.training_settings(session, project.id)
     if row is None:
         return TrainingSettings()
-    defaults = TrainingRunCreate.model_validate(row.default_config or {})
+    stored = dict(row.default_config or {})
+    config = dict(stored.pop("config", {}))
+    defaults = TrainingRunCreate(method=config.pop("method", None), config=config, **stored)
     return TrainingSettings(
         train_every=row.train_every, auto_promote=row.auto_promote, defaults=defaults
     )
@@ -84,12 +86,12 @@ def write_settings(
 ) -> TrainingSettings:
     """Replace the project's training settings."""
     project = get_project(session, project_id, caller)
-    checked_request(body.defaults)
+    request = checked_request(body.defaults)  # stored as runs store it: method in config
     row = repo.training_settings(session, project.id)
     if row is None:
         row = ProjectTraining(project_id=project.id)
         session.add(row)
     row.train_every, row.auto_promote = body.train_every, body.auto_promote
-    row.default_config = body.defaults.model_dump(exclude_unset=False)
+    row.default_config = request
     session.flush()
     return body

@@ -10,6 +10,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from server.config import Settings
+from server.db.training_models import ProjectTraining
 from server.registry.service import EVALUATE_MODEL
 from server.training.service import TRAIN_REWARD_MODEL
 from tests.server.factories import admin_token, auth, create_annotator_token, create_project
@@ -128,6 +129,9 @@ def test_training_settings_round_trip(client: TestClient, app: FastAPI) -> None:
     read = client.get(url, headers=auth(admin)).json()
     assert read["train_every"] == 25 and read["auto_promote"] is False
     assert read["defaults"]["method"] == "recouple-ic"
+    with app.state.sessionmaker() as session:  # label-triggered runs read it in this form
+        row = session.get_one(ProjectTraining, uuid.UUID(project["id"]))
+        assert row.default_config["config"] == {"method": "recouple-ic"}
     bad = client.put(url, json={"train_every": 0}, headers=auth(admin))
     assert bad.status_code == 422 and "train_every" in bad.json()["detail"]
 
