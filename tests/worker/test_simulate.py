@@ -34,7 +34,6 @@ def test_pair_accuracy_excludes_ties_and_counts_tied_predictions_wrong() -> None
 @pytest.mark.sim
 @pytest.mark.slow
 def test_the_loop_over_http_agrees_with_the_batch_benchmark(clean_db: str, tmp_path: Path) -> None:
-    pytest.importorskip("metaworld")
     settings = Settings(database_url=clean_db, data_dir=tmp_path / "data", seed=0)
     factory = make_sessionmaker(make_engine(clean_db))
     ctx = JobContext(data_dir=settings.data_dir, load_encoder=hashing_only)
