@@ -25,6 +25,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+from sqlalchemy.orm import Session
 
 from bench.api_latency import free_port, start_server
 from recouple_core.checkpoint import save_checkpoint
@@ -60,6 +61,21 @@ def meta_world_trajectory(steps: int) -> tuple[np.ndarray, np.ndarray]:
     return ep.obs.astype(np.float32), ep.actions.astype(np.float32)
 
 
+def _project(session: Session) -> Project:
+    project = Project(
+        name=f"bench-{uuid.uuid4().hex[:6]}",
+        task_text=TASK,
+        rationale_prompt="why?",
+        observation_kind=ObservationKind.STATE,
+        observation_shape=[39],
+        action_dim=4,
+        segment_length=64,
+    )
+    session.add(project)
+    session.flush()
+    return project
+
+
 def register_model(settings: Settings, encoder_spec: str) -> tuple[str, str, Path]:
     """A project with one active model version and a scoring key: (project id, key, ckpt)."""
     upgrade_database(settings.resolved_database_url)
@@ -68,46 +84,25 @@ def register_model(settings: Settings, encoder_spec: str) -> tuple[str, str, Pat
     factory = make_sessionmaker(make_engine(settings.resolved_database_url))
     key = new_token()
     with factory.begin() as session:
-        project = Project(
-            name=f"bench-{uuid.uuid4().hex[:6]}",
-            task_text=TASK,
-            rationale_prompt="why?",
-            observation_kind=ObservationKind.STATE,
-            observation_shape=[39],
-            action_dim=4,
-            segment_length=64,
-        )
-        session.add(project)
-        session.flush()
+        project = _project(session)
         run = new_run(project.id, TrainingTrigger.MANUAL, {"encoder": encoder_spec})
         run.status = TrainingRunStatus.SUCCEEDED
         session.add(run)
         session.flush()
         relative = f"models/{project.id}/{run.id}"
-        save_checkpoint(
-            settings.data_dir / relative, model, encoder_spec=encoder.spec, encoder_dim=encoder.dim
-        )
+        path = settings.data_dir / relative
+        save_checkpoint(path, model, encoder_spec=encoder.spec, encoder_dim=encoder.dim)
         version = ModelVersion(
-            project_id=project.id,
-            run_id=run.id,
-            version=1,
-            checkpoint=relative,
-            encoder=encoder.spec,
-            method="bt-multi",
-            holdout_accuracy=None,
-            metrics={},
-            config={},
-            label_snapshot={},
-        )
+            project_id=project.id, run_id=run.id, version=1, checkpoint=relative,
+            encoder=encoder.spec, method="bt-multi", holdout_accuracy=None, metrics={},
+            config={}, label_snapshot={},
+        )  # fmt: skip
         session.add(version)
         session.flush()
-        session.add(
-            ModelPromotion(
-                project_id=project.id, version_id=version.id, reason=PromotionReason.MANUAL
-            )
-        )
+        reason = PromotionReason.MANUAL
+        session.add(ModelPromotion(project_id=project.id, version_id=version.id, reason=reason))
         session.add(ScoringKey(project_id=project.id, name="bench", token_hash=hash_token(key)))
-        return str(project.id), key, settings.data_dir / relative
+        return str(project.id), key, path
 
 
 def client_loop(

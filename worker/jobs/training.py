@@ -111,41 +111,51 @@ def _try_release(factory: sessionmaker[Session], claim: Claim, exc: Exception) -
         log.warning("could not release run %s; it goes stale and is reclaimed", claim.run_id)
 
 
-def _train_and_register(factory: sessionmaker[Session], claim: Claim, ctx: JobContext) -> None:
+@dataclass(frozen=True)
+class _RunInputs:
+    project_id: uuid.UUID
+    requested: dict[str, Any]
+    encoder: str
+    snapshot: LabelSnapshot
+    active: tuple[int, str, str] | None  # (version, checkpoint, encoder) of the active model
+
+
+def _read_inputs(factory: sessionmaker[Session], claim: Claim) -> _RunInputs:
     with factory() as session:
         run = session.get_one(TrainingRun, claim.run_id)
-        project_id, requested, spec = run.project_id, dict(run.config), run.encoder
-        snapshot = take_snapshot(session, project_id, run.holdout_fraction)
-        active = current_version(session, project_id)
-        active_ref = None if active is None else (active.version, active.checkpoint, active.encoder)
-    config = resolve_config(requested, snapshot.train)
-    encoder = ctx.load_encoder(spec)
+        snapshot = take_snapshot(session, run.project_id, run.holdout_fraction)
+        active = current_version(session, run.project_id)
+        ref = None if active is None else (active.version, active.checkpoint, active.encoder)
+        return _RunInputs(run.project_id, dict(run.config), run.encoder, snapshot, ref)
+
+
+def _train_and_register(factory: sessionmaker[Session], claim: Claim, ctx: JobContext) -> None:
+    inputs = _read_inputs(factory, claim)
+    snapshot = inputs.snapshot
+    config = resolve_config(inputs.requested, snapshot.train)
+    encoder = ctx.load_encoder(inputs.encoder)
     total = config.max_updates
 
     def on_progress(update: int, entry: dict[str, Any]) -> None:
         progress = {"update": update, "max_updates": total, "loss": entry["loss"]}
         update_progress(factory, claim, {**progress, "holdout_accuracy": entry.get("acc")})
 
-    update_progress(
-        factory, claim, {"update": 0, "max_updates": total, "labels": snapshot.record["count"]}
-    )
+    labels = snapshot.record["count"]
+    update_progress(factory, claim, {"update": 0, "max_updates": total, "labels": labels})
     val = {"holdout": snapshot.holdout} if snapshot.holdout is not None else {}
     result = fit(snapshot.train, val, config, encoder, progress=False, callback=on_progress)
     (trained,) = result.models.values()
     accuracy = _accuracy(trained.model, snapshot.holdout, encoder)
-    rival = _rival_accuracy(active_ref, snapshot.holdout, ctx)
-    relative = Path("models") / str(project_id) / str(claim.run_id)
+    rival = _rival_accuracy(inputs.active, snapshot.holdout, ctx)
+    relative = Path("models") / str(inputs.project_id) / str(claim.run_id)
     extra = _checkpoint_extra(config, snapshot, trained.metrics(), accuracy, rival)
+    spec, dim = encoder.spec, encoder.dim
     save_checkpoint(
-        ctx.data_dir / relative,
-        trained.model,
-        encoder_spec=encoder.spec,
-        encoder_dim=encoder.dim,
-        extra=extra,
+        ctx.data_dir / relative, trained.model, encoder_spec=spec, encoder_dim=dim, extra=extra
     )
     model = TrainedModel(
         checkpoint=relative.as_posix(),
-        encoder=encoder.spec,
+        encoder=spec,
         method=config.method,
         holdout_accuracy=accuracy,
         metrics=extra["metrics"],
@@ -153,7 +163,7 @@ def _train_and_register(factory: sessionmaker[Session], claim: Claim, ctx: JobCo
         label_snapshot=snapshot.record,
         beats_active=_beats(accuracy, rival),
     )
-    register(factory, claim, project_id, model)
+    register(factory, claim, inputs.project_id, model)
 
 
 def _accuracy(
