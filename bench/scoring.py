@@ -25,6 +25,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import torch
 from sqlalchemy.orm import Session
 
 from bench.api_latency import free_port, start_server
@@ -155,6 +156,7 @@ def batch_rates(
         for _ in range(repeats):
             http.post(url, content=buf.getvalue(), headers=headers).raise_for_status()
         http_rate = batch * repeats / (time.perf_counter() - t0)
+    torch.set_num_threads(1)  # as the server's scorer cache does: the ratio is HTTP's cost only
     loaded = load_checkpoint(ckpt)
     scorer = RewardScorer(loaded.model, load_language_encoder(loaded.encoder_spec))
     scorer.score(obs_b, act_b, TASK)

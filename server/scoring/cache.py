@@ -13,15 +13,25 @@ import uuid
 from collections import OrderedDict
 from pathlib import Path
 
+import torch
+
 from recouple_core.checkpoint import load_checkpoint
 from recouple_core.encoders.language import LanguageEncoder, load_language_encoder
 from recouple_core.inference import RewardScorer
 
 
 class ScorerCache:
-    """At most ``capacity`` loaded model versions (least recently used evicted)."""
+    """At most ``capacity`` loaded model versions (least recently used evicted).
 
-    def __init__(self, data_dir: Path, capacity: int = 4) -> None:
+    ``torch_threads`` sets torch's intra-op threads for the process: a request's forward pass
+    is small, and with the default (one thread per core) waking the pool cost more than the
+    work (bench/scoring.py, 2 cores: p50 36 ms with 2 threads, 9 ms with 1). Requests run
+    concurrently on the server's threads instead. None leaves torch's setting alone.
+    """
+
+    def __init__(self, data_dir: Path, capacity: int = 4, torch_threads: int | None = 1) -> None:
+        if torch_threads is not None:
+            torch.set_num_threads(torch_threads)
         self.data_dir = data_dir
         self.capacity = capacity
         self._scorers: OrderedDict[uuid.UUID, RewardScorer] = OrderedDict()
