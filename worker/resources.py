@@ -25,3 +25,11 @@ def session_factory() -> sessionmaker[Session]:
 def language_encoder(spec: str) -> LanguageEncoder:
     """The frozen encoder named ``spec``, loaded once per process."""
     return load_language_encoder(spec, cache_dir=get_worker_settings().encoder_cache_dir)
+
+
+def reset_after_fork() -> None:
+    """In a freshly forked pool process: forget the parent's engine without closing its
+    connections (they belong to the parent; SQLAlchemy's recipe for multiprocessing)."""
+    if session_factory.cache_info().currsize:
+        session_factory().kw["bind"].dispose(close=False)
+    session_factory.cache_clear()

@@ -1,13 +1,14 @@
-"""Worker lifecycle hooks: start the relay when the worker is ready, stop it on shutdown."""
+"""Worker lifecycle hooks: the relay (started when ready, stopped on shutdown), and a clean
+database engine in every forked pool process."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from celery.signals import worker_ready, worker_shutdown
+from celery.signals import worker_process_init, worker_ready, worker_shutdown
 
 from worker.relay import Relay
-from worker.resources import session_factory
+from worker.resources import reset_after_fork, session_factory
 from worker.settings import get_worker_settings
 
 _relays: list[Relay] = []
@@ -31,3 +32,9 @@ def stop_relay(**_: Any) -> None:
     """Stop the relay threads of this process."""
     while _relays:
         _relays.pop().stop()
+
+
+@worker_process_init.connect
+def reset_pool_process(**_: Any) -> None:
+    """A pool process starts with no database engine of its own."""
+    reset_after_fork()

@@ -38,10 +38,13 @@ def worker_env(database_url: str, data_dir: Path, broker_url: str, queue: str) -
 
 
 @contextmanager
-def celery_worker(env: dict[str, str], log: Path) -> Iterator[subprocess.Popen[bytes]]:
-    """A ``celery worker`` (solo pool) in its own process group; SIGKILLed at the end."""
+def celery_worker(
+    env: dict[str, str], log: Path, pool: str = "solo"
+) -> Iterator[subprocess.Popen[bytes]]:
+    """A ``celery worker`` in its own process group; SIGKILLed at the end."""
     name = f"test-{uuid.uuid4().hex[:6]}@%h"
-    cmd = [sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", "--pool=solo"]
+    cmd = [sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", f"--pool={pool}"]
+    cmd += ["--concurrency=1"]
     cmd += ["--loglevel=INFO", f"--hostname={name}", "--without-gossip", "--without-mingle"]
     with log.open("ab") as out:
         proc = subprocess.Popen(

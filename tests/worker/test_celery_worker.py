@@ -34,7 +34,8 @@ def test_labels_in_model_trained_and_registered_scores_out(stack: Stack, tmp_pat
     app = api_app(stack)
     log = tmp_path / "worker.log"
     env = worker_env(stack.database_url, stack.data_dir, stack.broker_url, stack.queue)
-    with TestClient(app) as client, celery_worker(env, log):
+    pool = "solo" if stack.broker_url.startswith("sqla") else "prefork"  # both pools covered
+    with TestClient(app) as client, celery_worker(env, log, pool):
         admin, pid = label_through_api(client, app)
         resp = client.post(
             f"/api/v1/projects/{pid}/training-runs", json=RUN_BODY, headers=auth(admin)

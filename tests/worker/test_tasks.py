@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import uuid
+from pathlib import Path
 from unittest import mock
 
 import pytest
@@ -12,6 +13,7 @@ from celery.exceptions import SoftTimeLimitExceeded
 from worker import tasks
 from worker.celery_app import app
 from worker.jobs.training import JobContext, Outcome
+from worker.settings import WorkerSettings
 
 
 def test_the_task_is_explicitly_named_late_acked_and_retries_only_transient_errors() -> None:
@@ -47,3 +49,16 @@ def test_a_transient_database_error_is_retried() -> None:
     ):
         tasks.train_reward_model.apply(kwargs={"run_id": str(uuid.uuid4())}, throw=True).get()
     assert retry.called
+
+
+def test_a_forked_pool_process_gets_its_own_engine(tmp_path: Path) -> None:
+    from worker import resources
+
+    settings = WorkerSettings(data_dir=tmp_path)
+    with mock.patch.object(resources, "get_worker_settings", return_value=settings):
+        resources.session_factory.cache_clear()
+        parent = resources.session_factory()
+        resources.reset_after_fork()
+        child = resources.session_factory()
+        resources.session_factory.cache_clear()
+    assert child is not parent and child.kw["bind"] is not parent.kw["bind"]
