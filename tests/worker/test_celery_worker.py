@@ -58,6 +58,7 @@ def test_labels_in_model_trained_and_registered_scores_out(stack: Stack, tmp_pat
         scored = client.post(f"/api/v1/projects/{pid}/score", json=body, headers=auth(key))
         assert scored.status_code == 200, scored.text
     ckpt = load_checkpoint(stack.data_dir / models["items"][0]["checkpoint"])
+    assert ckpt.encoder_spec == ("minilm" if pool == "solo" else "hashing:16")
     expected = RewardScorer(ckpt.model, load_language_encoder(ckpt.encoder_spec)).score(
         obs, act, "push the puck to the goal"
     )
