@@ -37,9 +37,10 @@ def test_labels_in_model_trained_and_registered_scores_out(stack: Stack, tmp_pat
     pool = "solo" if stack.broker_url.startswith("sqla") else "prefork"  # both pools covered
     with TestClient(app) as client, celery_worker(env, log, pool):
         admin, pid = label_through_api(client, app)
-        resp = client.post(
-            f"/api/v1/projects/{pid}/training-runs", json=RUN_BODY, headers=auth(admin)
-        )
+        # The one test on the real bundled MiniLM encoder (the others hash words).
+        run_body = {**RUN_BODY, "encoder": "minilm" if pool == "solo" else "hashing:16"}
+        url = f"/api/v1/projects/{pid}/training-runs"
+        resp = client.post(url, json=run_body, headers=auth(admin))
         assert resp.status_code == 202, resp.text
         run = wait_for(lambda: run_status(client, admin, resp.json()["id"]), 240, "the run", log)
         assert run["status"] == "succeeded", run
