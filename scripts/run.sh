@@ -7,5 +7,5 @@ cd "$(dirname "$0")/.."
 [ -f .vendor/vulkan.env ] && source .vendor/vulkan.env
 export HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 MUJOCO_GL="${MUJOCO_GL:-egl}"
 export RECOUPLE_DATA_DIR="${RECOUPLE_DATA_DIR:-$PWD/data/studio}"
-exec .venv/bin/python -m recouple.cli serve --demo \
+exec .venv/bin/python -m recouple.cli serve --demo --worker \
   --host "${RECOUPLE_HOST:-127.0.0.1}" --port "${RECOUPLE_PORT:-8000}"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 import uuid
 from typing import Any
@@ -23,6 +24,9 @@ def register(subparsers: Any) -> None:
     serve.add_argument("--port", type=int, default=8000)
     serve.add_argument("--demo", action="store_true", help="create and render the demo project")
     serve.add_argument("--no-migrate", action="store_true", help="skip 'alembic upgrade head'")
+    serve.add_argument(
+        "--worker", action="store_true", help="also run an embedded training worker (Celery)"
+    )
     serve.set_defaults(handler=run_serve)
 
     admin = subparsers.add_parser("admin", help="service administration").add_subparsers(
@@ -85,7 +89,6 @@ def run_serve(args: argparse.Namespace) -> int:
     """Migrate, optionally seed the demo, then run uvicorn."""
     import uvicorn
 
-    from server.jobs import ThreadDispatcher
     from server.main import create_app
     from server.rendering import requeue_pending
 
@@ -93,6 +96,7 @@ def run_serve(args: argparse.Namespace) -> int:
     if not args.no_migrate:
         run_migrate(args, settings)
     app = create_app(settings)
+    renders = _route_to_celery(app, settings)
     state = app.state
     requeue_pending(state.sessionmaker, state.dispatcher)
     base = f"http://{args.host}:{args.port}"
@@ -101,16 +105,41 @@ def run_serve(args: argparse.Namespace) -> int:
 
         print("preparing the demo project (Meta-World push episodes, rendered)...", flush=True)
         info = seed_demo(state.sessionmaker, state.dispatcher, settings)
-        if isinstance(state.dispatcher, ThreadDispatcher):
-            state.dispatcher.wait()
+        renders.wait()
         print(f"\nAnnotator page:   {base}/web/#token={info.annotator_token}")
         print(f"Annotator token:  {info.annotator_token}")
         print(f"Admin token:      {info.admin_token}")
         print(f"API docs:         {base}/docs\n", flush=True)
     else:
         print(f"Annotator page: {base}/web/   API docs: {base}/docs", flush=True)
-    uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+    worker = _start_worker() if args.worker else None
+    try:
+        uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+    finally:
+        if worker is not None:
+            worker.terminate()
+            worker.wait(timeout=30)
     return 0
+
+
+def _route_to_celery(app: Any, settings: Settings) -> Any:
+    """Keep renders on the app's own threads; send training and evaluation jobs to Celery."""
+    from server.jobs import ThreadDispatcher
+    from server.training.dispatch import CeleryDispatcher
+
+    renders = app.state.dispatcher
+    assert isinstance(renders, ThreadDispatcher)
+    app.state.dispatcher = CeleryDispatcher(
+        settings.resolved_broker_url, renders, queue=settings.queue
+    )
+    return renders
+
+
+def _start_worker() -> subprocess.Popen[bytes]:
+    """An embedded worker process (solo pool) on the same RECOUPLE_* settings."""
+    print("starting an embedded training worker", flush=True)
+    command = [sys.executable, "-m", "recouple.cli", "worker", "--pool", "solo"]
+    return subprocess.Popen([*command, "--loglevel", "WARNING"])
 
 
 class _NoJobs:

@@ -23,6 +23,10 @@ class Settings(BaseSettings):
     lease_seconds: int = Field(default=600, gt=0, description="how long a served query is held")
     video_fps: int = Field(default=20, gt=0, le=120)
     render_threads: int = Field(default=1, ge=1, le=16)
+    broker_url: str = Field(
+        default="", description="Celery broker; empty means SQLite in data_dir/broker.sqlite3"
+    )
+    queue: str = Field(default="recouple", description="the Celery queue tasks are sent to")
     seed: int | None = Field(default=None, description="seeds side randomisation (tests)")
     web_dir: Path = Field(default=Path(__file__).resolve().parent.parent / "web")
     cookie_secure: bool = False
@@ -33,6 +37,13 @@ class Settings(BaseSettings):
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / 'recouple.db').resolve()}"
+
+    @property
+    def resolved_broker_url(self) -> str:
+        """The configured broker, or the SQLAlchemy transport on a SQLite file."""
+        if self.broker_url:
+            return self.broker_url
+        return f"sqla+sqlite:///{(self.data_dir / 'broker.sqlite3').resolve()}"
 
     @property
     def video_dir(self) -> Path:

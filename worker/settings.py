@@ -1,4 +1,5 @@
-"""The worker's settings: the service's, plus the broker and the training-run policy."""
+"""The worker's settings: the service's (database, broker, data dir), plus the result backend
+and the training-run policy."""
 
 from __future__ import annotations
 
@@ -13,13 +14,9 @@ from server.config import Settings
 class WorkerSettings(Settings):
     """``RECOUPLE_*`` variables read by the worker (and by the API's Celery dispatcher)."""
 
-    broker_url: str = Field(
-        default="", description="Celery broker; empty means SQLite in data_dir/broker.sqlite3"
-    )
     result_backend: str = Field(
         default="", description="Celery results; empty means SQLite in data_dir/results.sqlite3"
     )
-    queue: str = Field(default="recouple", description="the Celery queue tasks are sent to")
     broker_polling_interval: float = Field(default=0.1, gt=0, description="SQLite broker poll")
     encoder_cache_dir: Path | None = Field(default=None, description="text embedding cache")
     training_soft_time_limit: int = Field(default=3600, gt=0, description="seconds per attempt")
@@ -31,13 +28,6 @@ class WorkerSettings(Settings):
         default=60.0, gt=0, description="resend a queued run not started after this long"
     )
     relay_seconds: float = Field(default=5.0, gt=0, description="outbox/trigger sweep period")
-
-    @property
-    def resolved_broker_url(self) -> str:
-        """The configured broker, or the SQLAlchemy transport on a SQLite file."""
-        if self.broker_url:
-            return self.broker_url
-        return f"sqla+sqlite:///{(self.data_dir / 'broker.sqlite3').resolve()}"
 
     @property
     def resolved_result_backend(self) -> str:
