@@ -22,13 +22,14 @@ x-app: &app
       WORKDIR /app
       COPY pyproject.toml README.md ./
       COPY recouple ./recouple
+      COPY recouple ./recouple
       COPY recouple_core ./recouple_core
       COPY server ./server
       COPY migrations ./migrations
       COPY alembic.ini ./
       COPY web ./web
       COPY worker ./worker
-      RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu \
+      RUN pip install --no-cache-dir torch==2.13.0 \
           && pip install --no-cache-dir -e ".[server,worker]" "metaworld>=3.1"
   environment: *env
   volumes:
