@@ -22,7 +22,6 @@ x-app: &app
       WORKDIR /app
       COPY pyproject.toml README.md ./
       COPY recouple ./recouple
-      COPY recouple ./recouple
       COPY recouple_core ./recouple_core
       COPY server ./server
       COPY migrations ./migrations
