@@ -41,10 +41,16 @@ class StateRenderer(Protocol):
 
 
 def simulator_frames(simulator: str, states: np.ndarray) -> np.ndarray:
-    """Re-render Meta-World states (``metaworld:push-v3``) with the benchmark's renderer."""
+    """Re-render states of ``metaworld:<task>`` or ``maniskill:<env id>`` with its benchmark."""
     suite, _, task = simulator.partition(":")
+    if suite == "maniskill":
+        from recouple_core.benchmarks.maniskill import render_states as render_maniskill
+
+        return np.asarray(render_maniskill(task, states), dtype=np.uint8)
     if suite != "metaworld":
-        raise ValueError(f"no renderer for simulator {simulator!r} (known: metaworld:<task>)")
+        raise ValueError(
+            f"no renderer for simulator {simulator!r} (known: metaworld:<task>, maniskill:<env id>)"
+        )
     from recouple_core.benchmarks.metaworld import render_states
 
     return np.asarray(render_states(task, states), dtype=np.uint8)

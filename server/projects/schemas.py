@@ -27,7 +27,10 @@ class ProjectCreate(BaseModel):
     simulator: str | None = Field(
         default=None,
         pattern=r"^[a-z0-9_]+:[A-Za-z0-9_.\-]+$",
-        description="re-renders uploaded states: metaworld:<task> (push, push-wall, ...)",
+        description=(
+            "re-renders uploaded states: metaworld:<task> (push, push-wall, ...) or"
+            " maniskill:<env id> (MS-Pick-Larger-v1, ...)"
+        ),
     )
 
     @model_validator(mode="after")
@@ -44,11 +47,17 @@ class ProjectCreate(BaseModel):
 
 def _check_simulator(simulator: str) -> None:
     """Only simulators the render job can re-render are accepted."""
+    from recouple_core.benchmarks.maniskill.render import ENV_IDS
     from recouple_core.benchmarks.metaworld import TASKS
 
     suite, _, task = simulator.partition(":")
+    if suite == "maniskill":
+        if task not in ENV_IDS:
+            known = ", ".join(ENV_IDS)
+            raise ValueError(f"simulator: no renderer for ManiSkill env {task!r} (known: {known})")
+        return
     if suite != "metaworld":
-        raise ValueError(f"simulator: no renderer for {suite!r} (known: metaworld)")
+        raise ValueError(f"simulator: no renderer for {suite!r} (known: metaworld, maniskill)")
     if task not in TASKS:
         raise ValueError(f"simulator: unknown Meta-World task {task!r} (known: {', '.join(TASKS)})")
 

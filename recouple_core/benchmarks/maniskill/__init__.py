@@ -10,6 +10,7 @@ from recouple_core.benchmarks.maniskill.oracles import (
     measure_oracle_success,
     rollout,
 )
+from recouple_core.benchmarks.maniskill.render import render_states
 from recouple_core.benchmarks.maniskill.suite import (
     TASKS,
     ManiSkillSuite,
@@ -31,5 +32,6 @@ __all__ = [
     "make_env",
     "make_pairs",
     "measure_oracle_success",
+    "render_states",
     "rollout",
 ]

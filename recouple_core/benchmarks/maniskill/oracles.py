@@ -224,6 +224,8 @@ class Episode:
         obs: (T + 1, 52) float32 states.
         actions: (T, 7) float32.
         images: (T + 1, 128, 128, 3) uint8 camera frames, or None.
+        states: (T + 1, k) float32 flattened simulator states (``env.get_state()``: actor and
+            articulation poses and velocities), or None; :func:`render_states` re-renders them.
         success: The target cube met the task's success test at the last step.
         other_success: The other cube did.
     """
@@ -233,17 +235,22 @@ class Episode:
     images: np.ndarray | None
     success: bool
     other_success: bool
+    states: np.ndarray | None = None
 
 
-def rollout(env: Any, oracle: ScriptedOracle, seed: int, steps: int) -> Episode:
+def rollout(
+    env: Any, oracle: ScriptedOracle, seed: int, steps: int, *, record_states: bool = False
+) -> Episode:
     """Run the oracle for ``steps`` steps from ``env.reset(seed=seed)``.
 
     ``env`` is a gymnasium-made two-cube environment with ``obs_mode`` "state" or "rgb"
-    (then both the state and the frames are recorded).
+    (then both the state and the frames are recorded). ``record_states`` also records the
+    simulator state at every observation (:attr:`Episode.states`).
     """
     obs, _ = env.reset(seed=seed)
     oracle.reset()
     states, frames, actions = [_state(obs)], [_frame(obs)], []
+    sim_states = [_sim_state(env)] if record_states else []
     info: dict[str, Any] = {}
     for _ in range(steps):
         action = oracle.act(env.unwrapped)
@@ -251,6 +258,8 @@ def rollout(env: Any, oracle: ScriptedOracle, seed: int, steps: int) -> Episode:
         actions.append(action)
         states.append(_state(obs))
         frames.append(_frame(obs))
+        if record_states:
+            sim_states.append(_sim_state(env))
     images = None if frames[0] is None else np.stack(frames)  # type: ignore[arg-type]
     return Episode(
         obs=np.stack(states).astype(np.float32),
@@ -258,7 +267,13 @@ def rollout(env: Any, oracle: ScriptedOracle, seed: int, steps: int) -> Episode:
         images=images,
         success=bool(info["success"][0]),
         other_success=bool(info["other_success"][0]),
+        states=np.stack(sim_states) if record_states else None,
     )
+
+
+def _sim_state(env: Any) -> np.ndarray:
+    """The flattened simulator state of the (single) environment, float32."""
+    return np.asarray(env.unwrapped.get_state()[0].cpu().numpy(), dtype=np.float32)
 
 
 def _state(obs: Any) -> np.ndarray:
