@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -10,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import sqlalchemy as sa
 from alembic import command
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
@@ -21,7 +19,12 @@ from server.jobs import RENDER_TRAJECTORY
 from server.main import create_app
 from server.rendering import make_render_job
 from server.training.dispatch import CeleryDispatcher
-from tests.server.conftest import InlineDispatcher, _pg_schema_url, alembic_config, fake_renderer
+from tests.server.conftest import (
+    InlineDispatcher,
+    alembic_config,
+    fake_renderer,
+    migrated_pg_schema,
+)
 from tests.server.factories import auth, labelling_setup, next_query
 
 
@@ -43,18 +46,8 @@ def migrated_database(base_pg_url: str | None, tmp: Path) -> Iterator[str]:
         command.upgrade(alembic_config(url), "head")
         yield url
         return
-    schema = f"wrk_test_{uuid.uuid4().hex[:10]}"
-    admin = sa.create_engine(base_pg_url, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.exec_driver_sql(f"CREATE SCHEMA {schema}")
-    url = _pg_schema_url(base_pg_url, schema)
-    try:
-        command.upgrade(alembic_config(url), "head")
+    with migrated_pg_schema(base_pg_url, "wrk_test") as url:
         yield url
-    finally:
-        with admin.connect() as conn:
-            conn.exec_driver_sql(f"DROP SCHEMA {schema} CASCADE")
-        admin.dispose()
 
 
 def api_app(stack: Stack) -> FastAPI:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import sqlalchemy as sa
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -125,12 +126,8 @@ def test_a_claim_is_exclusive_until_its_heartbeat_goes_stale(
     assert claim_run(factory, run_id, "w2", stale_after=30.0) is None
     second = claim_run(factory, run_id, "w2", stale_after=0.0)  # w1's heartbeat counts as stale
     assert second is not None and second.attempt == 2
-    try:
+    with pytest.raises(ClaimLost):  # the superseded worker can no longer write
         update_progress(factory, first, {"update": 1})
-    except ClaimLost:
-        pass
-    else:
-        raise AssertionError("the superseded worker could still write")
     update_progress(factory, second, {"update": 1})
     assert _run(factory, run_id).worker == "w2"
 

@@ -122,17 +122,21 @@ class TwoCubeEnv(PickCubeEnv):  # type: ignore[misc]
         self._rgba = torch.tensor([larger_rgba, smaller_rgba])
         self._load_goal()
 
+    # Per-task hooks: every registered task (Pick, Place, Push, Pull) overrides these three.
     def _load_goal(self) -> None:
-        raise NotImplementedError
+        """Build the task's goal actor (sphere, bin or line) as ``self.goal_site``."""
+        raise NotImplementedError(f"{type(self).__name__} must define its goal")
 
     def _sample_goal(self, b: int, rng: np.random.Generator) -> torch.Tensor:
-        raise NotImplementedError
+        """(b, 3) goal positions for ``b`` resetting episodes."""
+        raise NotImplementedError(f"{type(self).__name__} must sample its goal")
 
     def _place_goal_marker(self, goal: torch.Tensor) -> None:
         self.goal_site.set_pose(Pose.create_from_pq(goal))
 
     def _succeeded(self, cube_p: torch.Tensor, half_size: float) -> torch.Tensor:
-        raise NotImplementedError
+        """(b,) bool: the target cube at ``cube_p`` meets the task's success test."""
+        raise NotImplementedError(f"{type(self).__name__} must define success")
 
     @property
     def target_index(self) -> int:
