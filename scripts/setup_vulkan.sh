@@ -6,7 +6,7 @@
 # its ICD JSON at the unpacked library and writes .vendor/vulkan.env (VK_ICD_FILENAMES, plus
 # LD_LIBRARY_PATH when libraries the system lacks had to be unpacked too). scripts/test.sh
 # sources that file. Idempotent: nothing is done when .vendor/vulkan.env exists and resolves.
-# Runs as root (apt sources, apt-get update).
+# Runs as root (apt-get with a private configuration; dpkg-deb -x).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -35,42 +35,74 @@ env_works() {
   ! (source "$ENV_FILE" && ldd "$lib" | grep -q 'not found')
 }
 
-# Add bookworm-backports as a copy of the machine's main Debian entry (same URIs and key).
-add_backports_source() {
-  if grep -rqs 'bookworm-backports' /etc/apt/sources.list /etc/apt/sources.list.d/; then
-    return 0
-  fi
+# apt runs here with a private configuration under .vendor/apt: its own sources (a copy of the
+# machine's bookworm entries plus bookworm-backports on the same mirror and key), its own package
+# lists and cache. Nothing under /etc/apt is changed, and whatever else the machine's sources hold
+# (a stale or conflicting backports entry, a disabled third-party list) cannot make it fail.
+APT_DIR="$VENDOR/apt"
+APT_OPTS=(
+  -o "Dir::Etc::SourceList=/dev/null"
+  -o "Dir::Etc::SourceParts=$APT_DIR/sources"
+  -o "Dir::State::Lists=$APT_DIR/lists"
+  -o "Dir::Cache=$APT_DIR/cache"
+  -o "APT::Sandbox::User=root"
+  -o "Debug::NoLocking=1"
+)
+
+# Run a command up to three times, five seconds apart (a mirror's hiccup is not a failure).
+with_retries() {
+  local try
+  for try in 1 2 3; do
+    "$@" && return 0
+    log "failed (try $try of 3): $*"
+    [ "$try" -lt 3 ] && sleep 5
+  done
+  return 1
+}
+
+write_private_sources() {
+  rm -rf "$APT_DIR/sources"
+  mkdir -p "$APT_DIR/sources" "$APT_DIR/lists/partial" "$APT_DIR/cache/archives/partial"
   local src
-  src=$(grep -lrs -E '^Suites:.*\bbookworm\b' /etc/apt/sources.list.d/*.sources | head -n1 || true)
+  src=$(grep -lrs -E '^Suites:(.* )?bookworm( |$)' /etc/apt/sources.list.d/*.sources | head -n1 || true)
   if [ -n "$src" ]; then
-    log "adding bookworm-backports (copy of the entry in $src)"
-    awk -v RS='' -v ORS='\n\n' '/\nSuites:[^\n]*bookworm( |\n|$)/ && !/security/' "$src" |
-      sed -E 's/^Suites:.*/Suites: bookworm-backports/' | awk -v RS='' -v ORS='\n\n' 'NR==1' >"$BPO_LIST"
+    # deb822: the stanza(s) for bookworm itself (not security), then the same with the suite
+    # renamed to bookworm-backports.
+    awk -v RS='' -v ORS='\n\n' '/\nSuites:[^\n]*bookworm( |\n|$)/ && !/security/' "$src" \
+      >"$APT_DIR/sources/bookworm.sources"
+    sed -E 's/^Suites:.*/Suites: bookworm-backports/' "$APT_DIR/sources/bookworm.sources" |
+      awk -v RS='' -v ORS='\n\n' 'NR==1' >"$APT_DIR/sources/bookworm-backports.sources"
+  elif grep -qsE '^deb .* bookworm( |$)' /etc/apt/sources.list; then
+    grep -E '^deb .* bookworm( |$)' /etc/apt/sources.list >"$APT_DIR/sources/bookworm.list"
+    sed -E 's/ bookworm( |$)/ bookworm-backports\1/' "$APT_DIR/sources/bookworm.list" | head -n1 \
+      >"$APT_DIR/sources/bookworm-backports.list"
   else
-    log "no deb822 bookworm entry under /etc/apt/sources.list.d: add bookworm-backports to apt's"
-    log "sources by hand (same mirror as bookworm), then run this script again"
+    log "no bookworm entry in apt's sources (/etc/apt/sources.list or sources.list.d/*.sources):"
+    log "this script expects a Debian bookworm machine"
     return 1
   fi
+  log "private apt sources: $(cat "$APT_DIR"/sources/* | grep -cE '^(Suites|deb )') entries in $APT_DIR/sources"
 }
 
 # Packages (name=version) that installing the backported driver would newly install: the driver
-# itself and any library the system lacks (e.g. libLLVM). Upgrades of installed libraries are
+# itself (also when Debian's older one is installed, as chromium's recommends bring it) and any
+# library the system lacks (e.g. libLLVM). Upgrades of installed libraries are
 # left out (the final ldd check says whether the installed versions suffice), and so is the
 # Vulkan loader: setup.sh installs libvulkan1 and SAPIEN falls back to its own copy.
 packages_to_unpack() {
-  apt-get install -s -qq --no-install-recommends mesa-vulkan-drivers/bookworm-backports |
-    sed -nE 's/^Inst ([^ ]+) \(([^ ]+) .*/\1=\2/p' | grep -v '^libvulkan1='
+  apt-get "${APT_OPTS[@]}" install -s -qq --no-install-recommends \
+    mesa-vulkan-drivers/bookworm-backports |
+    sed -nE -e 's/^Inst (mesa-vulkan-drivers) (\[[^]]*\] )?\(([^ ]+) .*/\1=\3/p' \
+      -e 's/^Inst ([^ ]+) \(([^ ]+) .*/\1=\2/p' | grep -v '^libvulkan1='
 }
 
 unpack_driver() {
-  local tmp
+  local tmp packages
   tmp=$(mktemp -d)
-  chmod 755 "$tmp"
-  id _apt >/dev/null 2>&1 && chown _apt "$tmp"
-  local packages
   packages=$(packages_to_unpack)
+  [ -n "$packages" ] || { log "apt found no mesa-vulkan-drivers in bookworm-backports"; exit 1; }
   # shellcheck disable=SC2086
-  (cd "$tmp" && apt-get download -qq $packages)
+  (cd "$tmp" && with_retries apt-get "${APT_OPTS[@]}" download -qq $packages)
   rm -rf "$ROOT.tmp"
   mkdir -p "$ROOT.tmp"
   printf '%s\n' $packages >"$ROOT.tmp/PACKAGES"
@@ -108,9 +140,9 @@ if env_works; then
   log "software Vulkan already set up ($ENV_FILE)"
   exit 0
 fi
-add_backports_source
-log "apt-get update"
-apt-get update -qq
+write_private_sources
+log "apt-get update (private lists in $APT_DIR)"
+with_retries apt-get "${APT_OPTS[@]}" update -qq
 unpack_driver
 write_env
 if ! env_works; then
