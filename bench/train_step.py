@@ -9,12 +9,19 @@ from a table, sums the hidden layer over time before the last linear layer, and 
 in one pass. Both start from identical weights and see identical batches; the script checks that
 they compute the same loss and the same gradients before timing.
 
+Two more columns time the opt-in mixed precision (``TrainConfig(precision="bf16")``: bfloat16
+autocast in the encoder's hidden layers) for ours, and the straightforward one with its whole
+forward under bfloat16 autocast, so the gain of the layout and the gain of the number format can
+be read apart. bf16 does not give the same numbers: the script measures how far its loss is
+from the float32 one on the first batch (and fails above 2%).
+
     python bench/train_step.py [--updates 20] [--threads 1] [--out results/train_step.md]
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import time
 from collections.abc import Iterator
@@ -147,35 +154,77 @@ def run_shape(name: str, method: str, updates: int, seed: int) -> dict[str, Any]
     loader = DataLoader(DictPairs(data, theta, psi), batch_size=BATCH, shuffle=False)
     check_same_numbers(method, ours, ref, mean, std, pairs, next(iter(loader)))
 
+    ours16, ref16 = copy.deepcopy(ours), copy.deepcopy(ref)
+    ours16.encoder.set_precision("bf16")
+    bf16_diff = bf16_loss_difference(method, ours, ours16, pairs)
+
     loss_fn = LOSSES[method]()
-    opt_ours = torch.optim.Adam(ours.parameters(), lr=3e-4)
-    opt_ref = torch.optim.Adam(ref.parameters(), lr=3e-4)
-    batches = forever(loader)
-    t_ours, t_ref = [], []
-    for u in range(updates):  # interleaved, so machine load affects both alike
-        start = time.perf_counter()
+
+    def step_ours(model: nn.Module, opt: torch.optim.Optimizer, u: int) -> None:
         index = torch.arange(u * BATCH, (u + 1) * BATCH)
-        out = loss_step(ours, loss_fn, pairs.batch(index))
-        opt_ours.zero_grad()
+        out = loss_step(model, loss_fn, pairs.batch(index))
+        opt.zero_grad()
         out.loss.backward()
-        opt_ours.step()
-        t_ours.append(time.perf_counter() - start)
-        start = time.perf_counter()
-        loss = straightforward_loss(method, ref, mean, std, next(batches))
-        opt_ref.zero_grad()
+        opt.step()
+
+    def step_ref(model: nn.Module, opt: torch.optim.Optimizer, batch: dict, bf16: bool) -> None:
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = straightforward_loss(method, model, mean, std, batch)
+        opt.zero_grad()
         loss.backward()
-        opt_ref.step()
-        t_ref.append(time.perf_counter() - start)
-    ours_pps = BATCH / statistics.median(t_ours[2:])
-    ref_pps = BATCH / statistics.median(t_ref[2:])
+        opt.step()
+
+    opts = [torch.optim.Adam(m.parameters(), lr=3e-4) for m in (ours, ref, ours16, ref16)]
+    batches = forever(loader)
+    times: list[list[float]] = [[], [], [], []]
+    for u in range(updates):  # interleaved, so machine load affects all alike
+        batch = next(batches)
+        steps_now = (
+            lambda u=u: step_ours(ours, opts[0], u),
+            lambda b=batch: step_ref(ref, opts[1], b, False),
+            lambda u=u: step_ours(ours16, opts[2], u),
+            lambda b=batch: step_ref(ref16, opts[3], b, True),
+        )
+        for k, step in enumerate(steps_now):
+            start = time.perf_counter()
+            step()
+            times[k].append(time.perf_counter() - start)
+    pps = [BATCH / statistics.median(t[2:]) for t in times]
     return {
         "suite": name,
         "method": method,
         "T": steps,
-        "ours": ours_pps,
-        "straightforward": ref_pps,
-        "ratio": ours_pps / ref_pps,
+        "ours": pps[0],
+        "straightforward": pps[1],
+        "ratio": pps[0] / pps[1],
+        "ours_bf16": pps[2],
+        "straightforward_bf16": pps[3],
+        "ratio_bf16": pps[2] / pps[1],
+        "ratio_both_bf16": pps[2] / pps[3],
+        "bf16_diff": bf16_diff,
     }
+
+
+def bf16_loss_difference(
+    method: str, ours: nn.Module, ours16: nn.Module, pairs: PairTensors
+) -> float:
+    """How far bf16 is from float32 on the first batch (fails above 2%).
+
+    The larger of the loss's relative difference and the segment returns' relative L2
+    difference, ‖R_bf16 − R_fp32‖ / ‖R_fp32‖ (both models in training mode, as when training).
+    """
+    batch = pairs.batch(torch.arange(BATCH))
+    with torch.no_grad():
+        full = loss_step(ours, LOSSES[method](), batch)
+        half = loss_step(ours16, LOSSES[method](), batch)
+        r_full = ours.segment_values(batch.obs_a, batch.act_a, batch.theta).total
+        r_half = ours16.segment_values(batch.obs_a, batch.act_a, batch.theta).total
+    loss_diff = abs(float(half.loss) - float(full.loss)) / abs(float(full.loss))
+    return_diff = float((r_half - r_full).norm() / r_full.norm())
+    diff = max(loss_diff, return_diff)
+    if diff > 0.02:
+        raise AssertionError(f"bf16 is {diff:.1%} from float32 (loss or returns)")
+    return diff
 
 
 def check_same_numbers(
@@ -216,7 +265,7 @@ def main() -> None:
     lines = [
         f"Training update, batch {BATCH}, D = {EMBED_DIM}, MLP [512, 512], "
         f"{args.threads} thread(s), median of {args.updates - 2} interleaved updates; "
-        "same loss and gradients checked.",
+        "same loss and gradients checked (float32).",
         "",
         "| suite | T | method | ours (pairs/s) | straightforward (pairs/s) | ratio |",
         "|---|---|---|---|---|---|",
@@ -224,6 +273,22 @@ def main() -> None:
     lines += [
         f"| {r['suite']} | {r['T']} | {r['method']} | {r['ours']:.0f} | "
         f"{r['straightforward']:.0f} | {r['ratio']:.2f}× |"
+        for r in rows
+    ]
+    lines += [
+        "",
+        "Opt-in mixed precision (`--precision bf16`: bfloat16 autocast in the encoder's hidden "
+        "layers while training). Not the same numbers: the last column is the larger of the loss's "
+        "and the segment returns' relative difference from float32 on the first batch.",
+        "",
+        "| suite | T | method | ours bf16 (pairs/s) | vs straightforward float32 | "
+        "straightforward bf16 (pairs/s) | ours bf16 vs it | loss difference |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['suite']} | {r['T']} | {r['method']} | {r['ours_bf16']:.0f} | "
+        f"{r['ratio_bf16']:.2f}× | {r['straightforward_bf16']:.0f} | "
+        f"{r['ratio_both_bf16']:.2f}× | {r['bf16_diff']:.2%} |"
         for r in rows
     ]
     text = "\n".join(lines)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from recouple_core.checkpoint import load_checkpoint, save_checkpoint
-from recouple_core.config import ALIASES, METHODS, TrainConfig
+from recouple_core.config import ALIASES, METHODS, PRECISIONS, TrainConfig
 from recouple_core.dataset import DatasetError, PreferenceData, concat_preferences, load_preferences
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.inference import RewardScorer
@@ -100,6 +100,13 @@ def _add_train(subparsers: Any) -> None:
     p.add_argument("--select", choices=["best", "final"], default=defaults.select)
     p.add_argument("--hidden", default="512,512", help="MLP hidden widths, comma-separated")
     p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default=defaults.precision,
+        help="bf16: bfloat16 autocast in the encoder's hidden layers while training (faster on "
+        "CPUs with AVX-512 BF16 and on GPUs; numbers differ slightly from fp32)",
+    )
     w = LossWeights()
     p.add_argument("--alpha", type=float, default=w.alpha)
     p.add_argument("--lambda-ratio", type=float, default=w.lambda_ratio)
@@ -162,6 +169,7 @@ def _config(args: argparse.Namespace) -> TrainConfig:
         select=args.select,
         hidden=tuple(int(h) for h in args.hidden.split(",")),
         device=args.device,
+        precision=args.precision,
         weights=LossWeights(args.alpha, args.lambda_ratio, args.lambda_eq, args.lambda_ineq),
     )
 

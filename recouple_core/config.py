@@ -33,6 +33,7 @@ METHODS: dict[str, MethodSpec] = {
     "no-consistency": MethodSpec("no-consistency"),
     "no-consistency-no-ratio": MethodSpec("no-consistency-no-ratio"),
 }
+PRECISIONS = ("fp32", "bf16")
 ALIASES = {"ec": "recouple-ec", "ic": "recouple-ic", "ic-released": "recouple-ic-released"}
 assert all(spec.loss in LOSSES for spec in METHODS.values())
 
@@ -64,6 +65,11 @@ class TrainConfig:
         discount: γ of φ = Σ_t γ^t e_t (1.0: undiscounted, as the authors' release).
         normalize_obs: z-score state observations with training-set statistics.
         device: Torch device.
+        precision: ``fp32`` (default, exact) or ``bf16``: the encoder's hidden layers (and
+            convolutions) run under bfloat16 autocast while training; sums over time, the
+            linear head, the decomposition and the losses stay float32, and so do the stored
+            weights and inference. Opt-in: it changes the numbers slightly (see
+            results/train_step.md for the speed and the measured difference).
         weights: ReCouPLe loss hyper-parameters.
     """
 
@@ -80,6 +86,7 @@ class TrainConfig:
     discount: float = 1.0
     normalize_obs: bool = True
     device: str = "cpu"
+    precision: str = "fp32"
     weights: LossWeights = field(default_factory=LossWeights)
 
     def __post_init__(self) -> None:
@@ -95,6 +102,8 @@ class TrainConfig:
             raise ValueError(f"lr must be positive, got {self.lr}")
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"patience must be at least 1 or None, got {self.patience}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.select not in ("best", "final"):
             raise ValueError(f"select must be 'best' or 'final', got {self.select!r}")
 

@@ -3,6 +3,11 @@
 Both encoders end in a linear layer, so the sum over time can be taken on the last hidden layer
 before that layer (Σ_t W h_t + b = W Σ_t h_t + T b): :meth:`segment_embedding` uses this exact
 identity and saves the last matmul at every step but one (METHOD.md §1).
+
+``set_precision("bf16")`` (training only, opt-in through ``TrainConfig.precision``) runs the
+hidden layers and convolutions under bfloat16 autocast in training mode and returns their output
+as float32, so the sum over time, the head and everything downstream stay float32; in eval mode
+(validation, scoring) the encoder computes in float32 whatever the setting.
 """
 
 from __future__ import annotations
@@ -20,6 +25,11 @@ def _orthogonal_init(module: nn.Module) -> None:
         nn.init.orthogonal_(module.weight, gain=1.0)
         if module.bias is not None:
             nn.init.zeros_(module.bias)
+
+
+def _autocast(precision: str, like: torch.Tensor) -> Any:
+    """bfloat16 autocast on ``like``'s device for ``bf16``; a no-op context for ``fp32``."""
+    return torch.autocast(like.device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
 def _time_weights(steps: int, discount: float, like: torch.Tensor) -> torch.Tensor:
@@ -58,7 +68,12 @@ class StateEncoder(nn.Module):
         self.head = nn.Linear(width, embed_dim)
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
         self.register_buffer("obs_std", torch.ones(obs_dim))
+        self.precision = "fp32"
         self.apply(_orthogonal_init)
+
+    def set_precision(self, precision: str) -> None:
+        """``fp32`` or ``bf16`` (autocast) for the hidden layers; not part of the checkpoint."""
+        self.precision = precision
 
     def set_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         """Store z-scoring statistics, each of shape (O,); std is clamped at 1e-6."""
@@ -68,7 +83,11 @@ class StateEncoder(nn.Module):
     def hidden(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Last hidden layer, (B, T, H), from obs (B, T, O) and act (B, T, A)."""
         obs = (obs - self.obs_mean) / self.obs_std
-        return self.trunk(torch.cat([obs, act], dim=-1))
+        x = torch.cat([obs, act], dim=-1)
+        if self.precision == "fp32" or not self.training:
+            return self.trunk(x)
+        with _autocast(self.precision, x):
+            return self.trunk(x).float()
 
     def step_embeddings(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Per-step embeddings e_t, (B, T, D)."""
@@ -143,13 +162,21 @@ class ImageEncoder(nn.Module):
             nn.Linear(32 * side_h * side_w, feature_dim), nn.LayerNorm(feature_dim), nn.Tanh()
         )
         self.mlp = StateEncoder(feature_dim, act_dim, embed_dim, hidden)
+        self.precision = "fp32"
         self.apply(_orthogonal_init)
+
+    def set_precision(self, precision: str) -> None:
+        """``fp32`` or ``bf16`` (autocast) for the convolutions and the MLP's hidden layers."""
+        self.precision = precision
+        self.mlp.set_precision(precision)
 
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         """Image features (B, T, F) from uint8 frames (B, T, H, W, 3)."""
         b, t = obs.shape[:2]
         x = obs.reshape(b * t, *self.image_shape).permute(0, 3, 1, 2).float() / 255.0 - 0.5
-        return self.project(self.conv(x)).reshape(b, t, self.feature_dim)
+        with _autocast(self.precision if self.training else "fp32", x):
+            maps = self.conv(x)
+        return self.project(maps.float()).reshape(b, t, self.feature_dim)
 
     def hidden(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Last hidden layer of the MLP, (B, T, H)."""

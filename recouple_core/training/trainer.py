@@ -77,6 +77,7 @@ def build_model(config: TrainConfig, train: PairTensors, embed_dim: int) -> Rewa
         encoder = StateEncoder(data.obs_shape[0], data.act_dim, width, hidden)
         if config.normalize_obs:
             encoder.set_normalization(*train.observation_stats())
+    encoder.set_precision(config.precision)
     return RewardModel(encoder, conditioned=conditioned, discount=config.discount).to(train.device)
 
 

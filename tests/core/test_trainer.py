@@ -107,3 +107,40 @@ def test_bad_config_is_rejected() -> None:
     assert TrainConfig(method="ec").method == "recouple-ec"
     cfg = TrainConfig(method="ic", hidden=(8,))
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_bf16_precision_trains_like_fp32_and_is_seeded(rng: np.random.Generator) -> None:
+    data = make_random_pairs(rng, 16)
+    full = _train("recouple-ec", data, updates=150)
+    half, again = (_train("recouple-ec", data, updates=150, precision="bf16") for _ in range(2))
+    pairs = PairTensors(data, ENC)
+    assert np.mean(list(accuracy_by_task(half.model, pairs).values())) >= 0.9
+    for key, value in half.model.state_dict().items():
+        assert torch.equal(value, again.model.state_dict()[key]), key
+        assert value.dtype == full.model.state_dict()[key].dtype, key  # weights stay float32
+    # bf16 really changed the arithmetic (not a silent no-op), but only slightly.
+    w_full = full.model.encoder.head.weight.detach()
+    w_half = half.model.encoder.head.weight.detach()
+    assert not torch.equal(w_full, w_half)
+    assert float((w_half - w_full).norm() / w_full.norm()) < 0.2
+
+
+def test_bf16_runs_only_in_training_mode(rng: np.random.Generator) -> None:
+    result = _train("recouple-ec", make_random_pairs(rng, 16), updates=5, precision="bf16")
+    encoder = result.model.encoder
+    obs, act = torch.randn(2, 4, encoder.obs_dim), torch.randn(2, 4, encoder.act_dim)
+    encoder.train()
+    trained = encoder.hidden(obs, act)
+    encoder.eval()
+    evaluated = encoder.hidden(obs, act)
+    assert trained.dtype == evaluated.dtype == torch.float32
+    encoder.set_precision("fp32")
+    assert torch.equal(evaluated, encoder.hidden(obs, act))  # eval mode: exact float32
+    assert not torch.equal(trained, evaluated)
+
+
+def test_precision_is_validated() -> None:
+    with pytest.raises(ValueError, match="precision"):
+        TrainConfig(precision="fp8")
+    cfg = TrainConfig(precision="bf16")
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
