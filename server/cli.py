@@ -25,7 +25,9 @@ def register(subparsers: Any) -> None:
     serve.add_argument("--demo", action="store_true", help="create and render the demo project")
     serve.add_argument("--no-migrate", action="store_true", help="skip 'alembic upgrade head'")
     serve.add_argument(
-        "--worker", action="store_true", help="also run an embedded training worker (Celery)"
+        "--worker",
+        action="store_true",
+        help="also run an embedded Celery worker (training, evaluation, renders)",
     )
     serve.set_defaults(handler=run_serve)
 
@@ -86,7 +88,7 @@ def run_create_token(args: argparse.Namespace, settings: Settings | None = None)
 
 
 def run_serve(args: argparse.Namespace) -> int:
-    """Migrate, optionally seed the demo, then run uvicorn."""
+    """Migrate, start the embedded worker if asked, optionally seed the demo, then run uvicorn."""
     import uvicorn
 
     from server.main import create_app
@@ -98,22 +100,22 @@ def run_serve(args: argparse.Namespace) -> int:
     app = create_app(settings)
     renders = _route_to_celery(app, settings)
     state = app.state
-    requeue_pending(state.sessionmaker, state.dispatcher)
-    base = f"http://{args.host}:{args.port}"
-    if args.demo:
-        from server.demo import seed_demo
-
-        print("preparing the demo project (Meta-World push episodes, rendered)...", flush=True)
-        info = seed_demo(state.sessionmaker, state.dispatcher, settings)
-        renders.wait()
-        print(f"\nAnnotator page:   {base}/web/#token={info.annotator_token}")
-        print(f"Annotator token:  {info.annotator_token}")
-        print(f"Admin token:      {info.admin_token}")
-        print(f"API docs:         {base}/docs\n", flush=True)
-    else:
-        print(f"Annotator page: {base}/web/   API docs: {base}/docs", flush=True)
     worker = _start_worker() if args.worker else None
     try:
+        requeue_pending(state.sessionmaker, state.dispatcher)
+        base = f"http://{args.host}:{args.port}"
+        if args.demo:
+            from server.demo import seed_demo
+
+            print("preparing the demo project (Meta-World push episodes, rendered)...", flush=True)
+            info = seed_demo(state.sessionmaker, state.dispatcher, settings)
+            _wait_for_renders(state.sessionmaker, renders, settings)
+            print(f"\nAnnotator page:   {base}/web/#token={info.annotator_token}")
+            print(f"Annotator token:  {info.annotator_token}")
+            print(f"Admin token:      {info.admin_token}")
+            print(f"API docs:         {base}/docs\n", flush=True)
+        else:
+            print(f"Annotator page: {base}/web/   API docs: {base}/docs", flush=True)
         uvicorn.run(app, host=args.host, port=args.port, log_level="info")
     finally:
         if worker is not None:
@@ -123,21 +125,43 @@ def run_serve(args: argparse.Namespace) -> int:
 
 
 def _route_to_celery(app: Any, settings: Settings) -> Any:
-    """Keep renders on the app's own threads; send training and evaluation jobs to Celery."""
-    from server.jobs import ThreadDispatcher
+    """Send training, evaluation and (unless ``render_in_api``) render jobs to Celery."""
+    from server.jobs import RENDER_TRAJECTORY, ThreadDispatcher
+    from server.registry.service import EVALUATE_MODEL
     from server.training.dispatch import CeleryDispatcher
+    from server.training.service import TRAIN_REWARD_MODEL
 
     renders = app.state.dispatcher
     assert isinstance(renders, ThreadDispatcher)
+    routed = [TRAIN_REWARD_MODEL, EVALUATE_MODEL]
+    if not settings.render_in_api:
+        routed.append(RENDER_TRAJECTORY)
     app.state.dispatcher = CeleryDispatcher(
-        settings.resolved_broker_url, renders, queue=settings.queue
+        settings.resolved_broker_url, renders, routed=routed, queue=settings.queue
     )
     return renders
 
 
+def _wait_for_renders(factory: Any, renders: Any, settings: Settings) -> None:
+    """Block until the demo's videos exist (on the API's threads, or in the worker)."""
+    from server.rendering import wait_rendered
+
+    if settings.render_in_api:
+        renders.wait()
+        return
+    print("waiting for the worker to render the videos...", flush=True)
+    left = wait_rendered(factory, timeout=900)
+    if left:
+        print(
+            f"{left} videos are still pending: is a worker running (`recouple worker`, or "
+            "`recouple serve --worker`)?",
+            flush=True,
+        )
+
+
 def _start_worker() -> subprocess.Popen[bytes]:
     """An embedded worker process (solo pool) on the same RECOUPLE_* settings."""
-    print("starting an embedded training worker", flush=True)
+    print("starting an embedded worker (training, evaluation, renders)", flush=True)
     command = [sys.executable, "-m", "recouple.cli", "worker", "--pool", "solo"]
     return subprocess.Popen([*command, "--loglevel", "WARNING"])
 

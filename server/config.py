@@ -23,6 +23,10 @@ class Settings(BaseSettings):
     lease_seconds: int = Field(default=600, gt=0, description="how long a served query is held")
     video_fps: int = Field(default=20, gt=0, le=120)
     render_threads: int = Field(default=1, ge=1, le=16)
+    render_in_api: bool = Field(
+        default=False,
+        description="`recouple serve`: render on the API's threads, not in the Celery worker",
+    )
     broker_url: str = Field(
         default="", description="Celery broker; empty means SQLite in data_dir/broker.sqlite3"
     )

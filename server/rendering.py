@@ -3,14 +3,18 @@
 :func:`render_trajectory` is a plain, idempotent job: it reads the trajectory, gets its frames
 (uploaded frames, image observations, or a simulator re-render of stored states), encodes an
 MP4 named by a content hash (so equal inputs are encoded once) and records the result. The API
-enqueues it by name (:data:`server.jobs.RENDER_TRAJECTORY`) after commit; the in-process
-:class:`server.jobs.ThreadDispatcher` runs it now, a Celery task will wrap it later.
+enqueues it by name (:data:`server.jobs.RENDER_TRAJECTORY`) after commit; with the Celery
+dispatcher the worker's task ``recouple.render_trajectory`` runs it (``worker.tasks``), otherwise
+the in-process :class:`server.jobs.ThreadDispatcher` does. This module imports no FastAPI (an
+import-linter contract), so the worker can import it.
 """
 
 from __future__ import annotations
 
+import enum
 import hashlib
 import logging
+import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,13 +27,23 @@ from sqlalchemy.orm import Session, sessionmaker
 from server.config import Settings
 from server.db.models import Project, RenderStatus, Trajectory
 from server.jobs import RENDER_TRAJECTORY, JobDispatcher
-from server.trajectories.arrays import unpack
+from server.trajectories.blobs import unpack
 from server.trajectories.repository import pending_ids
 from server.video import encode_mp4
 
 log = logging.getLogger(__name__)
 
 RENDER_VERSION = "h264-crf20-v1"
+
+
+class RenderOutcome(enum.Enum):
+    """What one call of :func:`render_trajectory` did."""
+
+    RENDERED = "rendered"  # a video was encoded and recorded
+    REUSED = "reused"  # the video file existed (same content hash); only the row was updated
+    UP_TO_DATE = "up_to_date"  # already ready with this video: nothing done
+    FAILED = "failed"  # the error is recorded on the trajectory
+    SKIPPED = "skipped"  # no such trajectory, or nothing to render
 
 
 class StateRenderer(Protocol):
@@ -86,26 +100,29 @@ def render_trajectory(
     settings: Settings,
     trajectory_id: str,
     renderer: StateRenderer = simulator_frames,
-) -> None:
+) -> RenderOutcome:
     """Render one trajectory's video (no-op when already rendered); failures are recorded.
 
     The encoding runs between two short transactions, so no database lock is held meanwhile.
+    Database errors propagate (the Celery task retries them); any other error is recorded on
+    the trajectory as ``failed``.
     """
     job = _load(factory, settings, uuid.UUID(trajectory_id))
-    if job is None:
-        return
-    error = None
+    if isinstance(job, RenderOutcome):
+        return job
+    error, outcome = None, RenderOutcome.REUSED
     try:
         path = video_path(settings, job.target)
         if not path.is_file():
             encode_mp4(_frames_of(job, settings, renderer), path, settings.video_fps)
+            outcome = RenderOutcome.RENDERED
     except Exception as exc:
         log.exception("rendering trajectory %s failed", trajectory_id)
-        error = f"{type(exc).__name__}: {exc}"
+        error, outcome = f"{type(exc).__name__}: {exc}", RenderOutcome.FAILED
     with factory() as session, session.begin():
         traj = session.get(Trajectory, uuid.UUID(trajectory_id))
         if traj is None:
-            return
+            return RenderOutcome.SKIPPED
         if error is None:
             traj.render_status, traj.video_hash, traj.render_error = (
                 RenderStatus.READY,
@@ -114,20 +131,22 @@ def render_trajectory(
             )
         else:
             traj.render_status, traj.render_error = RenderStatus.FAILED, error
+    return outcome
 
 
 def _load(
     factory: sessionmaker[Session], settings: Settings, traj_id: uuid.UUID
-) -> _RenderInput | None:
+) -> _RenderInput | RenderOutcome:
+    """What to render, or the outcome when there is nothing to do."""
     with factory() as session, session.begin():
         traj = session.get(Trajectory, traj_id)
         if traj is None or traj.render_status is RenderStatus.NONE:
-            return None
+            return RenderOutcome.SKIPPED
         project = session.get_one(Project, traj.project_id)
         target = video_hash_for(traj, project.simulator, settings.video_fps)
         done = traj.render_status is RenderStatus.READY and traj.video_hash == target
         if done and video_path(settings, target).is_file():
-            return None
+            return RenderOutcome.UP_TO_DATE
         return _RenderInput(target, traj.length, traj.frames_hash, project.simulator, traj.arrays)
 
 
@@ -155,9 +174,28 @@ def make_render_job(
 
 
 def requeue_pending(factory: sessionmaker[Session], dispatcher: JobDispatcher) -> int:
-    """Send a render job for every trajectory still pending (e.g. after a restart)."""
+    """Send a render job for every trajectory still pending (e.g. after a restart).
+
+    Returns how many were sent; a failed send (the broker down) stops the loop with a warning,
+    since the worker's relay re-sends pending renders once the broker is back.
+    """
     with factory() as session, session.begin():
         ids = pending_ids(session)
-    for traj_id in ids:
-        dispatcher.send(RENDER_TRAJECTORY, {"trajectory_id": str(traj_id)})
+    for sent, traj_id in enumerate(ids):
+        try:
+            dispatcher.send(RENDER_TRAJECTORY, {"trajectory_id": str(traj_id)})
+        except Exception:
+            log.warning("could not send %d pending renders; the relay will", len(ids) - sent)
+            return sent
     return len(ids)
+
+
+def wait_rendered(factory: sessionmaker[Session], timeout: float, poll: float = 0.5) -> int:
+    """Wait until no trajectory is pending (renders done elsewhere); returns how many still are."""
+    deadline = time.monotonic() + timeout
+    while True:
+        with factory() as session:
+            left = len(pending_ids(session))
+        if left == 0 or time.monotonic() >= deadline:
+            return left
+        time.sleep(poll)

@@ -10,6 +10,7 @@ from __future__ import annotations
 from celery import Celery
 from kombu.transport import sqlalchemy as kombu_sqlalchemy
 
+from server.jobs import RENDER_TRAJECTORY
 from worker.settings import WorkerSettings, get_worker_settings
 
 TRAIN_REWARD_MODEL = "recouple.train_reward_model"
@@ -36,6 +37,12 @@ def make_celery(settings: WorkerSettings) -> Celery:
         worker_prefetch_multiplier=1,
         task_soft_time_limit=settings.training_soft_time_limit,
         task_time_limit=settings.training_soft_time_limit + 60,
+        task_annotations={
+            RENDER_TRAJECTORY: {
+                "soft_time_limit": settings.render_soft_time_limit,
+                "time_limit": settings.render_soft_time_limit + 30,
+            }
+        },
         broker_connection_retry_on_startup=True,
         broker_connection_max_retries=None,
         result_expires=7 * 24 * 3600,

@@ -6,10 +6,12 @@ Each sweep (every ``relay_seconds``):
    goes back to ``queued`` while it has attempts left, else it is marked ``failed``;
 2. a project with ``train_every = N`` gets a label-triggered run once N labels have arrived
    since the last one (a unique constraint makes concurrent relays create it once);
-3. a ``queued`` run not (re)sent for ``redispatch_seconds`` is sent to the broker again.
+3. a ``queued`` run not (re)sent for ``redispatch_seconds`` is sent to the broker again;
+4. so is the render of a trajectory still ``pending`` that long after its upload or last resend.
 
-So a training request survives a broker outage (the API commits the run, its send fails, a
-later sweep sends it) and a SIGKILLed worker (the run is requeued, the task is idempotent).
+So a training request or an upload survives a broker outage (the API commits the row, its send
+fails, a later sweep sends it) and a SIGKILLed worker (the run is requeued, the task is
+idempotent; a render's message is redelivered or, failing that, re-sent).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ from server.db.training_models import (
     TrainingTrigger,
     new_run,
 )
+from server.jobs import RENDER_TRAJECTORY
+from server.trajectories.repository import mark_render_sent, pending_unsent_ids
 from worker.celery_app import TRAIN_REWARD_MODEL
 from worker.jobs.snapshot import count_labels
 from worker.settings import WorkerSettings
@@ -126,12 +130,26 @@ def resend_queued(factory: sessionmaker[Session], send: Send, redispatch_after: 
     return len(ids)
 
 
+def resend_pending_renders(
+    factory: sessionmaker[Session], send: Send, redispatch_after: float
+) -> int:
+    """Send the renders still pending ``redispatch_after`` seconds after their last send."""
+    with factory() as session:
+        ids = pending_unsent_ids(session, utcnow() - timedelta(seconds=redispatch_after))
+    for traj_id in ids:
+        send(RENDER_TRAJECTORY, {"trajectory_id": str(traj_id)})
+        with factory.begin() as session:
+            mark_render_sent(session, traj_id, utcnow())
+    return len(ids)
+
+
 def sweep(factory: sessionmaker[Session], settings: WorkerSettings, send: Send) -> dict[str, int]:
-    """One pass of the three steps above."""
+    """One pass of the four steps above."""
     recovered = recover_stale(factory, settings.stale_after_seconds)
     triggered = trigger_label_runs(factory)
     sent = resend_queued(factory, send, settings.redispatch_seconds)
-    return {"recovered": recovered, "triggered": triggered, "sent": sent}
+    renders = resend_pending_renders(factory, send, settings.redispatch_seconds)
+    return {"recovered": recovered, "triggered": triggered, "sent": sent, "renders": renders}
 
 
 class Relay:

@@ -20,6 +20,7 @@ class WorkerSettings(Settings):
     broker_polling_interval: float = Field(default=0.1, gt=0, description="SQLite broker poll")
     encoder_cache_dir: Path | None = Field(default=None, description="text embedding cache")
     training_soft_time_limit: int = Field(default=3600, gt=0, description="seconds per attempt")
+    render_soft_time_limit: int = Field(default=600, gt=0, description="seconds per render")
     heartbeat_seconds: float = Field(default=5.0, gt=0, description="running-run heartbeat")
     stale_after_seconds: float = Field(
         default=60.0, gt=0, description="a running run without a heartbeat this long is lost"

@@ -1,7 +1,8 @@
 """Celery tasks: thin wrappers that parse ids and call the plain jobs.
 
 Only transient infrastructure errors (the database or the broker unreachable) are retried,
-with back-off; domain errors are recorded on the run by the job and the task returns.
+with back-off; domain errors are recorded on the run (or the trajectory) by the job and the
+task returns.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from celery import Task, shared_task
 from celery.exceptions import SoftTimeLimitExceeded
 from kombu.exceptions import OperationalError as BrokerError
 
+from server.jobs import RENDER_TRAJECTORY
+from server.rendering import render_trajectory as render_job
 from worker.celery_app import EVALUATE_MODEL, TRAIN_REWARD_MODEL
 from worker.jobs.evaluation import evaluate_version
 from worker.jobs.training import JobContext, run_training
@@ -65,3 +68,22 @@ def evaluate_model(self: Task, version_id: str) -> dict[str, Any]:
     """Re-measure a registered version on the project's held-out labels (safe to repeat)."""
     worker = f"{self.request.hostname or socket.gethostname()}:{self.request.id}"
     return evaluate_version(session_factory(), uuid.UUID(version_id), job_context(worker))
+
+
+@shared_task(
+    name=RENDER_TRAJECTORY,
+    bind=True,
+    acks_late=True,
+    reject_on_worker_lost=True,
+    autoretry_for=TRANSIENT,
+    retry_backoff=5,
+    retry_backoff_max=300,
+    max_retries=8,
+)
+def render_trajectory(self: Task, trajectory_id: str) -> str:
+    """Encode one trajectory's video; a no-op when it is already rendered (safe to repeat).
+
+    The time limit is ``RECOUPLE_RENDER_SOFT_TIME_LIMIT`` (``task_annotations``); running past
+    it fails the render, recorded on the trajectory, without a retry.
+    """
+    return render_job(session_factory(), get_worker_settings(), trajectory_id).value

@@ -108,6 +108,8 @@ class Trajectory(IDMixin, TimestampMixin, Base):
     )
     render_error: Mapped[str | None] = mapped_column(sa.Text, nullable=True)
     video_hash: Mapped[str | None] = mapped_column(sa.String(64), nullable=True)
+    # When the relay last re-sent a pending render (None: only the upload's send so far).
+    render_sent_at: Mapped[datetime | None] = mapped_column(UTCDateTime, nullable=True)
     meta: Mapped[dict[str, Any]] = mapped_column(sa.JSON, nullable=False)
 
 

@@ -22,7 +22,7 @@ from server.db.models import (
 )
 from server.errors import InvalidInput
 from server.export.repository import LabelRow
-from server.trajectories.arrays import unpack
+from server.trajectories.blobs import unpack
 from server.trajectories.repository import arrays_of
 
 

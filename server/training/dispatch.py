@@ -1,9 +1,10 @@
 """Sending jobs to Celery by name, from the API process (which never imports the worker).
 
 :class:`CeleryDispatcher` implements :class:`server.jobs.JobDispatcher`: the jobs named in
-``routed`` go to the broker with ``send_task``; others (renders) go to ``fallback``. A send
-that fails (broker down) raises; the unit of work logs it and the run stays ``queued`` in the
-database, where the worker's relay finds and resends it.
+``routed`` (training, evaluation and renders by default) go to the broker with ``send_task``;
+others go to ``fallback``. A send that fails (broker down) raises; the unit of work logs it and
+the run stays ``queued`` (the trajectory ``pending``) in the database, where the worker's relay
+finds and resends it.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from collections.abc import Iterable
 
 from celery import Celery
 
-from server.jobs import JobDispatcher, JobKwargs
+from server.jobs import RENDER_TRAJECTORY, JobDispatcher, JobKwargs
 from server.registry.service import EVALUATE_MODEL
 from server.training.service import TRAIN_REWARD_MODEL
 
@@ -24,7 +25,7 @@ class CeleryDispatcher:
         self,
         broker_url: str,
         fallback: JobDispatcher,
-        routed: Iterable[str] = (TRAIN_REWARD_MODEL, EVALUATE_MODEL),
+        routed: Iterable[str] = (TRAIN_REWARD_MODEL, EVALUATE_MODEL, RENDER_TRAJECTORY),
         queue: str = "recouple",
         connect_timeout: float = 2.0,
     ) -> None:

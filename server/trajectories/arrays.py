@@ -1,9 +1,8 @@
-"""Validated trajectory arrays, their content hashes and their stored (npz) form."""
+"""Validated trajectory arrays and their content hashes (stored form: :mod:`.blobs`)."""
 
 from __future__ import annotations
 
 import hashlib
-import io
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -58,22 +57,6 @@ def digest(*arrays: np.ndarray | None) -> str:
         h.update(f"{arr.dtype.str}{arr.shape};".encode())
         h.update(np.ascontiguousarray(arr).tobytes())
     return h.hexdigest()
-
-
-def pack(arrays: TrajectoryArrays) -> bytes:
-    """The stored blob: compressed npz of obs, actions and (when present) states."""
-    buf = io.BytesIO()
-    parts = {"obs": arrays.obs, "actions": arrays.actions}
-    if arrays.states is not None:
-        parts["states"] = arrays.states
-    np.savez_compressed(buf, **parts)  # type: ignore[arg-type]
-    return buf.getvalue()
-
-
-def unpack(blob: bytes) -> dict[str, np.ndarray]:
-    """Inverse of :func:`pack`."""
-    with np.load(io.BytesIO(blob), allow_pickle=False) as archive:
-        return {k: archive[k] for k in archive.files}
 
 
 def validate(

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Iterable
+from datetime import datetime
 
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from server.db.models import RenderStatus, Trajectory
@@ -39,6 +40,20 @@ def pending_ids(session: Session) -> list[uuid.UUID]:
     """Trajectories whose render has not finished."""
     stmt = select(Trajectory.id).where(Trajectory.render_status == RenderStatus.PENDING)
     return list(session.scalars(stmt))
+
+
+def pending_unsent_ids(session: Session, cutoff: datetime) -> list[uuid.UUID]:
+    """Pending trajectories last sent (at upload, or by the relay) before ``cutoff``."""
+    last_sent = func.coalesce(Trajectory.render_sent_at, Trajectory.created_at)
+    stmt = select(Trajectory.id).where(
+        Trajectory.render_status == RenderStatus.PENDING, last_sent < cutoff
+    )
+    return list(session.scalars(stmt.order_by(Trajectory.created_at, Trajectory.id)))
+
+
+def mark_render_sent(session: Session, traj_id: uuid.UUID, when: datetime) -> None:
+    """Record that the trajectory's render was sent at ``when``."""
+    session.execute(update(Trajectory).where(Trajectory.id == traj_id).values(render_sent_at=when))
 
 
 def arrays_of(session: Session, ids: Iterable[uuid.UUID]) -> dict[uuid.UUID, bytes]:

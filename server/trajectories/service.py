@@ -20,7 +20,7 @@ from server.db.models import Project, RenderStatus, Trajectory
 from server.errors import InvalidInput, NotFound, describe_validation_errors
 from server.jobs import RENDER_TRAJECTORY, enqueue
 from server.rendering import frames_path
-from server.trajectories import arrays
+from server.trajectories import arrays, blobs
 from server.trajectories import repository as repo
 from server.trajectories.arrays import TrajectoryArrays
 from server.trajectories.schemas import TrajectoryUpload
@@ -122,7 +122,7 @@ def _new_row(
         content_hash=digest,
         source=item.source,
         length=item.length,
-        arrays=arrays.pack(item),
+        arrays=blobs.pack(item.obs, item.actions, item.states),
         has_states=item.states is not None,
         frames_hash=frames_hash,
         render_status=RenderStatus.PENDING if renderable else RenderStatus.NONE,

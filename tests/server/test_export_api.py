@@ -15,7 +15,7 @@ from recouple_core.dataset import load_preferences
 from server.annotation.service import shown_segments
 from server.db.models import Annotation, Choice, PresentedOrder, Query, Segment, Trajectory
 from server.export.service import label_for
-from server.trajectories.arrays import unpack
+from server.trajectories.blobs import unpack
 from tests.server.factories import (
     admin_token,
     auth,

@@ -17,8 +17,10 @@ from server.config import Settings
 from server.db.session import make_engine, make_sessionmaker
 from server.jobs import RENDER_TRAJECTORY
 from server.main import create_app
+from server.registry.service import EVALUATE_MODEL
 from server.rendering import make_render_job
 from server.training.dispatch import CeleryDispatcher
+from server.training.service import TRAIN_REWARD_MODEL
 from tests.server.conftest import (
     InlineDispatcher,
     alembic_config,
@@ -50,14 +52,18 @@ def migrated_database(base_pg_url: str | None, tmp: Path) -> Iterator[str]:
         yield url
 
 
-def api_app(stack: Stack) -> FastAPI:
-    """The API with training jobs sent to the stack's broker and renders run inline."""
+def api_app(stack: Stack, *, renders_in_worker: bool = False) -> FastAPI:
+    """The API sending training jobs to the stack's broker; renders run inline unless
+    ``renders_in_worker`` (then they go to the broker too, as under ``recouple serve``)."""
     settings = Settings(database_url=stack.database_url, data_dir=stack.data_dir, seed=0)
     factory = make_sessionmaker(make_engine(stack.database_url))
     renders = InlineDispatcher(
         {RENDER_TRAJECTORY: make_render_job(factory, settings, fake_renderer)}
     )
-    dispatcher = CeleryDispatcher(stack.broker_url, renders, queue=stack.queue)
+    routed = [TRAIN_REWARD_MODEL, EVALUATE_MODEL]
+    if renders_in_worker:
+        routed.append(RENDER_TRAJECTORY)
+    dispatcher = CeleryDispatcher(stack.broker_url, renders, routed=routed, queue=stack.queue)
     return create_app(settings, dispatcher=dispatcher)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import uuid
 from datetime import timedelta
 from typing import Any
 
@@ -9,15 +10,28 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Session, sessionmaker
 
 from server.db.base import utcnow
+from server.db.models import RenderStatus, Trajectory
 from server.db.training_models import (
     ProjectTraining,
     TrainingRun,
     TrainingRunStatus,
     TrainingTrigger,
 )
-from tests.worker.factories import TINY_CONFIG, add_labels, labelled_project, queue_run
+from tests.worker.factories import (
+    TINY_CONFIG,
+    add_labels,
+    labelled_project,
+    queue_run,
+    seed_project,
+)
 from worker.jobs.claims import claim_run
-from worker.relay import recover_stale, resend_queued, sweep, trigger_label_runs
+from worker.relay import (
+    recover_stale,
+    resend_pending_renders,
+    resend_queued,
+    sweep,
+    trigger_label_runs,
+)
 from worker.settings import WorkerSettings
 
 
@@ -107,4 +121,45 @@ def test_a_sweep_reports_each_step(
     with factory.begin() as session:
         session.execute(sa.update(TrainingRun).values(dispatched_at=None))
     report = sweep(factory, worker_settings, lambda name, kwargs: None)
-    assert report == {"recovered": 0, "triggered": 0, "sent": 1}
+    assert report == {"recovered": 0, "triggered": 0, "sent": 1, "renders": 0}
+
+
+def _trajectory(factory: sessionmaker[Session], status: RenderStatus, age: float) -> str:
+    with factory.begin() as session:
+        project = seed_project(session).project_id
+        traj = Trajectory(
+            project_id=project,
+            content_hash=uuid.uuid4().hex,
+            source="test",
+            length=8,
+            arrays=b"",
+            has_states=False,
+            render_status=status,
+            meta={},
+            created_at=utcnow() - timedelta(seconds=age),
+        )
+        session.add(traj)
+        session.flush()
+        return str(traj.id)
+
+
+def test_pending_renders_are_resent_once_per_redispatch_period(
+    factory: sessionmaker[Session],
+) -> None:
+    old = _trajectory(factory, RenderStatus.PENDING, age=120)
+    _trajectory(factory, RenderStatus.PENDING, age=1)  # its upload's send may still arrive
+    _trajectory(factory, RenderStatus.READY, age=120)
+    _trajectory(factory, RenderStatus.FAILED, age=120)
+    sent: list[tuple[str, dict[str, Any]]] = []
+
+    def send(name: str, kwargs: dict[str, Any]) -> None:
+        sent.append((name, kwargs))
+
+    assert resend_pending_renders(factory, send, 60.0) == 1
+    assert sent == [("recouple.render_trajectory", {"trajectory_id": old})]
+    assert resend_pending_renders(factory, send, 60.0) == 0  # stamped: not again within 60 s
+    with factory.begin() as session:
+        session.execute(
+            sa.update(Trajectory).values(render_sent_at=utcnow() - timedelta(seconds=61))
+        )
+    assert resend_pending_renders(factory, send, 60.0) == 2  # both pending ones, once each

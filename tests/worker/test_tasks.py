@@ -13,7 +13,7 @@ from celery.exceptions import SoftTimeLimitExceeded
 from worker import tasks
 from worker.celery_app import app
 from worker.jobs.training import JobContext, Outcome
-from worker.settings import WorkerSettings
+from worker.settings import WorkerSettings, get_worker_settings
 
 
 def test_the_task_is_explicitly_named_late_acked_and_retries_only_transient_errors() -> None:
@@ -22,6 +22,17 @@ def test_the_task_is_explicitly_named_late_acked_and_retries_only_transient_erro
     assert app.conf.worker_prefetch_multiplier == 1 and app.conf.task_soft_time_limit > 0
     retried = set(task.autoretry_for)
     assert sa.exc.OperationalError in retried
+    assert not any(issubclass(ValueError, e) or issubclass(RuntimeError, e) for e in retried)
+
+
+def test_the_render_task_is_late_acked_time_limited_and_retries_only_transient_errors() -> None:
+    task = app.tasks["recouple.render_trajectory"]
+    assert task.acks_late is True and task.reject_on_worker_lost is True
+    limit = get_worker_settings().render_soft_time_limit
+    assert (task.soft_time_limit, task.time_limit) == (limit, limit + 30)
+    assert task.soft_time_limit < app.conf.task_soft_time_limit  # not the training limit
+    retried = set(task.autoretry_for)
+    assert sa.exc.OperationalError in retried and SoftTimeLimitExceeded not in retried
     assert not any(issubclass(ValueError, e) or issubclass(RuntimeError, e) for e in retried)
 
 
