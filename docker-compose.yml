@@ -84,8 +84,8 @@ services:
       timeout: 5s
       retries: 6
 
-  # Training workers: `docker compose up --scale worker=3` for more. They share the data
-  # volume with the api (checkpoints in /data/models); on other machines mount the same
+  # Workers (renders, training): `docker compose up --scale worker=3` for more. They share the data
+  # volume with the api (videos in /data/videos, checkpoints in /data/models); on other machines mount the same
   # storage at /data and point RECOUPLE_DATABASE_URL / RECOUPLE_BROKER_URL here (docs/worker.md).
   worker:
     <<: *app
