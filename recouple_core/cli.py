@@ -23,6 +23,17 @@ from recouple_core.training.fit import FitResult, fit, task_subset
 TASKS_INDEX = "tasks.json"  # written by per-task (BT) runs: task text -> sub-directory
 
 
+def _at_least_one(text: str) -> int:
+    """argparse type: an integer ≥ 1 (``--seeds 0`` would train nothing)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def register(subparsers: Any) -> None:
     """Add ``train``, ``eval``, ``score`` and ``bench`` to the ``recouple`` parser."""
     _add_train(subparsers)
@@ -32,7 +43,7 @@ def register(subparsers: Any) -> None:
         dest="bench", required=True, metavar="BENCHMARK"
     )
     confound = bench.add_parser("confound", help="all methods on the fast synthetic confound suite")
-    confound.add_argument("--seeds", type=int, default=3, help="number of seeds (0..N-1)")
+    confound.add_argument("--seeds", type=_at_least_one, default=3, help="number of seeds (0..N-1)")
     confound.add_argument("--out", type=Path, required=True, help="output directory")
     confound.add_argument("--max-updates", type=int, default=200, help="updates per model")
     confound.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -55,7 +66,7 @@ def _add_bench_paper(bench: Any) -> None:
     )
     p.add_argument("--table", required=True, choices=list(TABLES))
     p.add_argument("--profile", default="quick", choices=list(BUDGETS))
-    p.add_argument("--seeds", type=int, default=3, help="training seeds 0..N-1")
+    p.add_argument("--seeds", type=_at_least_one, default=3, help="training seeds 0..N-1")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument(
         "--data-dir",

@@ -103,6 +103,10 @@ def test_bad_input_gives_a_clear_error(files: dict[str, Path]) -> None:
     assert sc.returncode == 2 and "not a checkpoint" in sc.stderr
     unknown = recouple("train", files["train"], "--out", files["dir"], "--method", "nope")
     assert unknown.returncode == 2 and "invalid choice" in unknown.stderr
+    for table in ("confound", "paper"):
+        extra = ["--table", "metaworld"] if table == "paper" else []
+        zero = recouple("bench", table, *extra, "--seeds", "0", "--out", files["dir"] / "b")
+        assert zero.returncode == 2 and "--seeds: must be at least 1" in zero.stderr
 
 
 def test_help_lists_the_commands() -> None:

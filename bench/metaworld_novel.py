@@ -1,0 +1,274 @@
+"""Why does (or doesn't) ReCouPLe beat BT-Multi on Meta-World's novel Pick-Place?
+
+An investigation of the Meta-World table (``recouple bench paper --table metaworld``), not a
+table of its own. It looks at the three suspects that training alone can tell apart:
+
+- budget: every method's accuracy on each validation task at every ``--eval-every`` updates up
+  to ``--updates`` (the curves; final weights of each pass, nothing selected);
+- validation noise: the standard 100 novel-task pairs against a larger draw of ``--novel-pairs``
+  from the same held-out trajectories, and a paired bootstrap (over pairs) of the difference
+  ReCouPLe − BT-Multi at the last pass;
+- data and encoder: label shares and ties per task, how often the rationales seen in training
+  occur, and the language encoder's cosine similarity between the novel task's text and each
+  training task's.
+
+The learning curves use validation data only to be looked at: the table's budget is not chosen
+from them.
+
+    python bench/metaworld_novel.py --updates 900 --eval-every 150 --seeds 3 \
+        --out results/metaworld_novel
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from recouple_core.benchmarks.metaworld import build_metaworld_suite
+from recouple_core.config import TrainConfig
+from recouple_core.dataset import PreferenceData, concat_preferences
+from recouple_core.encoders.language import LanguageEncoder, load_language_encoder
+from recouple_core.training.data import PairTensors
+from recouple_core.training.evaluation import correct_mask, pair_returns
+from recouple_core.training.fit import fit
+
+NOVEL = "pick-place"
+BASELINE = "bt-multi"
+
+
+def data_diagnostics(
+    train: PreferenceData, val: dict[str, PreferenceData], encoder: LanguageEncoder
+) -> list[str]:
+    """Markdown lines: label shares, ties, rationale counts, task-text similarities."""
+    lines = [
+        "## Data",
+        "",
+        "| split | task | pairs | A preferred | B preferred | tie (not counted) |",
+    ]
+    lines.append("|---|---|---|---|---|---|")
+    for split, data in [("train", train), *(("val", v) for v in val.values())]:
+        for k, name in enumerate(data.task_names):
+            lab = data.label[data.task_id == k]
+            lines.append(
+                f"| {split} | {name} | {len(lab)} | {np.mean(lab == 1):.0%} | "
+                f"{np.mean(lab == 0):.0%} | {np.mean(lab == 0.5):.0%} |"
+            )
+    reasons = Counter(str(r) for r in train.rationale if r)
+    lines += ["", "Rationales in training (count):", ""]
+    lines += [f"- {text}: {n}" for text, n in reasons.most_common()]
+    texts = {n: t for d in val.values() for n, t in zip(d.task_names, d.task_texts, strict=True)}
+    emb = torch.as_tensor(encoder.encode(list(texts.values())), dtype=torch.float32)
+    emb = torch.nn.functional.normalize(emb, dim=-1)
+    names = list(texts)
+    novel = emb[names.index(NOVEL)]
+    lines += ["", f"Cosine similarity of the task texts to {NOVEL}'s ({encoder.spec}):", ""]
+    lines += [f"- {n}: {float(emb[i] @ novel):.3f}" for i, n in enumerate(names) if n != NOVEL]
+    return lines
+
+
+def per_pair_correct(model: Any, data: PreferenceData, encoder: LanguageEncoder) -> np.ndarray:
+    """(N,) 1.0 where the model orders a counted pair right, 0.0 wrong, NaN for tie labels."""
+    pairs = PairTensors(data, encoder)
+    ret_a, ret_b = pair_returns(model, pairs)
+    correct, counted = correct_mask(ret_a, ret_b, pairs.label)
+    out = correct.double().numpy()
+    out[~counted.numpy()] = np.nan
+    return out
+
+
+def paired_bootstrap(diff_pairs: np.ndarray, rounds: int, seed: int) -> tuple[float, float]:
+    """95% interval of the mean of per-pair differences (NaN pairs dropped)."""
+    values = diff_pairs[~np.isnan(diff_pairs)]
+    rng = np.random.default_rng(seed)
+    means = rng.choice(values, size=(rounds, len(values))).mean(1)
+    return float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--updates", type=int, default=900)
+    parser.add_argument("--eval-every", type=int, default=150)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--methods", default="bt-multi,rfp,recouple-ec,recouple-ic")
+    parser.add_argument("--novel-pairs", type=int, default=1000)
+    parser.add_argument("--precision", choices=["fp32", "bf16"], default="fp32")
+    parser.add_argument("--encoder", default="minilm")
+    parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
+    parser.add_argument("--out", type=Path, default=Path("results/metaworld_novel"))
+    args = parser.parse_args()
+    torch.set_num_threads(2)
+    start = time.perf_counter()
+    encoder = load_language_encoder(args.encoder)
+    cache = args.data_dir / "metaworld"
+    suite = build_metaworld_suite(cache, profile="quick", seed=0)
+    large = build_metaworld_suite(cache, profile="quick", seed=0, val_pairs=args.novel_pairs)
+    val = concat_preferences([suite.val[t] for t in suite.val])
+    splits = {"val": val, "novel-large": large.val[NOVEL]}
+    methods = args.methods.split(",")
+    rows: list[dict[str, Any]] = []
+    finals: dict[tuple[str, int], dict[str, np.ndarray]] = {}
+    bar = tqdm(total=len(methods) * args.seeds, desc="models")
+    for seed in range(args.seeds):
+        for method in methods:
+            config = TrainConfig(
+                method=method,
+                max_updates=args.updates,
+                seed=seed,
+                eval_every=args.eval_every,
+                select="final",
+                precision=args.precision,
+            )
+            result = fit(suite.train, splits, config, encoder, progress=False)
+            trained = result.models[None]
+            for entry in trained.history:
+                for split in splits:
+                    for task, acc in entry[f"acc_{split}"].items():
+                        rows.append(
+                            {
+                                "method": method,
+                                "seed": seed,
+                                "update": entry["update"],
+                                "split": split,
+                                "task": task,
+                                "accuracy": acc,
+                            }
+                        )
+            finals[(method, seed)] = {
+                "val": per_pair_correct(trained.model, suite.val[NOVEL], encoder),
+                "novel-large": per_pair_correct(trained.model, large.val[NOVEL], encoder),
+            }
+            bar.update()
+    bar.close()
+    minutes = (time.perf_counter() - start) / 60
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "curve.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = report(rows, finals, methods, args, minutes)
+    lines += ["", *data_diagnostics(suite.train, suite.val, encoder)]
+    (args.out / "README.md").write_text("\n".join(lines) + "\n")
+    plot(rows, methods, args.out / "curve.png")
+    print("\n".join(lines))
+
+
+def _mean_std(values: list[float]) -> str:
+    return f"{np.mean(values):.3f} ± {np.std(values):.3f}"
+
+
+def report(
+    rows: list[dict[str, Any]],
+    finals: dict[tuple[str, int], dict[str, np.ndarray]],
+    methods: list[str],
+    args: argparse.Namespace,
+    minutes: float,
+) -> list[str]:
+    """Markdown: the novel task's curve per method, ID mean, and the bootstrap intervals."""
+    updates = sorted({r["update"] for r in rows})
+    lines = [
+        "# Meta-World novel Pick-Place: budget, validation noise, data",
+        "",
+        f"Command: `python bench/metaworld_novel.py --updates {args.updates} --eval-every "
+        f"{args.eval_every} --seeds {args.seeds} --methods {args.methods} --novel-pairs "
+        f"{args.novel_pairs} --precision {args.precision} --encoder {args.encoder}`",
+        f"Wall time: {minutes:.1f} min. Quick-profile data (data seed 0), training seeds "
+        f"0..{args.seeds - 1}, final weights at each pass (no selection), batch 256.",
+        "",
+    ]
+    for split, title in (
+        ("val", f"{NOVEL} (novel), the table's 100 validation pairs"),
+        ("novel-large", f"{NOVEL} (novel), {args.novel_pairs} pairs from the same trajectories"),
+    ):
+        lines += [f"## {title}", "", "| method | " + " | ".join(map(str, updates)) + " |"]
+        lines.append("|---|" + "---|" * len(updates))
+        for m in methods:
+            cells = [
+                _mean_std(
+                    [
+                        r["accuracy"]
+                        for r in rows
+                        if (r["method"], r["split"], r["task"], r["update"]) == (m, split, NOVEL, u)
+                    ]
+                )
+                for u in updates
+            ]
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["## Training tasks (mean of the three, the table's validation pairs)", ""]
+    lines += ["| method | " + " | ".join(map(str, updates)) + " |", "|---|" + "---|" * len(updates)]
+    for m in methods:
+        cells = []
+        for u in updates:
+            per_seed = [
+                np.mean(
+                    [
+                        r["accuracy"]
+                        for r in rows
+                        if (r["method"], r["split"], r["update"], r["seed"]) == (m, "val", u, s)
+                        and r["task"] != NOVEL
+                    ]
+                )
+                for s in range(args.seeds)
+            ]
+            cells.append(_mean_std(per_seed))
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    if BASELINE in methods:
+        lines += [
+            "",
+            f"## Paired bootstrap at update {updates[-1]}: accuracy − {BASELINE} on {NOVEL}",
+            "",
+            "Per pair, correctness averaged over seeds; 10,000 resamples of the pairs; 95%.",
+            "",
+            "| method | 100 pairs: difference [95% interval] | "
+            f"{args.novel_pairs} pairs: difference [95% interval] |",
+            "|---|---|---|",
+        ]
+        for m in methods:
+            if m == BASELINE:
+                continue
+            cells = []
+            for split in ("val", "novel-large"):
+                ours = np.mean([finals[(m, s)][split] for s in range(args.seeds)], 0)
+                base = np.mean([finals[(BASELINE, s)][split] for s in range(args.seeds)], 0)
+                diff = ours - base
+                low, high = paired_bootstrap(diff, 10_000, 0)
+                cells.append(f"{np.nanmean(diff):+.3f} [{low:+.3f}, {high:+.3f}]")
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def plot(rows: list[dict[str, Any]], methods: list[str], path: Path) -> None:
+    """Novel-task accuracy against updates, mean ± std over seeds, both validation draws."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, split in zip(axes, ("val", "novel-large"), strict=True):
+        for m in methods:
+            sel = [r for r in rows if (r["method"], r["split"], r["task"]) == (m, split, NOVEL)]
+            updates = sorted({r["update"] for r in sel})
+            acc = np.array([[r["accuracy"] for r in sel if r["update"] == u] for u in updates])
+            mean, std = acc.mean(1), acc.std(1)
+            ax.plot(updates, mean, marker="o", label=m)
+            ax.fill_between(updates, mean - std, mean + std, alpha=0.2)
+        ax.set_title(f"{NOVEL} (novel), {'100' if split == 'val' else 'large'} pairs")
+        ax.set_xlabel("updates")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("reward accuracy")
+    axes[1].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()
