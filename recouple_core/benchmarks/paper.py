@@ -11,8 +11,8 @@ CPU (the Markdown report states the budget used).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,28 +33,42 @@ TWO_TASK, FOUR_TASK = ("pick", "place"), ("pick", "place", "push", "pull")
 
 @dataclass(frozen=True)
 class Budget:
-    """Training budget of a profile: updates per model and suite."""
+    """Training budget of a profile: updates per model and suite (``visual``: the Meta-World
+    visual-confound table, whose batch and precision per profile are in ``VISUAL_TRAINING``)."""
 
     maniskill: int
     metaworld: int
     image: int
     description: str
+    visual: int = 0
 
+
+VISUAL_QUICK_UPDATES = 300
+VISUAL_TRAINING: dict[str, dict[str, Any]] = {
+    "tiny": {"batch_size": 8, "precision": "fp32"},
+    "quick": {"batch_size": 32, "precision": "bf16"},
+    "paper": {"batch_size": 256, "precision": "fp32"},
+}
+"""TrainConfig fields of the visual-confound table per profile (beside its ``Budget.visual``)."""
 
 BUDGETS = {
-    "tiny": Budget(5, 5, 2, "tiny: a smoke test (5 updates, a few episodes), not a result"),
+    "tiny": Budget(
+        5, 5, 2, "tiny: a smoke test (5 updates, a few episodes), not a result", visual=2
+    ),
     "quick": Budget(
         500,
         300,
         200,
         "quick: 500 updates per model (ManiSkill state), 300 "
         "(Meta-World), 200 (images); batch 256; MLP [512, 512]",
+        visual=VISUAL_QUICK_UPDATES,
     ),
     "paper": Budget(
         100_000,
         50_000,
         100_000,
         "paper: 100k updates (ManiSkill), 50k (Meta-World); batch 256; MLP [512, 512]",
+        visual=50_000,
     ),
 }
 
@@ -68,6 +82,10 @@ class Experiment:
     splits: dict[str, PreferenceData]
     methods: Sequence[str]
     max_updates: int
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    """Extra ``TrainConfig`` fields of this experiment (batch size, precision, ...)."""
+    notes: Sequence[str] = ()
+    """Lines the report adds about this experiment's data and training."""
 
 
 @dataclass(frozen=True)
@@ -213,6 +231,51 @@ def metaworld_table(ctx: TableContext) -> Iterator[Experiment]:
     yield Experiment("", suite.train, {"val": val}, MULTI, ctx.budget.metaworld)
 
 
+def metaworld_visual_table(ctx: TableContext) -> Iterator[Experiment]:
+    """Meta-World visual confound: Push and Push-Wall from a camera, floor colours swapped OOD."""
+    from recouple_core.benchmarks.metaworld.visual import (
+        CAMERA,
+        build_visual_suite,
+        rationale_texts,
+    )
+
+    suite = build_visual_suite(
+        ctx.cache_dir / "metaworld-visual", profile=ctx.profile, seed=0, progress=ctx.progress
+    )
+    training = {**VISUAL_TRAINING[ctx.profile], "scalar_hidden": (512, 512)}
+    checks = suite.manifest.get("checks", {})
+    notes = [
+        f"Data ({suite.profile.name}): {suite.profile.description}; camera {CAMERA}; preferred "
+        "= expert σ 0.1, other = expert σ 1.0; floors (preferred/other) push blue/grey, "
+        "push-wall grey/blue, swapped in ood; rationales: the shaped features without S ("
+        + ", ".join(f"{t} {', '.join(rationale_texts(t))}" for t in ("push", "push-wall"))
+        + ").",
+        f"Training: {ctx.budget.visual} updates per model, batch {training['batch_size']}, "
+        f"precision {training['precision']}, "
+        "image encoder of METHOD.md §1 on the frames above, BT's scalar MLP [512, 512].",
+        "Preferred segment also has the larger env return: "
+        + ", ".join(f"{k} {v:.0%}" for k, v in suite.manifest.get("return_agreement", {}).items())
+        + ". Blue-pixel share preferred/other (first 50 pairs): "
+        + ", ".join(
+            f"{k} {c['blue_share_preferred']:.2f}/{c['blue_share_other']:.2f}"
+            for k, c in checks.items()
+        )
+        + ".",
+    ]
+    yield Experiment(
+        "",
+        suite.train,
+        {
+            "id": concat_preferences(list(suite.val_id.values())),
+            "ood": concat_preferences(list(suite.val_ood.values())),
+        },
+        ("bt", "bt-multi", "recouple-ec", "recouple-ic"),
+        ctx.budget.visual,
+        overrides=training,
+        notes=notes,
+    )
+
+
 TABLES: dict[str, Callable[[TableContext], Iterator[Experiment]]] = {
     "maniskill": maniskill_table,
     "metaworld": metaworld_table,
@@ -221,6 +284,7 @@ TABLES: dict[str, Callable[[TableContext], Iterator[Experiment]]] = {
     "sparse": sparse_table,
     "scaling": scaling_table,
     "maniskill-image": maniskill_image_table,
+    "metaworld-visual": metaworld_visual_table,
 }
 MEAN_OVER_TASKS = {"ablation"}  # the paper reports these as means over tasks
 
@@ -240,6 +304,7 @@ def run_experiment(
                 eval_every=exp.max_updates,
                 select="final",
                 device=device,
+                **exp.overrides,
             )
             result = fit(
                 exp.train, {first_split: exp.splits[first_split]}, config, encoder, progress=False
@@ -303,6 +368,7 @@ def run_table(
             maniskill=max_updates,
             metaworld=max_updates,
             image=max_updates,
+            visual=max_updates,
             description=f"{budget.description}; overridden: {max_updates} updates",
         )
     ctx = TableContext(cache_dir, profile, budget, progress)
@@ -328,6 +394,7 @@ def run_table(
             for e in experiments
         )
         + ".",
+        *(n for e in experiments for n in e.notes),
     ]
     return write_report(
         rows,

@@ -146,4 +146,13 @@ PAPER: dict[str, Table] = {
             "recouple-ic": ([0.433, 0.927], [0.960, 1.000, 0.993, 0.987]),
         }.items()
     },
+    "metaworld-visual": {
+        m: _cells("", "ood", ("push", "push-wall"), v)
+        for m, v in {
+            "bt": [0.233, 0.113],
+            "bt-multi": [0.367, 0.227],
+            "recouple-ec": [0.713, 0.760],
+            "recouple-ic": [0.793, 0.900],
+        }.items()
+    },
 }
