@@ -1,14 +1,16 @@
 """``recouple simulate``: the whole loop over HTTP with simulated annotators as the users.
 
-Against a running service and worker (``recouple serve`` and ``recouple worker``): roll out
-Meta-World episodes, create a project, upload them, make pairs, let N simulated annotators
+Against a running service and worker (``recouple serve --worker``, or ``recouple serve`` and
+``recouple worker``): take the Meta-World batch benchmark's trajectories of one task (the suite
+builder's seeded cache), create a project, upload them, make pairs, let N simulated annotators
 (the benchmark's :class:`~recouple_core.synthetic.annotator.SimulatedAnnotator`) label them
 through the same queue and answer endpoints as people, request a training run, wait for the
-worker, score held-out validation pairs through the scoring endpoint and print the accuracy.
+worker, score the benchmark's validation pairs of the task through the scoring endpoint and
+print the accuracy: once per loop seed.
 
-For comparison it then trains the same method in process on the same labels (the project's
-export, split and ordered as the worker's snapshot, same config and seed) and scores the same
-validation pairs: the batch benchmark's number on the same data.
+Beside it, the batch benchmark on the same trajectories, validation pairs, method, config and
+seeds (:mod:`worker.batch_reference`), its spread over seeds, and whether the two agree within
+that noise.
 
 Simulated annotators do not watch videos: they read the served segments' trajectory and step
 range and judge from the ground truth. Uploads carry small placeholder frames so that pairs
@@ -25,14 +27,48 @@ import tempfile
 import time
 import uuid
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 PLACEHOLDER = 32  # side of the placeholder frames, pixels
-POLICY_MIX = (("expert", 0.1), ("expert", 0.3), ("expert", 0.5), ("random", 0.0))
+
+
+@dataclass(frozen=True)
+class Size:
+    """How much a simulation collects, labels and trains (``--size``).
+
+    Args:
+        train: Training trajectories per task (expert, random, other-init, sibling, max steps).
+        val: Validation trajectories per task (same fields).
+        pairs: Pairs labelled per loop and per batch run.
+        val_pairs: Validation pairs of the task.
+        max_updates: Training updates per model.
+        hidden: Hidden layer sizes of the reward MLP.
+        loops: HTTP loops (seeds ``seed``, ``seed + 1``, ...).
+        batch_seeds: Batch runs (seeds ``seed``, ``seed + 1``, ...).
+    """
+
+    train: tuple[int, int, int, int, int]
+    val: tuple[int, int, int, int, int]
+    pairs: int
+    val_pairs: int
+    max_updates: int
+    hidden: tuple[int, ...]
+    loops: int
+    batch_seeds: int
+
+
+SIZES = {
+    "tiny": Size((4, 1, 1, 1, 150), (4, 1, 1, 1, 150), 200, 60, 200, (64, 64), 1, 5),
+    "small": Size((8, 2, 2, 2, 150), (4, 1, 1, 1, 150), 200, 100, 300, (256, 256), 2, 5),
+    # The batch benchmark's quick profile and budget (results/metaworld): GPU or patience.
+    "benchmark": Size(
+        (200, 50, 50, 50, 500), (50, 12, 12, 12, 500), 2000, 100, 300, (512, 512), 3, 5
+    ),
+}
 
 
 def register(subparsers: Any) -> None:
@@ -41,20 +77,82 @@ def register(subparsers: Any) -> None:
     p.add_argument("--url", default="http://127.0.0.1:8000", help="the service's address")
     p.add_argument("--admin-token", default=os.environ.get("RECOUPLE_ADMIN_TOKEN"))
     p.add_argument("--task", default="push", help="Meta-World task (push, push-wall, ...)")
-    p.add_argument("--episodes", type=int, default=16, help="training episodes to upload")
-    p.add_argument("--val-episodes", type=int, default=8, help="episodes of validation pairs")
-    p.add_argument("--max-steps", type=int, default=150, help="steps per episode")
-    p.add_argument("--segment", type=int, default=32, help="segment length")
-    p.add_argument("--pairs", type=int, default=200, help="pairs to label")
-    p.add_argument("--val-pairs", type=int, default=100)
+    p.add_argument("--size", choices=list(SIZES), default="small", help="Size presets")
+    p.add_argument("--loops", type=int, help="HTTP loops (default: the size's)")
+    p.add_argument("--batch-seeds", type=int, help="batch benchmark runs (default: the size's)")
+    p.add_argument("--pairs", type=int, help="pairs to label (default: the size's)")
+    p.add_argument("--val-pairs", type=int, help="validation pairs (default: the size's)")
+    p.add_argument("--max-updates", type=int, help="training updates (default: the size's)")
+    p.add_argument("--hidden", help="hidden sizes, e.g. 256,256 (default: the size's)")
     p.add_argument("--annotators", type=int, default=4, help="simulated annotators (threads)")
     p.add_argument("--method", default=None, help="default: the server's choice from the labels")
-    p.add_argument("--max-updates", type=int, default=500)
-    p.add_argument("--hidden", default="256,256")
     p.add_argument("--encoder", default="minilm")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="data seed and first loop / batch seed")
+    p.add_argument(
+        "--cache-dir",
+        type=Path,
+        default=Path(tempfile.gettempdir()) / "recouple-simulate",
+        help="the suite's trajectory cache",
+    )
+    p.add_argument("--workers", type=int, default=2, help="trajectory collection processes")
     p.add_argument("--timeout", type=float, default=1800, help="seconds to wait for training")
     p.set_defaults(handler=run_simulate)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The size with the command line's overrides applied."""
+
+    size: Size
+    seeds: tuple[int, ...]
+    batch_seeds: tuple[int, ...]
+
+
+def make_plan(args: argparse.Namespace) -> Plan:
+    """Resolve ``--size`` and its overrides.
+
+    Raises:
+        ValueError: Naming the option whose value is unusable.
+    """
+    base = SIZES[args.size]
+    hidden = base.hidden if args.hidden is None else _hidden(args.hidden)
+    size = replace(
+        base,
+        **{
+            k: v
+            for k, v in {
+                "pairs": args.pairs,
+                "val_pairs": args.val_pairs,
+                "max_updates": args.max_updates,
+                "loops": args.loops,
+                "batch_seeds": args.batch_seeds,
+            }.items()
+            if v is not None
+        },
+        hidden=hidden,
+    )
+    for flag, value, low in (
+        ("--pairs", size.pairs, 1),
+        ("--val-pairs", size.val_pairs, 1),
+        ("--max-updates", size.max_updates, 1),
+        ("--loops", size.loops, 1),
+        ("--batch-seeds", size.batch_seeds, 2),
+        ("--annotators", args.annotators, 1),
+    ):
+        if value < low:
+            raise ValueError(f"{flag}: must be at least {low}, got {value}")
+    seeds = tuple(range(args.seed, args.seed + size.loops))
+    return Plan(size, seeds, tuple(range(args.seed, args.seed + size.batch_seeds)))
+
+
+def _hidden(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(h) for h in text.split(","))
+    except ValueError:
+        sizes = ()
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"--hidden: expected positive integers like 256,256, got {text!r}")
+    return sizes
 
 
 class Api:
@@ -76,27 +174,6 @@ class Api:
         if resp.headers.get("content-type", "").startswith("application/json"):
             return resp.json()
         return resp.content
-
-
-def collect(task: str, n: int, seed: int, max_steps: int) -> list[Any]:
-    """``n`` episodes of a mix of noisy experts and random arms, seeded."""
-    from recouple_core.benchmarks.metaworld import EnvPool
-
-    pool = EnvPool()
-    try:
-        return [
-            pool.collect(
-                task,
-                policy=policy,
-                noise=noise,
-                seed=seed + i,
-                record_states=False,
-                max_steps=max_steps,
-            )
-            for i, (policy, noise) in ((i, POLICY_MIX[i % len(POLICY_MIX)]) for i in range(n))
-        ]
-    finally:
-        pool.close()
 
 
 def create_project(api: Api, task: str, segment: int, seed: int) -> str:
@@ -158,36 +235,52 @@ def annotate(api: Api, pid: str, token: str, by_id: dict[str, Any], task: str, s
     return answered
 
 
-def label(api: Api, pid: str, by_id: dict[str, Any], args: argparse.Namespace) -> int:
+def label(
+    api: Api, pid: str, by_id: dict[str, Any], args: argparse.Namespace, pairs: int, seed: int
+) -> int:
     """Pairs made, then labelled by ``args.annotators`` concurrent simulated annotators."""
-    api.call("POST", f"/projects/{pid}/queries", json={"n_pairs": args.pairs, "seed": args.seed})
+    api.call("POST", f"/projects/{pid}/queries", json={"n_pairs": pairs, "seed": seed})
     tokens = [
         api.call("POST", f"/projects/{pid}/annotators", json={"name": f"sim-{i}"})["token"]
         for i in range(args.annotators)
     ]
     with ThreadPoolExecutor(len(tokens)) as pool:
         counts = pool.map(
-            lambda it: annotate(api, pid, it[1], by_id, args.task, args.seed * 1000 + it[0]),
+            lambda it: annotate(api, pid, it[1], by_id, args.task, seed * 1000 + it[0]),
             enumerate(tokens),
         )
         return sum(counts)
 
 
-def train(api: Api, pid: str, args: argparse.Namespace) -> dict[str, Any]:
+def train(api: Api, pid: str, body: dict[str, Any], timeout: float) -> dict[str, Any]:
     """Request a run and wait for the worker to finish it."""
-    config: dict[str, Any] = {"max_updates": args.max_updates, "seed": args.seed}
-    config["hidden"] = [int(h) for h in args.hidden.split(",")]
-    body = {"method": args.method, "config": config, "encoder": args.encoder}
     run = api.call("POST", f"/projects/{pid}/training-runs", json=body)
-    deadline = time.monotonic() + args.timeout
+    deadline = time.monotonic() + timeout
     while run["status"] not in ("succeeded", "failed"):
         if time.monotonic() > deadline:
-            raise RuntimeError(f"run {run['id']} still {run['status']} after {args.timeout} s")
+            raise RuntimeError(f"run {run['id']} still {run['status']} after {timeout} s")
         time.sleep(2)
         run = api.call("GET", f"/training-runs/{run['id']}")
     if run["status"] == "failed":
         raise RuntimeError(f"run {run['id']} failed: {run['error']}")
     return dict(run)
+
+
+def run_request(args: argparse.Namespace, size: Size, seed: int) -> dict[str, Any]:
+    """The batch benchmark's training setting: final weights at the budget, no held-out share."""
+    config: dict[str, Any] = {
+        "max_updates": size.max_updates,
+        "eval_every": size.max_updates,
+        "select": "final",
+        "seed": seed,
+        "hidden": list(size.hidden),
+    }
+    return {
+        "method": args.method,
+        "config": config,
+        "encoder": args.encoder,
+        "holdout_fraction": 0.0,
+    }
 
 
 def pair_accuracy(returns_a: np.ndarray, returns_b: np.ndarray, label: np.ndarray) -> float:
@@ -206,81 +299,119 @@ def score_http(api: Api, pid: str, key: str, obs: np.ndarray, act: np.ndarray) -
     return np.array([item["total"] for item in body["items"]])
 
 
-def batch_reference(api: Api, pid: str, run: dict[str, Any], val: Any, encoder: Any) -> float:
-    """The in-process benchmark on the same labels, split, order, config and seed."""
-    from recouple_core.config import TrainConfig
-    from recouple_core.dataset import load_preferences
-    from recouple_core.inference import RewardScorer
-    from recouple_core.training.fit import fit
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "labels.npz"
-        path.write_bytes(api.call("GET", f"/projects/{pid}/export?format=npz"))
-        data = load_preferences(path)
-    ids = [uuid.UUID(i) for i in data.meta["annotation_ids"]]
-    held = set(run["label_snapshot"]["holdout_ids"])
-    order = sorted(range(len(ids)), key=lambda k: ids[k])  # the snapshot's order
-    train_idx = [k for k in order if str(ids[k]) not in held]
-    hold_idx = [k for k in order if str(ids[k]) in held]
-    models = api.call("GET", f"/projects/{pid}/models")["items"]
-    config = TrainConfig.from_dict(next(m for m in models if m["run_id"] == run["id"])["config"])
-    splits = {"holdout": data.subset(hold_idx)} if hold_idx else {}
-    result = fit(data.subset(train_idx), splits, config, encoder, progress=False)
-    (trained,) = result.models.values()
-    scorer = RewardScorer(trained.model, encoder)
-    text = data.task_texts[0]
-    ret_a = scorer.score(val.obs_a, val.act_a, text).returns
-    return pair_accuracy(ret_a, scorer.score(val.obs_b, val.act_b, text).returns, val.label)
-
-
 @dataclass(frozen=True)
-class Simulation:
-    """What one simulated loop measured."""
+class Loop:
+    """One HTTP loop: its seed, project, answer count, training run and validation accuracy."""
 
+    seed: int
     project_id: str
     answers: int
     run: dict[str, Any]
-    http_accuracy: float
-    batch_accuracy: float
+    accuracy: float
 
 
-def simulate(api: Api, args: argparse.Namespace) -> Simulation:
-    """The loop of the module docstring against the service behind ``api``."""
-    from recouple_core.benchmarks.metaworld import default_annotator, task_spec
-    from recouple_core.benchmarks.metaworld.pairs import label_pairs
-    from recouple_core.encoders.language import load_language_encoder
+def http_loop(
+    api: Api, args: argparse.Namespace, data: Any, size: Size, seed: int
+) -> tuple[Loop, dict[str, Any]]:
+    """Upload, label, train and score once; returns the loop and its model's stored config."""
+    from recouple_core.benchmarks.metaworld.pairs import SEGMENT_LENGTH
 
-    episodes = collect(args.task, args.episodes, args.seed, args.max_steps)
-    val_eps = collect(args.task, args.val_episodes, args.seed + 10_000, args.max_steps)
-    rng = np.random.default_rng(args.seed + 1)
-    annotator = default_annotator(task_spec(args.task))
-    val = label_pairs(val_eps, args.val_pairs, annotator, rng, args.segment)
-    pid = create_project(api, args.task, args.segment, args.seed)
-    answered = label(api, pid, upload(api, pid, episodes), args)
-    print(f"project {pid}: {answered} answers from {args.annotators} simulated annotators")
-    run = train(api, pid, args)
+    pid = create_project(api, args.task, SEGMENT_LENGTH, seed)
+    answered = label(api, pid, upload(api, pid, data.episodes), args, size.pairs, seed)
+    print(f"seed {seed}: project {pid}, {answered} answers from {args.annotators} annotators")
+    run = train(api, pid, run_request(args, size, seed), args.timeout)
     key = api.call("POST", f"/projects/{pid}/scoring-keys", json={"name": "simulate"})["key"]
-    http_acc = pair_accuracy(
+    val = data.val
+    accuracy = pair_accuracy(
         score_http(api, pid, key, val.obs_a, val.act_a),
         score_http(api, pid, key, val.obs_b, val.act_b),
         val.label,
     )
-    batch_acc = batch_reference(api, pid, run, val, load_language_encoder(args.encoder))
-    return Simulation(pid, answered, run, http_acc, batch_acc)
+    models = api.call("GET", f"/projects/{pid}/models")["items"]
+    config = next(m for m in models if m["run_id"] == run["id"])["config"]
+    return Loop(seed, pid, answered, run, accuracy), dict(config)
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """What one simulation measured: the loops, the batch runs by seed, their agreement."""
+
+    loops: tuple[Loop, ...]
+    batch: dict[int, float]
+    agreement: Any  # worker.batch_reference.Agreement
+    method: str
+    cache_path: Path
+    counted_val_pairs: int
+
+
+def simulate(api: Api, args: argparse.Namespace) -> Simulation:
+    """The loops of the module docstring against the service behind ``api``, then the batch."""
+    from recouple_core.benchmarks.metaworld import TrajectoryCounts
+    from recouple_core.config import TrainConfig
+    from recouple_core.encoders.language import load_language_encoder
+    from worker.batch_reference import batch_accuracy, benchmark_data, compare
+
+    plan = make_plan(args)
+    size = plan.size
+    data = benchmark_data(
+        args.task,
+        args.cache_dir,
+        seed=args.seed,
+        train_counts=TrajectoryCounts(*size.train),
+        val_counts=TrajectoryCounts(*size.val),
+        pairs=size.pairs,
+        val_pairs=size.val_pairs,
+        workers=args.workers,
+    )
+    results = [http_loop(api, args, data, size, seed) for seed in plan.seeds]
+    loops = tuple(loop for loop, _ in results)
+    # The batch runs train what the worker trained: its method and config, seed by seed.
+    config = TrainConfig.from_dict(results[0][1])
+    encoder = load_language_encoder(args.encoder)
+    batch = {s: batch_accuracy(data, size.pairs, config, encoder, s) for s in plan.batch_seeds}
+    agreement = compare(
+        [loop.accuracy for loop in loops], list(batch.values()), data.counted_val_pairs
+    )
+    return Simulation(
+        loops, batch, agreement, config.method, data.cache_path, data.counted_val_pairs
+    )
+
+
+def report(result: Simulation, args: argparse.Namespace) -> list[str]:
+    """The printed summary: accuracies by seed, the batch spread, the verdict."""
+    a = result.agreement
+    http = {loop.seed: loop.accuracy for loop in result.loops}
+    lines = [
+        f"task {args.task}, size {args.size}, method {result.method}, encoder {args.encoder}",
+        f"validation: {result.counted_val_pairs} counted pairs of the benchmark's {args.task} "
+        f"validation set (trajectories: {result.cache_path})",
+        "seed  HTTP loop  batch benchmark",
+    ]
+    for seed, batch in result.batch.items():
+        shown = f"{http[seed]:.3f}" if seed in http else "  -  "
+        lines.append(f"{seed:>4}  {shown:>9}  {batch:.3f}")
+    lines += [
+        f"batch over {len(a.batch)} seeds: {a.batch_mean:.3f} ± {a.batch_std:.3f} (std); "
+        f"HTTP over {len(a.http)}: {a.http_mean:.3f}",
+        f"difference {a.difference:+.3f}, tolerance ±{a.tolerance:.3f} (99% prediction "
+        f"interval): {'AGREE' if a.agree else 'DISAGREE'}",
+    ]
+    return lines
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    """``recouple simulate``."""
+    """``recouple simulate``: 0 when the loop agrees with the batch benchmark, 1 when not."""
     if not args.admin_token:
         print("recouple: error: --admin-token or RECOUPLE_ADMIN_TOKEN is required", file=sys.stderr)
         return 2
+    try:
+        make_plan(args)
+    except ValueError as exc:
+        print(f"recouple: error: {exc}", file=sys.stderr)
+        return 2
     started = time.monotonic()
     result = simulate(Api(args.url, args.admin_token), args)
-    run, snapshot = result.run, result.run["label_snapshot"]
-    print(f"run {run['id']}: {snapshot['n_train']} trained on, {snapshot['n_holdout']} held out")
-    print(
-        f"validation accuracy through the API: {result.http_accuracy:.3f} ({args.val_pairs} pairs)"
-    )
-    print(f"batch benchmark, same labels and seed: {result.batch_accuracy:.3f}")
+    for line in report(result, args):
+        print(line)
     print(f"wall time {time.monotonic() - started:.0f} s")
-    return 0
+    return 0 if result.agreement.agree else 1

@@ -21,8 +21,9 @@ from server.rendering import make_render_job
 from server.training.service import TRAIN_REWARD_MODEL
 from tests.server.conftest import InlineDispatcher, fake_renderer
 from tests.worker.conftest import hashing_only
+from worker.batch_reference import compare
 from worker.jobs.training import JobContext, run_training
-from worker.simulate import Api, pair_accuracy, register, simulate
+from worker.simulate import Api, make_plan, pair_accuracy, register, report, simulate
 
 
 def test_pair_accuracy_excludes_ties_and_counts_tied_predictions_wrong() -> None:
@@ -51,18 +52,49 @@ def inline_app(database_url: str, data_dir: Path) -> tuple[FastAPI, str]:
     return app, token
 
 
+def test_agreement_is_judged_against_the_batch_runs_spread() -> None:
+    batch = [0.80, 0.78, 0.83, 0.81, 0.79]
+    close, far = compare([0.82], batch, 100), compare([0.60], batch, 100)
+    assert close.agree and not far.agree
+    assert close.batch_mean == pytest.approx(0.802)
+    assert close.batch_std == pytest.approx(0.01924, abs=1e-4)
+    # t(0.995, 4) = 4.604: the 99% prediction interval of one more run.
+    assert close.tolerance == pytest.approx(4.604 * 0.01924 * (1 + 1 / 5) ** 0.5, rel=1e-3)
+    flat = compare([0.79], [0.8, 0.8, 0.8], 50)  # no spread: two validation pairs' worth
+    assert flat.tolerance == pytest.approx(0.04) and flat.agree
+    assert not compare([0.75], [0.8, 0.8, 0.8], 50).agree
+    with pytest.raises(ValueError, match="2 batch"):
+        compare([0.8], [0.8], 50)
+
+
+def test_bad_sizes_are_refused_naming_the_option() -> None:
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    with pytest.raises(ValueError, match="--batch-seeds: must be at least 2"):
+        make_plan(parser.parse_args(["simulate", "--batch-seeds", "1"]))
+    with pytest.raises(ValueError, match="--hidden"):
+        make_plan(parser.parse_args(["simulate", "--hidden", "32,x"]))
+    argv = ["simulate", "--size", "tiny", "--seed", "3", "--pairs", "7"]
+    plan = make_plan(parser.parse_args(argv))
+    assert plan.seeds == (3,) and plan.batch_seeds == (3, 4, 5, 6, 7) and plan.size.pairs == 7
+
+
 @pytest.mark.sim
 @pytest.mark.slow
 def test_the_loop_over_http_agrees_with_the_batch_benchmark(clean_db: str, tmp_path: Path) -> None:
     app, token = inline_app(clean_db, tmp_path / "data")
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())
-    small = "--episodes 6 --val-episodes 3 --max-steps 60 --segment 16 --pairs 40 --val-pairs 30"
-    tiny = "--annotators 3 --max-updates 60 --hidden 32,32 --encoder hashing:16"
-    args = parser.parse_args(["simulate", *small.split(), *tiny.split()])
+    # BT-Multi: at this size its seed-to-seed spread is a few points (ReCouPLe-EC's is ~0.1).
+    tiny = "--size tiny --method bt-multi --annotators 2 --encoder hashing:16 --workers 1"
+    args = parser.parse_args(["simulate", *tiny.split(), "--cache-dir", str(tmp_path)])
     with TestClient(app, base_url="http://testserver/api/v1") as client:
         result = simulate(Api("http://testserver", token, client=client), args)
-    assert result.answers == 40 and result.run["status"] == "succeeded"
-    assert result.run["label_snapshot"]["count"] <= 40  # skips are not labels
-    assert result.http_accuracy == result.batch_accuracy  # same data, split, order and seed
-    assert 0.0 < result.http_accuracy <= 1.0
+    print("\n".join(report(result, args)))
+    (loop,) = result.loops
+    assert loop.answers == 200 and loop.run["status"] == "succeeded"
+    assert loop.run["label_snapshot"]["n_holdout"] == 0  # the benchmark's setting: no hold-out
+    assert len(result.batch) == 5 and result.counted_val_pairs > 30
+    # The batch benchmark learns the task, so a broken loop (near chance) cannot agree with it.
+    assert result.agreement.batch_mean > 0.65
+    assert result.agreement.agree, report(result, args)
