@@ -27,48 +27,15 @@ import tempfile
 import time
 import uuid
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from worker.simulation_plan import SIZES, Size, make_plan
+
 PLACEHOLDER = 32  # side of the placeholder frames, pixels
-
-
-@dataclass(frozen=True)
-class Size:
-    """How much a simulation collects, labels and trains (``--size``).
-
-    Args:
-        train: Training trajectories per task (expert, random, other-init, sibling, max steps).
-        val: Validation trajectories per task (same fields).
-        pairs: Pairs labelled per loop and per batch run.
-        val_pairs: Validation pairs of the task.
-        max_updates: Training updates per model.
-        hidden: Hidden layer sizes of the reward MLP.
-        loops: HTTP loops (seeds ``seed``, ``seed + 1``, ...).
-        batch_seeds: Batch runs (seeds ``seed``, ``seed + 1``, ...).
-    """
-
-    train: tuple[int, int, int, int, int]
-    val: tuple[int, int, int, int, int]
-    pairs: int
-    val_pairs: int
-    max_updates: int
-    hidden: tuple[int, ...]
-    loops: int
-    batch_seeds: int
-
-
-SIZES = {
-    "tiny": Size((4, 1, 1, 1, 150), (4, 1, 1, 1, 150), 200, 60, 200, (64, 64), 1, 5),
-    "small": Size((8, 2, 2, 2, 150), (4, 1, 1, 1, 150), 200, 100, 300, (256, 256), 2, 5),
-    # The batch benchmark's quick profile and budget (results/metaworld): GPU or patience.
-    "benchmark": Size(
-        (200, 50, 50, 50, 500), (50, 12, 12, 12, 500), 2000, 100, 300, (512, 512), 3, 5
-    ),
-}
 
 
 def register(subparsers: Any) -> None:
@@ -97,62 +64,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--workers", type=int, default=2, help="trajectory collection processes")
     p.add_argument("--timeout", type=float, default=1800, help="seconds to wait for training")
     p.set_defaults(handler=run_simulate)
-
-
-@dataclass(frozen=True)
-class Plan:
-    """The size with the command line's overrides applied."""
-
-    size: Size
-    seeds: tuple[int, ...]
-    batch_seeds: tuple[int, ...]
-
-
-def make_plan(args: argparse.Namespace) -> Plan:
-    """Resolve ``--size`` and its overrides.
-
-    Raises:
-        ValueError: Naming the option whose value is unusable.
-    """
-    base = SIZES[args.size]
-    hidden = base.hidden if args.hidden is None else _hidden(args.hidden)
-    size = replace(
-        base,
-        **{
-            k: v
-            for k, v in {
-                "pairs": args.pairs,
-                "val_pairs": args.val_pairs,
-                "max_updates": args.max_updates,
-                "loops": args.loops,
-                "batch_seeds": args.batch_seeds,
-            }.items()
-            if v is not None
-        },
-        hidden=hidden,
-    )
-    for flag, value, low in (
-        ("--pairs", size.pairs, 1),
-        ("--val-pairs", size.val_pairs, 1),
-        ("--max-updates", size.max_updates, 1),
-        ("--loops", size.loops, 1),
-        ("--batch-seeds", size.batch_seeds, 2),
-        ("--annotators", args.annotators, 1),
-    ):
-        if value < low:
-            raise ValueError(f"{flag}: must be at least {low}, got {value}")
-    seeds = tuple(range(args.seed, args.seed + size.loops))
-    return Plan(size, seeds, tuple(range(args.seed, args.seed + size.batch_seeds)))
-
-
-def _hidden(text: str) -> tuple[int, ...]:
-    try:
-        sizes = tuple(int(h) for h in text.split(","))
-    except ValueError:
-        sizes = ()
-    if not sizes or min(sizes) < 1:
-        raise ValueError(f"--hidden: expected positive integers like 256,256, got {text!r}")
-    return sizes
 
 
 class Api:
@@ -207,6 +118,22 @@ def upload(api: Api, pid: str, episodes: list[Any]) -> dict[str, Any]:
         ids = [t["id"] for t in result["created"]] or list(result["duplicates"])
         by_id[str(ids[0])] = ep
     return by_id
+
+
+def wait_rendered(api: Api, pid: str, timeout: float) -> None:
+    """Wait for the worker to render the uploads' (placeholder) videos: queries are served
+    only once both of their videos exist."""
+    deadline = time.monotonic() + timeout
+    while True:
+        items = api.call("GET", f"/projects/{pid}/trajectories")["items"]
+        status = {t["render_status"] for t in items}
+        if "failed" in status:
+            raise RuntimeError(f"project {pid}: a render failed: {items}")
+        if status <= {"ready"}:
+            return
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"project {pid}: videos still rendering after {timeout} s")
+        time.sleep(0.5)
 
 
 def _side(side: dict[str, Any], by_id: dict[str, Any], fps: float) -> Any:
@@ -317,7 +244,9 @@ def http_loop(
     from recouple_core.benchmarks.metaworld.pairs import SEGMENT_LENGTH
 
     pid = create_project(api, args.task, SEGMENT_LENGTH, seed)
-    answered = label(api, pid, upload(api, pid, data.episodes), args, size.pairs, seed)
+    by_id = upload(api, pid, data.episodes)
+    wait_rendered(api, pid, args.timeout)
+    answered = label(api, pid, by_id, args, size.pairs, seed)
     print(f"seed {seed}: project {pid}, {answered} answers from {args.annotators} annotators")
     run = train(api, pid, run_request(args, size, seed), args.timeout)
     key = api.call("POST", f"/projects/{pid}/scoring-keys", json={"name": "simulate"})["key"]

@@ -8,9 +8,11 @@ from pathlib import Path
 import pytest
 import sqlalchemy as sa
 
-from server.cli import register, run_create_token, run_migrate
+from server.cli import _route_to_celery, register, run_create_token, run_migrate
 from server.config import Settings
 from server.db.models import Annotator, Role
+from server.jobs import RENDER_TRAJECTORY, ThreadDispatcher
+from server.main import create_app
 from server.security import hash_token
 
 
@@ -24,6 +26,20 @@ def test_serve_arguments() -> None:
     args = _parse(["serve", "--host", "0.0.0.0", "--port", "9000", "--demo"])
     assert (args.host, args.port, args.demo, args.no_migrate) == ("0.0.0.0", 9000, True, False)
     assert args.handler.__name__ == "run_serve"
+
+
+@pytest.mark.parametrize("in_api", [False, True])
+def test_serve_sends_renders_to_the_worker_unless_told_to_render_in_the_api(
+    tmp_path: Path, in_api: bool
+) -> None:
+    settings = Settings(data_dir=tmp_path, render_in_api=in_api)
+    app = create_app(settings)
+    threads = _route_to_celery(app, settings)
+    dispatcher = app.state.dispatcher
+    assert isinstance(threads, ThreadDispatcher) and dispatcher.fallback is threads
+    assert "recouple.train_reward_model" in dispatcher.routed
+    assert (RENDER_TRAJECTORY in dispatcher.routed) is not in_api
+    threads.shutdown()
 
 
 def test_migrate_then_create_tokens(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -23,7 +23,8 @@ from tests.server.conftest import InlineDispatcher, fake_renderer
 from tests.worker.conftest import hashing_only
 from worker.batch_reference import compare
 from worker.jobs.training import JobContext, run_training
-from worker.simulate import Api, make_plan, pair_accuracy, register, report, simulate
+from worker.simulate import Api, pair_accuracy, register, report, simulate
+from worker.simulation_plan import make_plan
 
 
 def test_pair_accuracy_excludes_ties_and_counts_tied_predictions_wrong() -> None:
