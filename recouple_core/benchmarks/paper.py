@@ -5,7 +5,9 @@ the trajectories and pairs are shared across training seeds, the model initialis
 batch order differ) with a fixed budget and the final weights: no selection or early stopping
 on validation data. ``paper`` uses the paper's budgets (100k updates ManiSkill, 50k Meta-World:
 for a GPU); ``quick`` cuts the budget so that a state table runs in about an hour on our 2-core
-CPU (the Markdown report states the budget used).
+CPU (the Markdown report states the budget used). The image table ``metaworld-visual`` also
+shrinks its data in ``quick`` (64×64 frames, T = 8: ``metaworld.visual.PROFILES``) and trains
+with batch 32 under bfloat16 autocast (``VISUAL_TRAINING``); its report says so.
 """
 
 from __future__ import annotations
