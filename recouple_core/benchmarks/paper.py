@@ -45,7 +45,7 @@ class Budget:
     visual: int = 0
 
 
-VISUAL_QUICK_UPDATES = 300
+VISUAL_QUICK_UPDATES = 200
 VISUAL_TRAINING: dict[str, dict[str, Any]] = {
     "tiny": {"batch_size": 8, "precision": "fp32"},
     "quick": {"batch_size": 32, "precision": "bf16"},
