@@ -13,7 +13,8 @@ table of its own. It looks at the three suspects that training alone can tell ap
   training task's.
 
 The learning curves use validation data only to be looked at: the table's budget is not chosen
-from them.
+from them. Each trained model's rows and per-pair results are kept under OUT/models/, so a run
+cut short resumes where it stopped (same arguments) and only missing models are trained.
 
     python bench/metaworld_novel.py --updates 900 --eval-every 150 --seeds 3 \
         --out results/metaworld_novel
@@ -113,51 +114,93 @@ def main() -> None:
     val = concat_preferences([suite.val[t] for t in suite.val])
     splits = {"val": val, "novel-large": large.val[NOVEL]}
     methods = args.methods.split(",")
+    args.out.mkdir(parents=True, exist_ok=True)
+    parts = args.out / "models"  # one CSV + one .npz per trained model: a cut-short run keeps them
+    parts.mkdir(exist_ok=True)
     rows: list[dict[str, Any]] = []
     finals: dict[tuple[str, int], dict[str, np.ndarray]] = {}
+    train_seconds = 0.0
     bar = tqdm(total=len(methods) * args.seeds, desc="models")
     for seed in range(args.seeds):
         for method in methods:
-            config = TrainConfig(
-                method=method,
-                max_updates=args.updates,
-                seed=seed,
-                eval_every=args.eval_every,
-                select="final",
-                precision=args.precision,
-            )
-            result = fit(suite.train, splits, config, encoder, progress=False)
-            trained = result.models[None]
-            for entry in trained.history:
-                for split in splits:
-                    for task, acc in entry[f"acc_{split}"].items():
-                        rows.append(
-                            {
-                                "method": method,
-                                "seed": seed,
-                                "update": entry["update"],
-                                "split": split,
-                                "task": task,
-                                "accuracy": acc,
-                            }
-                        )
-            finals[(method, seed)] = {
-                "val": per_pair_correct(trained.model, suite.val[NOVEL], encoder),
-                "novel-large": per_pair_correct(trained.model, large.val[NOVEL], encoder),
-            }
+            stem = parts / f"{method}-seed{seed}-{args.updates}-{args.precision}"
+            if not (stem.with_suffix(".csv").is_file() and stem.with_suffix(".npz").is_file()):
+                train_one(suite, large, splits, method, seed, args, encoder, stem)
+            with open(stem.with_suffix(".csv"), newline="") as fh:
+                rows += [
+                    {
+                        **r,
+                        "seed": int(r["seed"]),
+                        "update": int(r["update"]),
+                        "accuracy": float(r["accuracy"]),
+                    }
+                    for r in csv.DictReader(fh)
+                ]
+            with np.load(stem.with_suffix(".npz")) as saved:
+                finals[(method, seed)] = {"val": saved["val"], "novel-large": saved["large"]}
+                train_seconds += float(saved["seconds"])
             bar.update()
     bar.close()
     minutes = (time.perf_counter() - start) / 60
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "curve.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    lines = report(rows, finals, methods, args, minutes)
+    _write_csv(args.out / "curve.csv", rows)
+    lines = report(rows, finals, methods, args, minutes, train_seconds / 60)
     lines += ["", *data_diagnostics(suite.train, suite.val, encoder)]
     (args.out / "README.md").write_text("\n".join(lines) + "\n")
     plot(rows, methods, args.out / "curve.png")
     print("\n".join(lines))
+
+
+def train_one(
+    suite: Any,
+    large: Any,
+    splits: dict[str, PreferenceData],
+    method: str,
+    seed: int,
+    args: argparse.Namespace,
+    encoder: LanguageEncoder,
+    stem: Path,
+) -> None:
+    """Train one model; write its curve rows (stem.csv) and per-pair correctness (stem.npz)."""
+    config = TrainConfig(
+        method=method,
+        max_updates=args.updates,
+        seed=seed,
+        eval_every=args.eval_every,
+        select="final",
+        precision=args.precision,
+    )
+    start = time.perf_counter()
+    trained = fit(suite.train, splits, config, encoder, progress=False).models[None]
+    seconds = time.perf_counter() - start
+    rows = [
+        {
+            "method": method,
+            "seed": seed,
+            "update": entry["update"],
+            "split": split,
+            "task": task,
+            "accuracy": acc,
+        }
+        for entry in trained.history
+        for split in splits
+        for task, acc in entry[f"acc_{split}"].items()
+    ]
+    np.savez(
+        stem.with_suffix(".npz"),
+        val=per_pair_correct(trained.model, suite.val[NOVEL], encoder),
+        large=per_pair_correct(trained.model, large.val[NOVEL], encoder),
+        seconds=seconds,
+    )
+    _write_csv(stem.with_suffix(".csv"), rows)
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
 
 
 def _mean_std(values: list[float]) -> str:
@@ -170,6 +213,7 @@ def report(
     methods: list[str],
     args: argparse.Namespace,
     minutes: float,
+    train_minutes: float,
 ) -> list[str]:
     """Markdown: the novel task's curve per method, ID mean, and the bootstrap intervals."""
     updates = sorted({r["update"] for r in rows})
@@ -179,8 +223,10 @@ def report(
         f"Command: `python bench/metaworld_novel.py --updates {args.updates} --eval-every "
         f"{args.eval_every} --seeds {args.seeds} --methods {args.methods} --novel-pairs "
         f"{args.novel_pairs} --precision {args.precision} --encoder {args.encoder}`",
-        f"Wall time: {minutes:.1f} min. Quick-profile data (data seed 0), training seeds "
-        f"0..{args.seeds - 1}, final weights at each pass (no selection), batch 256.",
+        f"Training: {train_minutes:.1f} min summed over the models (this invocation "
+        f"{minutes:.1f} min, on a shared 2-core CPU). Quick-profile data (data seed 0), "
+        f"training seeds 0..{args.seeds - 1}, final weights at each pass (no selection), "
+        "batch 256.",
         "",
     ]
     for split, title in (
