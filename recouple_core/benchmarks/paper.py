@@ -6,7 +6,7 @@ batch order differ) with a fixed budget and the final weights: no selection or e
 on validation data. ``paper`` uses the paper's budgets (100k updates ManiSkill, 50k Meta-World:
 for a GPU); ``quick`` cuts the budget so that a state table runs in about an hour on our 2-core
 CPU (the Markdown report states the budget used). The image table ``metaworld-visual`` also
-shrinks its data in ``quick`` (64×64 frames, T = 8: ``metaworld.visual.PROFILES``) and trains
+shrinks its data in ``quick`` (64×64 frames, T = 8: ``metaworld.visual_suite.PROFILES``) and trains
 with batch 32 under bfloat16 autocast (``VISUAL_TRAINING``); its report says so.
 """
 
@@ -235,11 +235,8 @@ def metaworld_table(ctx: TableContext) -> Iterator[Experiment]:
 
 def metaworld_visual_table(ctx: TableContext) -> Iterator[Experiment]:
     """Meta-World visual confound: Push and Push-Wall from a camera, floor colours swapped OOD."""
-    from recouple_core.benchmarks.metaworld.visual import (
-        CAMERA,
-        build_visual_suite,
-        rationale_texts,
-    )
+    from recouple_core.benchmarks.metaworld.visual import CAMERA, rationale_texts
+    from recouple_core.benchmarks.metaworld.visual_suite import build_visual_suite
 
     suite = build_visual_suite(
         ctx.cache_dir / "metaworld-visual", profile=ctx.profile, seed=0, progress=ctx.progress

@@ -19,15 +19,14 @@ from recouple_core.benchmarks.metaworld import collect_episode
 from recouple_core.benchmarks.metaworld.visual import (
     FLOOR_RGBA,
     FloorRenderer,
-    VisualSuite,
     blue_share,
-    build_visual_suite,
     default_annotator,
     floors,
     plan_pairs,
     rationale_texts,
     render_pairs,
 )
+from recouple_core.benchmarks.metaworld.visual_suite import VisualSuite, build_visual_suite
 from recouple_core.dataset import PreferenceData
 
 pytestmark = pytest.mark.sim
