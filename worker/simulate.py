@@ -29,11 +29,14 @@ import uuid
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from worker.simulation_plan import SIZES, Size, make_plan
+
+if TYPE_CHECKING:
+    from worker.batch_reference import Agreement, BenchmarkData
 
 PLACEHOLDER = 32  # side of the placeholder frames, pixels
 
@@ -238,7 +241,7 @@ class Loop:
 
 
 def http_loop(
-    api: Api, args: argparse.Namespace, data: Any, size: Size, seed: int
+    api: Api, args: argparse.Namespace, data: BenchmarkData, size: Size, seed: int
 ) -> tuple[Loop, dict[str, Any]]:
     """Upload, label, train and score once; returns the loop and its model's stored config."""
     from recouple_core.benchmarks.metaworld.pairs import SEGMENT_LENGTH
@@ -267,7 +270,7 @@ class Simulation:
 
     loops: tuple[Loop, ...]
     batch: dict[int, float]
-    agreement: Any  # worker.batch_reference.Agreement
+    agreement: Agreement
     method: str
     cache_path: Path
     counted_val_pairs: int
@@ -316,9 +319,10 @@ def report(result: Simulation, args: argparse.Namespace) -> list[str]:
         f"validation set (trajectories: {result.cache_path})",
         "seed  HTTP loop  batch benchmark",
     ]
-    for seed, batch in result.batch.items():
-        shown = f"{http[seed]:.3f}" if seed in http else "  -  "
-        lines.append(f"{seed:>4}  {shown:>9}  {batch:.3f}")
+    for seed in sorted(set(http) | set(result.batch)):
+        loop = f"{http[seed]:.3f}" if seed in http else "-"
+        batch = f"{result.batch[seed]:.3f}" if seed in result.batch else "-"
+        lines.append(f"{seed:>4}  {loop:>9}  {batch}")
     lines += [
         f"batch over {len(a.batch)} seeds: {a.batch_mean:.3f} ± {a.batch_std:.3f} (std); "
         f"HTTP over {len(a.http)}: {a.http_mean:.3f}",
