@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import subprocess
 import sys
 import uuid
@@ -101,6 +102,9 @@ def run_serve(args: argparse.Namespace) -> int:
     renders = _route_to_celery(app, settings)
     state = app.state
     worker = _start_worker() if args.worker else None
+    # uvicorn re-raises the SIGTERM it caught once it has shut down; with the default handler
+    # that kills this process before ``finally`` could stop the embedded worker.
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         requeue_pending(state.sessionmaker, state.dispatcher)
         base = f"http://{args.host}:{args.port}"
@@ -157,6 +161,10 @@ def _wait_for_renders(factory: Any, renders: Any, settings: Settings) -> None:
             "`recouple serve --worker`)?",
             flush=True,
         )
+
+
+def _exit_on_sigterm(signum: int, _frame: Any) -> None:
+    raise SystemExit(128 + signum)
 
 
 def _start_worker() -> subprocess.Popen[bytes]:
