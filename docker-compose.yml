@@ -1,5 +1,5 @@
-# ReCouPLe Studio: PostgreSQL, Redis (the broker the issue-5 worker will use) and the API with
-# the annotator's page. `docker compose up` migrates the database and creates the admin token
+# ReCouPLe Studio: PostgreSQL, Redis (the Celery broker), the API with the annotator's page and
+# the Celery worker(s) that render videos and train and evaluate reward models. `docker compose up` migrates the database and creates the admin token
 # given in RECOUPLE_ADMIN_TOKEN before serving on http://localhost:8000/web/.
 #   POSTGRES_PASSWORD=... RECOUPLE_ADMIN_TOKEN=rcp_... docker compose up
 name: recouple
