@@ -16,8 +16,16 @@ Rationales: the simulated annotator draws the reason from softmax(Δ) at tempera
 task's shaped reward features, the task's feature list of §2 without the success bonus S:
 Push G, T, G_T, I_goal_T (4); Push-Wall G, T, I_mid_T, T_PW, I_goal_T_PW (5). S is left out
 because it is not a shaped term but the terminal bonus: when it fires every other feature is
-zero, so it says that the task is done, not what the better segment did; leaving it out is also
-the one rule that gives the counts of the paper (4 and 5) for both tasks with the same reason.
+zero, so it says that the task is done, not what the better segment did. (The paper's counts
+4 and 5 mean that one feature present in both lists was dropped: S or G. G, the gripper caging
+term, is a shaped term of both rewards, so it stays.)
+
+What the OOD split can tell apart: the reward model sees (frame, action), and the σ = 1.0
+actions are visibly noisier (quick profile: 36% of the non-preferred segments' action entries
+sit at the ±1 clip against 9% / 14% of the preferred ones in Push / Push-Wall; "the segment whose
+actions change less from step to step is preferred" is right on 100% of the training pairs). So
+a model can be right OOD by reading the actions or the motion of the arm, without seeing the
+puck's progress; a model that follows the floor is wrong on every OOD pair.
 
 The data sizes, the collection and the cache are in :mod:`.visual_suite`.
 """
