@@ -72,6 +72,30 @@ def data_diagnostics(
     novel = emb[names.index(NOVEL)]
     lines += ["", f"Cosine similarity of the task texts to {NOVEL}'s ({encoder.spec}):", ""]
     lines += [f"- {n}: {float(emb[i] @ novel):.3f}" for i, n in enumerate(names) if n != NOVEL]
+    # R∥ = (φ·ψ̂)(ψ̂·θ): how much of a task's reward can rest on a rationale depends on cos(θ, ψ).
+    seen = list(reasons)
+    psi = torch.nn.functional.normalize(
+        torch.as_tensor(encoder.encode(seen), dtype=torch.float32), dim=-1
+    )
+    cos = emb @ psi.T  # (tasks, rationales)
+    lines += [
+        "",
+        "Cosine between each task text and the training rationales (mean, min, max; the "
+        "aligned reward R∥ = (φ·ψ̂)(ψ̂·θ) scales with it):",
+        "",
+    ]
+    lines += [
+        f"- {n}: {float(cos[i].mean()):.3f} ({float(cos[i].min()):.3f} to "
+        f"{float(cos[i].max()):.3f})"
+        for i, n in enumerate(names)
+    ]
+    off = psi @ psi.T
+    pairs = off[~torch.eye(len(seen), dtype=torch.bool)]
+    lines += [
+        "",
+        f"Cosine between distinct training rationales: mean {float(pairs.mean()):.3f}, "
+        f"min {float(pairs.min()):.3f}, max {float(pairs.max()):.3f}.",
+    ]
     return lines
 
 
