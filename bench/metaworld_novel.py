@@ -170,7 +170,7 @@ def main() -> None:
     lines = report(rows, finals, methods, args, minutes, train_seconds / 60)
     lines += ["", *data_diagnostics(suite.train, suite.val, encoder)]
     (args.out / "README.md").write_text("\n".join(lines) + "\n")
-    plot(rows, methods, args.out / "curve.png")
+    plot(rows, methods, args.out / "curve.png", args.novel_pairs)
     print("\n".join(lines))
 
 
@@ -315,7 +315,7 @@ def report(
     return lines
 
 
-def plot(rows: list[dict[str, Any]], methods: list[str], path: Path) -> None:
+def plot(rows: list[dict[str, Any]], methods: list[str], path: Path, n_large: int) -> None:
     """Novel-task accuracy against updates, mean ± std over seeds, both validation draws."""
     import matplotlib
 
@@ -331,7 +331,7 @@ def plot(rows: list[dict[str, Any]], methods: list[str], path: Path) -> None:
             mean, std = acc.mean(1), acc.std(1)
             ax.plot(updates, mean, marker="o", label=m)
             ax.fill_between(updates, mean - std, mean + std, alpha=0.2)
-        ax.set_title(f"{NOVEL} (novel), {'100' if split == 'val' else 'large'} pairs")
+        ax.set_title(f"{NOVEL} (novel), {100 if split == 'val' else n_large} validation pairs")
         ax.set_xlabel("updates")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("reward accuracy")
