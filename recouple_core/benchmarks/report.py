@@ -127,7 +127,10 @@ def write_report(
     summary = ["| method | " + " | ".join(" ".join(p for p in k if p) for k in _keys(means)) + " |"]
     summary.append("|" + "---|" * (len(_keys(means)) + 1))
     for method, by_key in means.items():
-        cells = [f"{np.mean(v):.3f} ± {np.std(v):.3f}" for v in (by_key[k] for k in _keys(means))]
+        cells = [
+            f"{np.mean(v):.3f} ± {np.std(v):.3f}" if v else "–"
+            for v in (by_key.get(k, []) for k in _keys(means))
+        ]
         summary.append(f"| {method} | " + " | ".join(cells) + " |")
     text = [f"# {title}", "", *notes, "", "## Mean over tasks (± std over seeds)", "", *summary]
     text += ["", "## Per task" + (" (paper's number in brackets)" if paper else ""), ""]
