@@ -124,12 +124,13 @@ def write_report(
     paths = {k: out_dir / f"results.{k}" for k in ("csv", "md", "png")}
     write_csv(rows, paths["csv"])
     means = split_means(rows)
-    summary = ["| method | " + " | ".join(" ".join(p for p in k if p) for k in _keys(means)) + " |"]
-    summary.append("|" + "---|" * (len(_keys(means)) + 1))
+    keys = _keys(rows)
+    summary = ["| method | " + " | ".join(" ".join(p for p in k if p) for k in keys) + " |"]
+    summary.append("|" + "---|" * (len(keys) + 1))
     for method, by_key in means.items():
         cells = [
             f"{np.mean(v):.3f} ± {np.std(v):.3f}" if v else "–"
-            for v in (by_key.get(k, []) for k in _keys(means))
+            for v in (by_key.get(k, []) for k in keys)
         ]
         summary.append(f"| {method} | " + " | ".join(cells) + " |")
     text = [f"# {title}", "", *notes, "", "## Mean over tasks (± std over seeds)", "", *summary]
@@ -140,8 +141,9 @@ def write_report(
     return paths
 
 
-def _keys(means: Mapping[str, Mapping[tuple[str, str], list[float]]]) -> list[tuple[str, str]]:
+def _keys(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
+    """(setting, split) columns in the order the rows first name them (the table's order)."""
     seen: dict[tuple[str, str], None] = {}
-    for by_key in means.values():
-        seen.update(dict.fromkeys(by_key))
+    for r in rows:
+        seen.setdefault((r.get("setting", ""), r["split"]), None)
     return list(seen)

@@ -36,6 +36,7 @@ def test_report_means_stds_paper_numbers_and_missing_cells(tmp_path: Path) -> No
     assert "| ec | 0.725 ± 0.075 | 0.725 ± 0.075 |" in text
     assert "0.850 ± 0.050 (0.820)" in text  # ec, original ood pick, beside the paper's
     assert "nan" not in text and "a note" in text
+    assert "| method | original ood | diversified ood |" in text  # the rows' order, not sorted
     with open(paths["csv"], newline="") as fh:
         assert len(list(csv.DictReader(fh))) == len(_rows())
     assert paths["png"].stat().st_size > 1000
