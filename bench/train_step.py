@@ -282,7 +282,7 @@ def main() -> None:
         "and the segment returns' relative difference from float32 on the first batch.",
         "",
         "| suite | T | method | ours bf16 (pairs/s) | vs straightforward float32 | "
-        "straightforward bf16 (pairs/s) | ours bf16 vs it | loss difference |",
+        "straightforward bf16 (pairs/s) | ours bf16 vs it | difference from float32 |",
         "|---|---|---|---|---|---|---|---|",
     ]
     lines += [
