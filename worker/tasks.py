@@ -25,6 +25,22 @@ from worker.resources import language_encoder, session_factory
 from worker.settings import get_worker_settings
 
 TRANSIENT = (sa.exc.OperationalError, sa.exc.InterfaceError, BrokerError, ConnectionError)
+# The policy of the long jobs (training, rendering): acknowledged after they finish, requeued
+# when the worker dies, retried with back-off only on TRANSIENT errors.
+LONG_JOB: dict[str, Any] = {
+    "bind": True,
+    "acks_late": True,
+    "reject_on_worker_lost": True,
+    "autoretry_for": TRANSIENT,
+    "retry_backoff": 5,
+    "retry_backoff_max": 300,
+    "max_retries": 8,
+}
+
+
+def worker_name(task: Task) -> str:
+    """``host:task id`` of the running task, as recorded in claims."""
+    return f"{task.request.hostname or socket.gethostname()}:{task.request.id}"
 
 
 def job_context(worker: str) -> JobContext:
@@ -40,20 +56,10 @@ def job_context(worker: str) -> JobContext:
     )
 
 
-@shared_task(
-    name=TRAIN_REWARD_MODEL,
-    bind=True,
-    acks_late=True,
-    reject_on_worker_lost=True,
-    autoretry_for=TRANSIENT,
-    retry_backoff=5,
-    retry_backoff_max=300,
-    max_retries=8,
-)
+@shared_task(name=TRAIN_REWARD_MODEL, **LONG_JOB)
 def train_reward_model(self: Task, run_id: str) -> str:
     """Train, evaluate and register the model of one training run (idempotent)."""
-    worker = f"{self.request.hostname or socket.gethostname()}:{self.request.id}"
-    return run_training(session_factory(), uuid.UUID(run_id), job_context(worker)).value
+    return run_training(session_factory(), uuid.UUID(run_id), job_context(worker_name(self))).value
 
 
 @shared_task(
@@ -66,20 +72,12 @@ def train_reward_model(self: Task, run_id: str) -> str:
 )
 def evaluate_model(self: Task, version_id: str) -> dict[str, Any]:
     """Re-measure a registered version on the project's held-out labels (safe to repeat)."""
-    worker = f"{self.request.hostname or socket.gethostname()}:{self.request.id}"
-    return evaluate_version(session_factory(), uuid.UUID(version_id), job_context(worker))
+    return evaluate_version(
+        session_factory(), uuid.UUID(version_id), job_context(worker_name(self))
+    )
 
 
-@shared_task(
-    name=RENDER_TRAJECTORY,
-    bind=True,
-    acks_late=True,
-    reject_on_worker_lost=True,
-    autoretry_for=TRANSIENT,
-    retry_backoff=5,
-    retry_backoff_max=300,
-    max_retries=8,
-)
+@shared_task(name=RENDER_TRAJECTORY, **LONG_JOB)
 def render_trajectory(self: Task, trajectory_id: str) -> str:
     """Encode one trajectory's video; a no-op when it is already rendered (safe to repeat).
 
