@@ -9,6 +9,8 @@ export PATH="$PWD/.venv/bin:$PATH"
 export HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 MUJOCO_GL=egl
 export RECOUPLE_TEST_DATABASE_URL="${RECOUPLE_TEST_DATABASE_URL:-postgresql+psycopg://postgres@127.0.0.1:5432/test}"
 export RECOUPLE_TEST_REDIS_URL="${RECOUPLE_TEST_REDIS_URL:-redis://127.0.0.1:6379/15}"
+# The services are started above: a test that finds their URL missing fails instead of skipping.
+export RECOUPLE_TESTS_REQUIRE_SERVICES=1
 echo "== ruff check";  ruff check .
 echo "== ruff format"; ruff format --check .
 echo "== mypy";        mypy recouple_core recouple server worker

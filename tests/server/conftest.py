@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -23,6 +22,7 @@ from server.db.session import make_engine, make_sessionmaker
 from server.jobs import RENDER_TRAJECTORY, JobKwargs
 from server.main import create_app
 from server.rendering import StateRenderer, make_render_job
+from tests.services import require_env
 
 ROOT = Path(__file__).resolve().parents[2]
 PG_ENV = "RECOUPLE_TEST_DATABASE_URL"
@@ -72,9 +72,7 @@ def database_url(
         command.upgrade(alembic_config(url), "head")
         yield url
         return
-    base = os.environ.get(PG_ENV)
-    if not base:
-        pytest.skip(f"{PG_ENV} is not set (scripts/test.sh and CI set it)")
+    (base,) = require_env(PG_ENV)
     with migrated_pg_schema(base, "srv_test") as url:
         yield url
 

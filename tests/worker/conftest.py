@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -13,6 +12,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from recouple_core.encoders.language import LanguageEncoder, load_language_encoder
 from server.db.session import make_engine, make_sessionmaker
 from tests.server.conftest import clean_db, database_url  # noqa: F401  (shared fixtures)
+from tests.services import require_env
 from tests.worker.stack import Stack, migrated_database
 from worker.jobs.training import JobContext
 from worker.settings import WorkerSettings
@@ -62,14 +62,6 @@ def stack(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Stack]:
                 url, tmp_path / "data", f"sqla+sqlite:///{tmp_path / 'broker.sqlite3'}", queue
             )
         return
-    pg, redis = (
-        os.environ.get("RECOUPLE_TEST_DATABASE_URL"),
-        os.environ.get("RECOUPLE_TEST_REDIS_URL"),
-    )
-    if not pg or not redis:
-        pytest.skip(
-            "RECOUPLE_TEST_DATABASE_URL or RECOUPLE_TEST_REDIS_URL is not set "
-            "(scripts/test.sh sets both)"
-        )
+    pg, redis = require_env("RECOUPLE_TEST_DATABASE_URL", "RECOUPLE_TEST_REDIS_URL")
     with migrated_database(pg, tmp_path) as url:
         yield Stack(url, tmp_path / "data", redis, queue)
