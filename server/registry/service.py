@@ -7,7 +7,7 @@ import uuid
 from sqlalchemy.orm import Session
 
 from server.db.base import utcnow
-from server.db.models import Annotator
+from server.db.models import Annotator, Project
 from server.db.training_models import ModelPromotion, ModelVersion, PromotionReason
 from server.errors import Conflict, NotFound
 from server.jobs import enqueue
@@ -34,14 +34,22 @@ def list_versions(session: Session, project_id: uuid.UUID, caller: Annotator) ->
     return ModelVersionList(items=items, total=len(items), active_version=number)
 
 
-def promote(
+def _version(
     session: Session, project_id: uuid.UUID, number: int, caller: Annotator
-) -> ModelVersionRead:
-    """Make version ``number`` the active model (scoring switches on its next request)."""
+) -> tuple[Project, ModelVersion]:
+    """The caller's project and its version ``number`` (404 naming the version if none)."""
     project = get_project(session, project_id, caller)
     version = repo.version_by_number(session, project.id, number)
     if version is None:
         raise NotFound(f"version: project has no model version {number}")
+    return project, version
+
+
+def promote(
+    session: Session, project_id: uuid.UUID, number: int, caller: Annotator
+) -> ModelVersionRead:
+    """Make version ``number`` the active model (scoring switches on its next request)."""
+    project, version = _version(session, project_id, number, caller)
     repo.live_promotions(session, project.id, 1)  # lock: promotions are ordered
     session.add(
         ModelPromotion(project_id=project.id, version_id=version.id, reason=PromotionReason.MANUAL)
@@ -66,9 +74,6 @@ def request_evaluation(
     session: Session, project_id: uuid.UUID, number: int, caller: Annotator
 ) -> ModelVersionRead:
     """Queue a re-measurement of version ``number`` on the project's held-out labels."""
-    project = get_project(session, project_id, caller)
-    version = repo.version_by_number(session, project.id, number)
-    if version is None:
-        raise NotFound(f"version: project has no model version {number}")
+    project, version = _version(session, project_id, number, caller)
     enqueue(session, EVALUATE_MODEL, {"version_id": str(version.id)})
     return _read(version, repo.active(session, project.id))
