@@ -5,9 +5,10 @@ the trajectories and pairs are shared across training seeds, the model initialis
 batch order differ) with a fixed budget and the final weights: no selection or early stopping
 on validation data. ``paper`` uses the paper's budgets (100k updates ManiSkill, 50k Meta-World:
 for a GPU); ``quick`` cuts the budget so that a state table runs in about an hour on our 2-core
-CPU (the Markdown report states the budget used). The image table ``metaworld-visual`` also
-shrinks its data in ``quick`` (64×64 frames, T = 8: ``metaworld.visual_suite.PROFILES``) and trains
-with batch 32 under bfloat16 autocast (``VISUAL_TRAINING``); its report says so.
+CPU (the Markdown report states the budget used). The image tables also shrink their data in
+``quick`` (``metaworld-visual``: 64×64 frames, T = 8, ``metaworld.visual_suite.PROFILES``;
+``maniskill-image``: T = 8 windows of the 128×128 episodes, ``maniskill.suite.IMAGE_FRAMES``)
+and train with batch 32 under bfloat16 autocast (``IMAGE_TRAINING``); their reports say so.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ TWO_TASK, FOUR_TASK = ("pick", "place"), ("pick", "place", "push", "pull")
 @dataclass(frozen=True)
 class Budget:
     """Training budget of a profile: updates per model and suite (``visual``: the Meta-World
-    visual-confound table, whose batch and precision per profile are in ``VISUAL_TRAINING``)."""
+    visual-confound table; the image tables' batch and precision per profile are in
+    ``IMAGE_TRAINING``)."""
 
     maniskill: int
     metaworld: int
@@ -45,13 +47,13 @@ class Budget:
     visual: int = 0
 
 
-VISUAL_QUICK_UPDATES = 200
-VISUAL_TRAINING: dict[str, dict[str, Any]] = {
+IMAGE_QUICK_UPDATES = 200
+IMAGE_TRAINING: dict[str, dict[str, Any]] = {
     "tiny": {"batch_size": 8, "precision": "fp32"},
     "quick": {"batch_size": 32, "precision": "bf16"},
     "paper": {"batch_size": 256, "precision": "fp32"},
 }
-"""TrainConfig fields of the visual-confound table per profile (beside its ``Budget.visual``)."""
+"""TrainConfig fields of the image tables per profile (beside their budgets)."""
 
 BUDGETS = {
     "tiny": Budget(
@@ -60,10 +62,11 @@ BUDGETS = {
     "quick": Budget(
         500,
         300,
-        200,
-        "quick: 500 updates per model (ManiSkill state), 300 "
-        "(Meta-World), 200 (images); batch 256; MLP [512, 512]",
-        visual=VISUAL_QUICK_UPDATES,
+        IMAGE_QUICK_UPDATES,
+        "quick: 500 updates per model (ManiSkill state), 300 (Meta-World), "
+        f"{IMAGE_QUICK_UPDATES} (images); MLP [512, 512]; batch 256 in the state tables, "
+        "the image tables' batch and precision in their Training line",
+        visual=IMAGE_QUICK_UPDATES,
     ),
     "paper": Budget(
         100_000,
@@ -211,11 +214,46 @@ def scaling_table(ctx: TableContext) -> Iterator[Experiment]:
         yield Experiment(str(n), pairs.train, pairs.splits("ood"), MULTI, ctx.budget.maniskill)
 
 
+def _image_training(ctx: TableContext) -> dict[str, Any]:
+    """The image tables' ``TrainConfig`` overrides of the profile (``IMAGE_TRAINING``)."""
+    return {**IMAGE_TRAINING[ctx.profile], "scalar_hidden": (512, 512)}
+
+
+def _training_note(updates: int, training: Mapping[str, Any]) -> str:
+    return (
+        f"Training: {updates} updates per model, batch {training['batch_size']}, precision "
+        f"{training['precision']}, image encoder of METHOD.md §1 on the frames above, BT's "
+        "scalar MLP [512, 512]."
+    )
+
+
 def maniskill_image_table(ctx: TableContext) -> Iterator[Experiment]:
-    """Image observations (128×128 RGB, T = 64): 2-task (Pick, Push) and 4-task, OOD."""
+    """Image observations: 2-task (Pick, Push) and 4-task, colour-swapped OOD.
+
+    The paper's frames are 128×128 and its segments whole 64-step episodes (``paper``);
+    ``quick`` keeps the frames and cuts segments to T = 8 windows (``IMAGE_FRAMES``).
+    """
+    from recouple_core.benchmarks.maniskill.suite import IMAGE_FRAMES
+
+    frames = IMAGE_FRAMES[ctx.suite_profile()]
+    training = _image_training(ctx)
+    notes = [
+        f"Data ({ctx.suite_profile()}): base camera {frames.size}×{frames.size} RGB, segments "
+        f"of T = {frames.length} steps from 64-step oracle episodes (the paper: T = 64, whole "
+        "episodes); larger ≻ smaller, rationale \"the cube is larger\"; OOD swaps the colours.",
+        _training_note(ctx.budget.image, training),
+    ]
     for setting, tasks in (("2-task", ("pick", "push")), ("4-task", FOUR_TASK)):
         pairs = _ms_pairs(ctx, tasks, obs="image")
-        yield Experiment(setting, pairs.train, pairs.splits("ood"), FIVE, ctx.budget.image)
+        yield Experiment(
+            setting,
+            pairs.train,
+            pairs.splits("ood"),
+            FIVE,
+            ctx.budget.image,
+            overrides=training,
+            notes=notes if setting == "4-task" else (),
+        )
 
 
 def metaworld_table(ctx: TableContext) -> Iterator[Experiment]:
@@ -241,7 +279,7 @@ def metaworld_visual_table(ctx: TableContext) -> Iterator[Experiment]:
     suite = build_visual_suite(
         ctx.cache_dir / "metaworld-visual", profile=ctx.profile, seed=0, progress=ctx.progress
     )
-    training = {**VISUAL_TRAINING[ctx.profile], "scalar_hidden": (512, 512)}
+    training = _image_training(ctx)
     checks = suite.manifest.get("checks", {})
     notes = [
         f"Data ({suite.profile.name}): {suite.profile.description}; camera {CAMERA}; preferred "
@@ -249,9 +287,7 @@ def metaworld_visual_table(ctx: TableContext) -> Iterator[Experiment]:
         "push-wall grey/blue, swapped in ood; rationales: the shaped features without S ("
         + ", ".join(f"{t} {', '.join(rationale_texts(t))}" for t in ("push", "push-wall"))
         + ").",
-        f"Training: {ctx.budget.visual} updates per model, batch {training['batch_size']}, "
-        f"precision {training['precision']}, "
-        "image encoder of METHOD.md §1 on the frames above, BT's scalar MLP [512, 512].",
+        _training_note(ctx.budget.visual, training),
         "Preferred segment also has the larger env return: "
         + ", ".join(f"{k} {v:.0%}" for k, v in suite.manifest.get("return_agreement", {}).items())
         + ". Blue-pixel share preferred/other (first 50 pairs): "

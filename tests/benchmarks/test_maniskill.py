@@ -255,8 +255,8 @@ def test_a_tasks_pairs_do_not_depend_on_the_other_tasks() -> None:
         for task in ("pick", "pull")
         for target in ("larger", "smaller")
     }
-    alone = _SplitDrawer(groups, "state", seed=3)
-    after_pick = _SplitDrawer(groups, "state", seed=3)
+    alone = _SplitDrawer(groups, "state", 4, seed=3)
+    after_pick = _SplitDrawer(groups, "state", 4, seed=3)
     after_pick("pick", "train", 30, default_annotator())
     first = alone("pull", "train", 30, default_annotator())
     second = after_pick("pull", "train", 30, default_annotator())

@@ -92,10 +92,20 @@ def cache_folder(cache_dir: Path, config: Mapping[str, Any]) -> Path:
 
 
 def collection_config(
-    tasks: Sequence[str], counts: Counts, *, obs_mode: str, seed: int, shuffle: str
+    tasks: Sequence[str],
+    counts: Counts,
+    *,
+    obs_mode: str,
+    seed: int,
+    shuffle: str,
+    image_size: int = 128,
 ) -> dict[str, Any]:
-    """What identifies a collection: a changed value means new trajectories."""
-    return {
+    """What identifies a collection: a changed value means new trajectories.
+
+    ``image_size`` (frame height and width) is part of an image collection's config only, so
+    state caches keep their folder names.
+    """
+    config = {
         "format": CACHE_FORMAT,
         "oracle_version": ORACLE_VERSION,
         "chunk": CHUNK,
@@ -107,6 +117,9 @@ def collection_config(
         "episode_steps": IMAGE_EPISODE_STEPS if obs_mode == "image" else STATE_EPISODE_STEPS,
         "packages": package_versions(),
     }
+    if obs_mode == "image":
+        config["image_size"] = image_size
+    return config
 
 
 def groups_of(tasks: Iterable[str]) -> list[Group]:
@@ -124,7 +137,7 @@ def collect_episodes(
     Returns:
         Arrays keyed as in the cache file: ``obs`` (n, L + 1, 52), ``actions`` (n, L, 7),
         ``success``, ``other_success``, ``seed`` (n,) and, for images, ``images``
-        (n, L + 1, 128, 128, 3) uint8.
+        (n, L + 1, S, S, 3) uint8 (S = ``config["image_size"]``).
     """
     env = make_env(
         group.task,
@@ -133,6 +146,7 @@ def collect_episodes(
         obs_mode=config["obs_mode"],
         shuffle=config["shuffle"],
         episode_steps=config["episode_steps"],
+        image_size=config.get("image_size", 128),
     )
     oracle = ScriptedOracle(group.task)
     seeds = [group.seed(config["seed"], i) for i in indices]

@@ -223,7 +223,7 @@ class Episode:
     Attributes:
         obs: (T + 1, 52) float32 states.
         actions: (T, 7) float32.
-        images: (T + 1, 128, 128, 3) uint8 camera frames, or None.
+        images: (T + 1, S, S, 3) uint8 camera frames (S = ``make_env``'s image size), or None.
         states: (T + 1, k) float32 flattened simulator states (``env.get_state()``: actor and
             articulation poses and velocities), or None; :func:`render_states` re-renders them.
         success: The target cube met the task's success test at the last step.
@@ -298,6 +298,7 @@ def make_env(
     obs_mode: str = "state",
     shuffle: str = "episode",
     episode_steps: int = 50,
+    image_size: int = 128,
 ) -> Any:
     """One CPU-simulated two-cube environment (imports ManiSkill and registers the tasks).
 
@@ -305,9 +306,10 @@ def make_env(
         task: ``"pick"``, ``"place"``, ``"push"`` or ``"pull"``.
         target: ``"larger"`` or ``"smaller"``.
         swap_colors: The colour-swapped (OOD) variant.
-        obs_mode: ``"state"`` (52-d vectors) or ``"image"`` (128×128 camera plus the state).
+        obs_mode: ``"state"`` (52-d vectors) or ``"image"`` (camera frames plus the state).
         shuffle: ``"episode"`` or ``"step"`` (how often the cube order in the state changes).
         episode_steps: Time limit of an episode.
+        image_size: Height and width of the camera frames in pixels (``"image"`` only).
     """
     import gymnasium as gym
 
@@ -315,6 +317,9 @@ def make_env(
 
     if obs_mode not in ("state", "image"):
         raise ValueError(f"obs_mode must be 'state' or 'image', got {obs_mode!r}")
+    if image_size < 16:
+        raise ValueError(f"image_size must be at least 16 pixels, got {image_size}")
+    camera = {"sensor_configs": {"width": image_size, "height": image_size}}
     return gym.make(
         envs.env_id(task, target, swap_colors=swap_colors),
         obs_mode="rgb" if obs_mode == "image" else "state",
@@ -322,6 +327,7 @@ def make_env(
         num_envs=1,
         shuffle=shuffle,
         max_episode_steps=episode_steps,
+        **(camera if obs_mode == "image" else {}),
     )
 
 

@@ -13,17 +13,24 @@ Profiles (oracle episodes per task and target; pair counts are the same in both)
 - ``quick``: state 100 / 25, images 25 / 8: segments of the 1000 training pairs are drawn from a
   fifth as many episodes (about 47 windows of T = 4 each), validation pairs from half as many.
   Collecting the quick state data of the four tasks (1200 episodes, 60 000 steps) took 8.2
-  minutes with 2 workers and 12.3 with 1 on our 2-core CPU while other jobs shared it; image
-  episodes cost about 6 s each (64 rendered steps).
+  minutes with 2 workers and 12.3 with 1 on our 2-core CPU while other jobs shared it; a
+  64-step image episode costs about 2.5 s on a quiet CPU (2.1 s at 64×64).
 
 Observations: ``obs_mode="state"`` gives 52-d states, 50-step episodes, T = 4, 1000 training
-pairs per task; ``"image"`` gives 128×128 RGB frames, T = 64 and 500 training pairs per task.
-An image segment of T = 64 needs 64-step episodes, so image collection runs episodes of 64 steps
-(the oracle holds the cube at its goal after finishing) and each segment is a whole episode.
+pairs per task; ``"image"`` gives RGB camera frames and 500 training pairs per task, from
+64-step episodes (the oracle holds the cube at its goal after finishing):
+
+- ``paper``: 128×128 frames and T = 64, so each segment is a whole episode.
+- ``quick``: the same 128×128 frames, T = 8: windows drawn at random starts of the 64-step
+  episodes. On our 2-core CPU one update of the image encoder (forward and backward, bfloat16)
+  on a batch of 32 pairs costs 0.57 s at T = 8. At 64×64 the smaller cube is about one pixel
+  wide, so the quick profile shortens the segments rather than shrinking the frames.
+
 Validation: 50 in-distribution and 50 colour-swapped pairs per task, from separately collected
-episodes. Memory: an image training set holds 2 × 500 × 64 frames of 48 KiB per task, 3.1 GB
-(the 4-task set 12.6 GB, and concatenating the tasks copies it once more); measured for one
-task (push, quick): 7.7 minutes of collection with 2 workers, 6.5 GB peak memory.
+episodes. Memory: the pairs hold their frames, so a paper image training set is 2 × 500 × 64
+frames of 48 KiB per task, 3.1 GB (the 4-task set 12.6 GB, and concatenating the tasks copies it
+once more): more than our 24 GB machine holds, fine on a GPU host. A quick one is 2 × 500 × 8
+frames of 48 KiB per task, 0.4 GB.
 """
 
 from __future__ import annotations
@@ -54,11 +61,22 @@ PROFILES: dict[tuple[str, str], Counts] = {
     ("quick", "image"): Counts(train=25, val=8),
 }
 PROFILE_DESCRIPTIONS = {
-    "paper": "paper pair counts; about one oracle episode per pair side",
+    "paper": "paper pair counts; about one oracle episode per pair side; images 128×128, T = 64",
     "quick": "paper pair counts, segments drawn from a fifth (state) / half (image) as many "
-    "oracle episodes",
+    "oracle episodes; images 128×128, T = 8 windows of the 64-step episodes",
 }
-SEGMENT_LENGTH = {"state": 4, "image": 64}
+
+
+@dataclass(frozen=True)
+class Frames:
+    """Camera frames of an image suite: ``size``×``size`` pixels, segments of ``length`` steps."""
+
+    size: int
+    length: int
+
+
+IMAGE_FRAMES = {"paper": Frames(128, 64), "quick": Frames(128, 8)}
+STATE_SEGMENT_LENGTH = 4
 TRAIN_PAIRS = {"state": 1000, "image": 500}
 VAL_PAIRS = 50
 
@@ -205,6 +223,7 @@ def build_maniskill_suite(
     val_episodes: int | None = None,
     train_pairs: int | None = None,
     val_pairs: int | None = None,
+    frames: Frames | None = None,
 ) -> ManiSkillSuite:
     """Collect (or reuse) oracle trajectories and draw the suite's labelled pairs.
 
@@ -224,6 +243,7 @@ def build_maniskill_suite(
         val_episodes: Override the profile's validation episodes per task, target and split.
         train_pairs: Override the training pairs per task (1000 state, 500 image).
         val_pairs: Override the validation pairs per task and split (50).
+        frames: Override the profile's frame size and segment length (images only).
 
     Returns:
         The suite; ``suite.summary()`` reports counts, timings and oracle success rates.
@@ -232,7 +252,10 @@ def build_maniskill_suite(
         ValueError: On an unknown task, observation mode or profile.
     """
     counts = _episode_counts(tasks, obs_mode, profile, train_episodes, val_episodes)
-    config = collection_config(tasks, counts, obs_mode=obs_mode, seed=seed, shuffle=shuffle)
+    frames = frames or IMAGE_FRAMES[profile]
+    config = collection_config(
+        tasks, counts, obs_mode=obs_mode, seed=seed, shuffle=shuffle, image_size=frames.size
+    )
     data, manifest, reused = load_or_collect(
         Path(cache_dir),
         config,
@@ -241,7 +264,8 @@ def build_maniskill_suite(
         workers=workers,
         description=f"{profile}: {PROFILE_DESCRIPTIONS[profile]}",
     )
-    draw = _SplitDrawer(data, obs_mode, seed)
+    length = frames.length if obs_mode == "image" else STATE_SEGMENT_LENGTH
+    draw = _SplitDrawer(data, obs_mode, length, seed)
     n_train = train_pairs or TRAIN_PAIRS[obs_mode]
     n_val = val_pairs or VAL_PAIRS
     validator = default_annotator()
@@ -283,10 +307,14 @@ class _SplitDrawer:
     """
 
     def __init__(
-        self, data: Mapping[str, Mapping[str, np.ndarray]], obs_mode: str, seed: int
+        self,
+        data: Mapping[str, Mapping[str, np.ndarray]],
+        obs_mode: str,
+        length: int,
+        seed: int,
     ) -> None:
         self.data = data
-        self.length = SEGMENT_LENGTH[obs_mode]
+        self.length = length
         self.obs_key = "images" if obs_mode == "image" else "obs"
         self.seed = seed
 
