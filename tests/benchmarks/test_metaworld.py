@@ -87,6 +87,38 @@ def test_render_states_frames_change() -> None:
     np.testing.assert_array_equal(render_states("push", ep.states[:1]), frames[:1])
     with pytest.raises(ValueError, match="41"):
         render_states("push", ep.states[:, :30])
+    with pytest.raises(ValueError, match="no camera 'nope'"):
+        render_states("push", ep.states[:1], camera="nope")
+
+
+@pytest.mark.parametrize("camera", ["corner", "corner2", "corner3", "corner4", "behindGripper"])
+def test_frames_are_upright_for_every_camera(camera: str) -> None:
+    """Lifting the puck (painted magenta) by 15 cm moves it up in the frame (corner2 used to
+    come out upside down)."""
+    import mujoco
+
+    from recouple_core.benchmarks.metaworld.episode import make_env, render_frame
+
+    env = make_env("push", 0)
+    env.reset()
+    model, data = env.model, env.data
+    model.vis.quality.offsamples = 0
+    for geom in np.flatnonzero(model.geom_bodyid == model.body("obj").id):
+        model.geom_matid[geom], model.geom_rgba[geom] = -1, [1.0, 0.0, 1.0, 1.0]
+    renderer = mujoco.Renderer(model, height=96, width=96)
+    rows = []
+    try:
+        for lift in (0.0, 0.15):
+            data.qpos[11] += lift  # the puck's free joint: qpos 9:12 is its position
+            mujoco.mj_forward(model, data)
+            frame = render_frame(renderer, env, camera).astype(int)
+            magenta = (frame[..., 0] > 150) & (frame[..., 2] > 150) & (frame[..., 1] < 90)
+            assert magenta.sum() >= 3, "the puck is not in view"
+            rows.append(np.argwhere(magenta)[:, 0].mean())
+    finally:
+        renderer.close()
+        env.close()
+    assert rows[1] < rows[0] - 2, rows  # image rows grow downwards
 
 
 def test_invalid_arguments() -> None:

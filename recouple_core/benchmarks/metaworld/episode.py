@@ -337,13 +337,38 @@ def _set_state(env: Any, state: np.ndarray) -> None:
     mujoco.mj_forward(model, data)
 
 
+def render_frame(renderer: Any, env: Any, camera: str) -> np.ndarray:
+    """One upright RGB frame of ``env``'s current state seen from ``camera``.
+
+    Uses the fast settings of ENVIRONMENT.md (no shadows or reflections). Meta-World poses its
+    corner cameras with the image's up axis pointing below the horizon (world z of -0.96, -0.87,
+    -0.53, -0.87 for ``corner`` to ``corner4``), so MuJoCo draws their views upside down; a
+    frame is turned by 180° whenever the camera's up axis points downwards, which leaves the
+    other cameras (``behindGripper``, ``topview``, ...) as they are.
+
+    Raises:
+        ValueError: If the scene has no camera named ``camera``.
+    """
+    import mujoco
+
+    cam = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    if cam < 0:
+        raise ValueError(f"the Meta-World scene has no camera {camera!r}")
+    renderer.update_scene(env.data, camera=cam)
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+    frame = renderer.render()
+    upside_down = env.data.cam_xmat[cam].reshape(3, 3)[2, 1] < 0
+    return frame[::-1, ::-1] if upside_down else frame
+
+
 def render_states(
     task: str, states: np.ndarray, *, size: int = 128, camera: str = "corner"
 ) -> np.ndarray:
     """Re-render stored simulator states as RGB frames.
 
     Rendering uses the fast settings of ENVIRONMENT.md (no shadows, reflections or
-    multisampling); the ``corner`` camera, which MuJoCo renders upside down here, is flipped.
+    multisampling), frames upright whatever the camera (:func:`render_frame`).
     The OpenGL backend is the caller's choice (``MUJOCO_GL=egl`` on a headless machine).
 
     Args:
@@ -371,11 +396,7 @@ def render_states(
     try:
         for t, state in enumerate(states):
             _set_state(env, state)
-            renderer.update_scene(env.data, camera=camera)
-            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
-            frame = renderer.render()
-            frames[t] = frame[::-1, ::-1] if camera == "corner" else frame
+            frames[t] = render_frame(renderer, env, camera)
     finally:
         renderer.close()
         env.close()

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from recouple_core.benchmarks.metaworld.episode import Episode, _set_state, make_env
+from recouple_core.benchmarks.metaworld.episode import Episode, _set_state, make_env, render_frame
 from recouple_core.benchmarks.metaworld.pairs import segment_windows
 from recouple_core.benchmarks.metaworld.tasks import task_spec
 from recouple_core.dataset import PreferenceData
@@ -87,9 +87,9 @@ def blue_share(frames: np.ndarray) -> float:
 class FloorRenderer:
     """Renders stored Meta-World states with a chosen floor colour, in the real MuJoCo model.
 
-    Rendering uses ENVIRONMENT.md's fast settings (no shadows, reflections or multisampling).
-    MuJoCo's offscreen buffer comes out upside down for Meta-World's cameras, so frames are
-    turned by 180°. ``close`` releases the GL context and the simulator.
+    Rendering uses ENVIRONMENT.md's fast settings (no shadows, reflections or multisampling),
+    frames upright (:func:`~recouple_core.benchmarks.metaworld.episode.render_frame`).
+    ``close`` releases the GL context and the simulator.
 
     Args:
         task: Short task name the states come from.
@@ -100,7 +100,6 @@ class FloorRenderer:
     def __init__(self, task: str, size: int, camera: str = CAMERA) -> None:
         import mujoco
 
-        self._mujoco = mujoco
         self.env = make_env(task, 0)
         self.env.reset()
         self.model = self.env.model
@@ -116,14 +115,10 @@ class FloorRenderer:
 
     def render(self, states: np.ndarray) -> np.ndarray:
         """(T, 41) float64 states -> (T, size, size, 3) uint8 frames on the current floor."""
-        flags = self._mujoco.mjtRndFlag
         frames = np.empty((len(states), self.renderer.height, self.renderer.width, 3), np.uint8)
         for t, state in enumerate(states):
             _set_state(self.env, state)
-            self.renderer.update_scene(self.env.data, camera=self.camera)
-            self.renderer.scene.flags[flags.mjRND_SHADOW] = False
-            self.renderer.scene.flags[flags.mjRND_REFLECTION] = False
-            frames[t] = self.renderer.render()[::-1, ::-1]
+            frames[t] = render_frame(self.renderer, self.env, self.camera)
         return frames
 
     def close(self) -> None:
