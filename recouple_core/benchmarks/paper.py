@@ -111,7 +111,15 @@ class TableContext:
         if self.profile != "tiny":
             return {}
         if suite == "maniskill":
-            return {"train_episodes": 2, "val_episodes": 2, "val_pairs": 10, "train_pairs": 20}
+            from recouple_core.benchmarks.maniskill.suite import Frames
+
+            return {
+                "train_episodes": 2,
+                "val_episodes": 1,
+                "val_pairs": 10,
+                "train_pairs": 20,
+                "frames": Frames(32, 4),  # image suites only
+            }
         from recouple_core.benchmarks.metaworld import TrajectoryCounts
 
         return {
@@ -235,12 +243,12 @@ def maniskill_image_table(ctx: TableContext) -> Iterator[Experiment]:
     """
     from recouple_core.benchmarks.maniskill.suite import IMAGE_FRAMES
 
-    frames = IMAGE_FRAMES[ctx.suite_profile()]
+    frames = ctx.overrides("maniskill").get("frames") or IMAGE_FRAMES[ctx.suite_profile()]
     training = _image_training(ctx)
     notes = [
-        f"Data ({ctx.suite_profile()}): base camera {frames.size}×{frames.size} RGB, segments "
+        f"Data ({ctx.profile}): base camera {frames.size}×{frames.size} RGB, segments "
         f"of T = {frames.length} steps from 64-step oracle episodes (the paper: T = 64, whole "
-        "episodes); larger ≻ smaller, rationale \"the cube is larger\"; OOD swaps the colours.",
+        'episodes); larger ≻ smaller, rationale "the cube is larger"; OOD swaps the colours.',
         _training_note(ctx.budget.image, training),
     ]
     for setting, tasks in (("2-task", ("pick", "push")), ("4-task", FOUR_TASK)):

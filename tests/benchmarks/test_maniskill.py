@@ -6,6 +6,9 @@ Needs ManiSkill and the software Vulkan driver (scripts/setup.sh; scripts/test.s
 
 from __future__ import annotations
 
+import csv
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -25,7 +28,8 @@ from recouple_core.benchmarks.maniskill import (
     make_pairs,
     rollout,
 )
-from recouple_core.benchmarks.maniskill.suite import _SplitDrawer
+from recouple_core.benchmarks.maniskill.collection import cache_folder
+from recouple_core.benchmarks.maniskill.suite import Frames, _SplitDrawer
 from recouple_core.dataset import PreferenceData
 
 # ManiSkill 3.0.1 calls np.isnan on torch tensors every step (NumPy 2 deprecation, not ours).
@@ -142,6 +146,43 @@ def test_image_observations_come_with_the_state() -> None:
     assert episode.images.shape == (3, 128, 128, 3) and episode.images.dtype == np.uint8
     assert episode.images.std() > 10  # a rendered scene, not a blank frame
     assert episode.obs.shape == (3, 52)
+
+
+@pytest.mark.sim
+def test_image_size_sets_the_camera_and_is_checked() -> None:
+    env = make_env("pull", "smaller", obs_mode="image", episode_steps=1, image_size=40)
+    try:
+        episode = rollout(env, ScriptedOracle("pull"), seed=0, steps=1)
+    finally:
+        env.close()
+    assert episode.images is not None and episode.images.shape == (2, 40, 40, 3)
+    assert episode.images.std() > 10
+    with pytest.raises(ValueError, match="image_size"):
+        make_env("pull", obs_mode="image", image_size=8)
+
+
+@pytest.mark.sim
+def test_image_suite_holds_frames_of_its_size_and_caches_per_size(tmp_path: Path) -> None:
+    kw: dict[str, Any] = {
+        "tasks": ["push"],
+        "obs_mode": "image",
+        "train_episodes": 1,
+        "val_episodes": 1,
+        "train_pairs": 4,
+        "val_pairs": 2,
+        "progress": False,
+        "workers": 1,
+    }
+    suite = build_maniskill_suite(tmp_path, frames=Frames(32, 4), **kw)
+    assert suite.train.obs_a.shape == (4, 4, 32, 32, 3) and suite.train.obs_a.dtype == np.uint8
+    assert suite.train.act_a.shape == (4, 4, 7)
+    assert suite.val_ood["push"].obs_b.shape == (2, 4, 32, 32, 3)
+    assert suite.manifest["config"]["image_size"] == 32
+    assert build_maniskill_suite(tmp_path, frames=Frames(32, 4), **kw).reused
+    (folder,) = tmp_path.glob("maniskill-image-seed0-*")
+    config = suite.manifest["config"]
+    assert cache_folder(tmp_path, config) == folder
+    assert cache_folder(tmp_path, {**config, "image_size": 48}) != folder
 
 
 def _rows(arrays: np.ndarray) -> set[bytes]:
@@ -286,3 +327,28 @@ def test_whole_episode_segments_pair_distinct_episodes() -> None:
             annotator=default_annotator(),
             rng=np.random.default_rng(0),
         )
+
+
+@pytest.mark.sim
+def test_image_table_runs_end_to_end_at_tiny_size(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    args = "bench paper --table maniskill-image --profile tiny --seeds 1 --encoder hashing:32"
+    paths = ["--out", str(out), "--data-dir", str(tmp_path / "data")]
+    done = subprocess.run(
+        [sys.executable, "-m", "recouple.cli", *args.split(), "--quiet", *paths],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert done.returncode == 0, done.stderr
+    with (out / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["method"] for r in rows} == {"bt", "bt-multi", "rfp", "recouple-ec", "recouple-ic"}
+    cells = {(r["setting"], r["task"]) for r in rows}
+    assert cells == {("2-task", "pick"), ("2-task", "push")} | {("4-task", t) for t in TASKS}
+    assert {r["split"] for r in rows} == {"ood"}
+    assert all(0.0 <= float(r["accuracy"]) <= 1.0 for r in rows)
+    report = (out / "results.md").read_text()
+    assert "base camera 32×32 RGB, segments of T = 4 steps" in report
+    assert "Training: 2 updates per model, batch 8, precision fp32" in report
+    assert (out / "results.png").stat().st_size > 0
