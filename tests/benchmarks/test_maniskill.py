@@ -6,9 +6,6 @@ Needs ManiSkill and the software Vulkan driver (scripts/setup.sh; scripts/test.s
 
 from __future__ import annotations
 
-import csv
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -31,6 +28,7 @@ from recouple_core.benchmarks.maniskill import (
 from recouple_core.benchmarks.maniskill.collection import cache_folder
 from recouple_core.benchmarks.maniskill.suite import Frames, _SplitDrawer
 from recouple_core.dataset import PreferenceData
+from tests.benchmarks.bench_cli import run_paper_table
 
 # ManiSkill 3.0.1 calls np.isnan on torch tensors every step (NumPy 2 deprecation, not ours).
 pytestmark = pytest.mark.filterwarnings("ignore:__array_wrap__ must accept:DeprecationWarning")
@@ -332,17 +330,7 @@ def test_whole_episode_segments_pair_distinct_episodes() -> None:
 @pytest.mark.sim
 def test_image_table_runs_end_to_end_at_tiny_size(tmp_path: Path) -> None:
     out = tmp_path / "out"
-    args = "bench paper --table maniskill-image --profile tiny --seeds 1 --encoder hashing:32"
-    paths = ["--out", str(out), "--data-dir", str(tmp_path / "data")]
-    done = subprocess.run(
-        [sys.executable, "-m", "recouple.cli", *args.split(), "--quiet", *paths],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert done.returncode == 0, done.stderr
-    with (out / "results.csv").open() as fh:
-        rows = list(csv.DictReader(fh))
+    rows = run_paper_table("maniskill-image", out, tmp_path / "data")
     assert {r["method"] for r in rows} == {"bt", "bt-multi", "rfp", "recouple-ec", "recouple-ic"}
     cells = {(r["setting"], r["task"]) for r in rows}
     assert cells == {("2-task", "pick"), ("2-task", "push")} | {("4-task", t) for t in TASKS}

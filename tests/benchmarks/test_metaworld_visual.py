@@ -6,9 +6,6 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: headless rendering
 
-import csv
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -28,6 +25,7 @@ from recouple_core.benchmarks.metaworld.visual import (
 )
 from recouple_core.benchmarks.metaworld.visual_suite import VisualSuite, build_visual_suite
 from recouple_core.dataset import PreferenceData
+from tests.benchmarks.bench_cli import run_paper_table
 
 pytestmark = pytest.mark.sim
 
@@ -152,34 +150,7 @@ def test_tiny_suite_ood_holds_the_id_pairs_and_is_cached(tiny: tuple[Path, Visua
 
 
 def test_tiny_table_end_to_end(tiny: tuple[Path, VisualSuite], tmp_path: Path) -> None:
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "recouple.cli",
-            "bench",
-            "paper",
-            "--table",
-            "metaworld-visual",
-            "--profile",
-            "tiny",
-            "--seeds",
-            "1",
-            "--out",
-            str(tmp_path),
-            "--data-dir",
-            str(tiny[0]),
-            "--encoder",
-            "hashing:32",
-            "--quiet",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == 0, done.stderr
-    with (tmp_path / "results.csv").open() as fh:
-        rows = list(csv.DictReader(fh))
+    rows = run_paper_table("metaworld-visual", tmp_path, tiny[0], timeout=600)
     assert {r["method"] for r in rows} == {"bt", "bt-multi", "recouple-ec", "recouple-ic"}
     assert {(r["split"], r["task"]) for r in rows} == {
         (s, t) for s in ("id", "ood") for t in ("push", "push-wall")
