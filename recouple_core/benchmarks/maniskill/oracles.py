@@ -319,7 +319,7 @@ def make_env(
         raise ValueError(f"obs_mode must be 'state' or 'image', got {obs_mode!r}")
     if image_size < 16:
         raise ValueError(f"image_size must be at least 16 pixels, got {image_size}")
-    camera = {"sensor_configs": {"width": image_size, "height": image_size}}
+    camera: dict[str, Any] = {"sensor_configs": {"width": image_size, "height": image_size}}
     return gym.make(
         envs.env_id(task, target, swap_colors=swap_colors),
         obs_mode="rgb" if obs_mode == "image" else "state",
