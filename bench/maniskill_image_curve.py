@@ -6,7 +6,8 @@ frames and T = 8 windows, batch 32, bfloat16) for ``--updates`` updates and meas
 on the in-distribution and the colour-swapped validation pairs every ``--eval-every`` updates
 (final weights of each pass, nothing selected). An under-trained model is near chance on both
 splits; a confounded one (it follows the cube's colour) is high in distribution and below chance
-in the swapped split.
+in the swapped split. The script writes OUT/README.md, curve.csv and curve.png; the reading
+of the committed run is OUT/findings.md, written by hand.
 
     python bench/maniskill_image_curve.py --updates 600 --eval-every 150 \
         --out results/maniskill-image/curve
