@@ -2,7 +2,8 @@
 
 An investigation of ``recouple bench paper --table maniskill-image --profile quick``, not a
 table of its own. It trains the table's 2-task data (Pick, Push; the quick profile's 128×128
-frames and T = 8 windows, batch 32, bfloat16) for ``--updates`` updates and measures each model
+frames and T = 8 windows, batch 32, bfloat16; ``--train-episodes`` overrides the profile's
+oracle episodes per task and cube) for ``--updates`` updates and measures each model
 on the in-distribution and the colour-swapped validation pairs every ``--eval-every`` updates
 (final weights of each pass, nothing selected). An under-trained model is near chance on both
 splits; a confounded one (it follows the cube's colour) is high in distribution and below chance
@@ -40,14 +41,21 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=150)
     parser.add_argument("--methods", default="bt-multi,recouple-ec")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--train-episodes", type=int, help="oracle episodes per task and cube (profile's default)"
+    )
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     start = time.perf_counter()
     suite = build_maniskill_suite(
-        args.data_dir / "maniskill", tasks=["pick", "place", "push", "pull"], obs_mode="image"
+        args.data_dir / "maniskill",
+        tasks=list(TASKS),
+        obs_mode="image",
+        train_episodes=args.train_episodes,
     )
-    train = suite.train.select_tasks(TASKS)
+    args.episodes = suite.manifest["config"]["counts"]
+    train = suite.train
     splits = {
         "id": concat_preferences([suite.val_id[t] for t in TASKS]),
         "ood": concat_preferences([suite.val_ood[t] for t in TASKS]),
@@ -94,7 +102,10 @@ def _write_markdown(rows: list[dict], args: argparse.Namespace, minutes: float) 
         "# maniskill-image (quick data): learning curves, 2-task (Pick, Push)",
         "",
         f"Command: `python bench/maniskill_image_curve.py --updates {args.updates} "
-        f"--eval-every {args.eval_every} --methods {args.methods} --out {args.out}`",
+        f"--eval-every {args.eval_every} --methods {args.methods} --out {args.out}"
+        + (f" --train-episodes {args.train_episodes}`" if args.train_episodes else "`"),
+        f"Oracle episodes per task and cube: {args.episodes['train']} training, "
+        f"{args.episodes['val']} per validation split.",
         f"Training seed {args.seed}, batch 32, bf16, final weights at each pass. "
         f"Wall time {minutes:.1f} min.",
         "",

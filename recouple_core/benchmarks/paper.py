@@ -241,14 +241,17 @@ def maniskill_image_table(ctx: TableContext) -> Iterator[Experiment]:
     The paper's frames are 128×128 and its segments whole 64-step episodes (``paper``);
     ``quick`` keeps the frames and cuts segments to T = 8 windows (``IMAGE_FRAMES``).
     """
-    from recouple_core.benchmarks.maniskill.suite import IMAGE_FRAMES
+    from recouple_core.benchmarks.maniskill.suite import IMAGE_FRAMES, PROFILES
 
-    frames = ctx.overrides("maniskill").get("frames") or IMAGE_FRAMES[ctx.suite_profile()]
+    overrides = ctx.overrides("maniskill")
+    frames = overrides.get("frames") or IMAGE_FRAMES[ctx.suite_profile()]
+    episodes = overrides.get("train_episodes") or PROFILES[ctx.suite_profile(), "image"].train
     training = _image_training(ctx)
     notes = [
         f"Data ({ctx.profile}): base camera {frames.size}×{frames.size} RGB, segments "
-        f"of T = {frames.length} steps from 64-step oracle episodes (the paper: T = 64, whole "
-        'episodes); larger ≻ smaller, rationale "the cube is larger"; OOD swaps the colours.',
+        f"of T = {frames.length} steps from {episodes} 64-step oracle episodes per cube and task "
+        '(the paper: T = 64, whole episodes); larger ≻ smaller, rationale "the cube is larger"; '
+        "OOD swaps the colours.",
         _training_note(ctx.budget.image, training),
     ]
     for setting, tasks in (("2-task", ("pick", "push")), ("4-task", FOUR_TASK)):

@@ -20,12 +20,13 @@ from recouple_core.benchmarks.maniskill import (
     TASKS,
     ScriptedOracle,
     build_maniskill_suite,
+    collection,
     default_annotator,
     make_env,
     make_pairs,
     rollout,
 )
-from recouple_core.benchmarks.maniskill.collection import cache_folder
+from recouple_core.benchmarks.maniskill.collection import Counts, cache_folder, collection_config
 from recouple_core.benchmarks.maniskill.suite import Frames, _SplitDrawer
 from recouple_core.dataset import PreferenceData
 from tests.benchmarks.bench_cli import run_paper_table
@@ -213,7 +214,7 @@ def test_suite_builds_end_to_end_and_reuses_its_cache(tmp_path: Path) -> None:
     assert suite.val_id["pick"].n_pairs == 4 and suite.val_ood["pick"].n_pairs == 4
     folder = next(tmp_path.glob("maniskill-state-seed1-*"))
     assert (folder / "manifest.json").is_file()
-    with np.load(folder / "pick-train-larger.npz") as f:
+    with np.load(folder / "pick-train-larger" / "00000.npz") as f:
         larger_rows = _rows(f["obs"])
     preferred = np.where(train.label[:, None, None] == 1.0, train.obs_a, train.obs_b)
     other = np.where(train.label[:, None, None] == 1.0, train.obs_b, train.obs_a)
@@ -243,6 +244,38 @@ def test_collection_does_not_depend_on_the_worker_count(tmp_path: Path) -> None:
     ]
     np.testing.assert_array_equal(built[0].train.obs_a, built[1].train.obs_a)
     np.testing.assert_array_equal(built[0].val_ood["pull"].obs_b, built[1].val_ood["pull"].obs_b)
+
+
+@pytest.mark.sim
+def test_cache_is_shared_across_tasks_and_grows_by_chunks(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(collection, "CHUNK", 2)
+
+    def load(tasks: list[str], train: int) -> tuple[dict[str, Any], dict[str, Any], bool]:
+        counts = Counts(train=train, val=1)
+        config = collection_config(tasks, counts, obs_mode="state", seed=3, shuffle="episode")
+        return collection.load_or_collect(tmp_path, config, counts, progress=False, workers=1)
+
+    both, manifest, reused = load(["pick", "pull"], train=2)
+    assert not reused and manifest["collected_seconds"] > 0
+    (folder,) = tmp_path.glob("maniskill-state-seed3-*")
+    first_chunk = folder / "pull-train-larger" / "00000.npz"
+    written = first_chunk.stat().st_mtime_ns
+    one, manifest, reused = load(["pull"], train=1)
+    assert reused and manifest["collected_seconds"] == 0
+    assert manifest["collection_seconds"] > 0  # the time once spent on the chunks it uses
+    np.testing.assert_array_equal(
+        one["pull-train-larger"]["obs"], both["pull-train-larger"]["obs"][:1]
+    )
+    more, _, reused = load(["pull"], train=3)
+    assert not reused and first_chunk.stat().st_mtime_ns == written
+    assert (folder / "pull-train-larger" / "00002.npz").is_file()
+    assert more["pull-train-larger"]["obs"].shape[0] == 3
+    np.testing.assert_array_equal(
+        more["pull-train-smaller"]["obs"][:2], both["pull-train-smaller"]["obs"]
+    )
+    assert len(set(more["pull-train-smaller"]["seed"].tolist())) == 3
 
 
 def _fake_episodes(value: float, n: int = 3, steps: int = 10) -> dict[str, np.ndarray]:
@@ -337,6 +370,6 @@ def test_image_table_runs_end_to_end_at_tiny_size(tmp_path: Path) -> None:
     assert {r["split"] for r in rows} == {"ood"}
     assert all(0.0 <= float(r["accuracy"]) <= 1.0 for r in rows)
     report = (out / "results.md").read_text()
-    assert "base camera 32×32 RGB, segments of T = 4 steps" in report
+    assert "base camera 32×32 RGB, segments of T = 4 steps from 2 64-step oracle episodes" in report
     assert "Training: 2 updates per model, batch 8, precision fp32" in report
     assert (out / "results.png").stat().st_size > 0

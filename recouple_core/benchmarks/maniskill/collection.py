@@ -1,11 +1,14 @@
 """Oracle trajectory collection for the ManiSkill suite, cached on disk with a manifest.
 
 Trajectories come in groups: a task, a split (``train``, ``val_id``, ``val_ood``; the last in
-the colour-swapped variant) and a target (``larger`` / ``smaller``). Each group is one ``.npz``
-file of ``n`` episodes (seeds derived from the suite seed, disjoint across groups) under a cache
-folder named by the observation mode, the seed and a hash of the counts and package versions;
-``manifest.json`` records them with the collection time and the oracles' success rates. A second
-collection with the same settings loads the files instead of simulating.
+the colour-swapped variant) and a target (``larger`` / ``smaller``). A group's episodes (seeds
+derived from the suite seed, the group and the index, so disjoint across groups) are stored in
+chunks of :data:`CHUNK`, one ``.npz`` per chunk (``pick-train-larger/00050.npz`` holds episodes
+50 on), under a cache folder named by the observation mode, the seed and a hash of what decides
+an episode (format, oracle version, shuffle, episode length, image size, package versions).
+``manifest.json`` there records each chunk's episode count and collection time. A later
+collection loads what the folder holds and simulates only what it lacks: the 4-task suite
+reuses the 2-task suite's Pick and Push episodes, and more episodes per group add chunks.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import multiprocessing as mp
+import os
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
@@ -24,7 +28,7 @@ import numpy as np
 
 from recouple_core.benchmarks.maniskill.oracles import ScriptedOracle, make_env, rollout
 
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2  # 2: one file per chunk of a group, shared across tasks and counts
 ORACLE_VERSION = 2  # bump when oracles.py changes its behaviour: cached trajectories go stale
 SPLITS = ("train", "val_id", "val_ood")
 TARGETS = ("larger", "smaller")
@@ -85,9 +89,15 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
+def _shared(config: Mapping[str, Any]) -> dict[str, Any]:
+    """The part of a config that decides every episode: all but the tasks and the counts."""
+    return {k: v for k, v in config.items() if k not in ("tasks", "counts")}
+
+
 def cache_folder(cache_dir: Path, config: Mapping[str, Any]) -> Path:
-    """The cache folder for a collection config (mode, seed and a hash of the rest)."""
-    digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:10]
+    """The cache folder for a collection config: mode, seed and a hash of what decides the
+    episodes. Tasks and counts are left out, so every task and count shares one folder."""
+    digest = hashlib.sha256(json.dumps(_shared(config), sort_keys=True).encode()).hexdigest()[:10]
     return cache_dir / f"maniskill-{config['obs_mode']}-seed{config['seed']}-{digest}"
 
 
@@ -175,39 +185,97 @@ def load_or_collect(
     workers: int = 2,
     description: str = "",
 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, Any], bool]:
-    """Trajectories of every group, from the cache when it matches ``config``.
+    """Trajectories of every group, from the cache where it holds them.
 
-    Collection runs ``workers`` processes (spawned) over fixed chunks of :data:`CHUNK` episodes;
-    the data do not depend on ``workers``.
+    The cache keeps each group's episodes in chunks of :data:`CHUNK` (one file per chunk, named
+    by its first episode index). A chunk is simulated in one fresh environment and an episode's
+    seed depends only on its group and index, so a chunk of ``k`` episodes is the prefix of the
+    same chunk with more: a request for fewer episodes slices what is there, and one for more
+    (or for other tasks) simulates only the missing chunks. Collection runs ``workers`` processes
+    (spawned) over those chunks; the data do not depend on ``workers``.
 
     Returns:
-        (group key -> arrays, the manifest, whether the cache was reused).
+        (group key -> arrays, the manifest of this request, whether nothing had to be simulated).
+        The manifest's ``collection_seconds`` is the time once spent simulating the chunks used
+        (``collected_seconds`` the part spent in this call).
     """
     folder = cache_folder(cache_dir, config)
-    manifest_path = folder / "manifest.json"
     groups = groups_of(config["tasks"])
-    if manifest_path.is_file():
-        manifest = json.loads(manifest_path.read_text())
-        files = [folder / f"{g.key}.npz" for g in groups]
-        if manifest.get("config") == dict(config) and all(f.is_file() for f in files):
-            return {g.key: _load(f) for g, f in zip(groups, files, strict=True)}, manifest, True
-    folder.mkdir(parents=True, exist_ok=True)
-    data, seconds = _collect_all(groups, counts, config, progress=progress, workers=workers)
-    for key, arrays in data.items():
-        np.savez_compressed(folder / f"{key}.npz", **arrays)  # type: ignore[arg-type]
+    book = _read_book(folder, config)
+    chunks, missing = {}, []
+    for job in _jobs(groups, counts, config):
+        group, indices, _ = job
+        name = _chunk_name(group, indices[0])
+        path = folder / f"{name}.npz"
+        if book["chunks"].get(name, {}).get("episodes", 0) >= len(indices) and path.is_file():
+            chunks[name] = {k: v[: len(indices)] for k, v in _load(path).items()}
+        else:
+            missing.append(job)
+    collected, seconds = _collect_chunks(missing, progress=progress, workers=workers)
+    for (group, indices, _), arrays in collected:
+        name = _chunk_name(group, indices[0])
+        (folder / group.key).mkdir(parents=True, exist_ok=True)
+        _save(folder / f"{name}.npz", arrays)
+        book["chunks"][name] = {"episodes": len(indices), "seconds": seconds[name]}
+        chunks[name] = arrays
+    if missing:
+        _write_json(folder / "manifest.json", book)
+    data = {
+        g.key: {
+            k: np.concatenate([chunks[_chunk_name(g, i)][k] for i in _starts(counts, g)])
+            for k in chunks[_chunk_name(g, 0)]
+        }
+        for g in groups
+    }
+    used = [_chunk_name(g, i) for g in groups for i in _starts(counts, g)]
     manifest = {
         "config": dict(config),
         "profile_description": description,
-        "collection_seconds": round(seconds, 1),
+        "collection_seconds": round(sum(book["chunks"][n]["seconds"] for n in used), 1),
+        "collected_seconds": round(sum(seconds.values()), 1),
         "workers": workers,
         "env_steps": int(sum(a["actions"].shape[0] * a["actions"].shape[1] for a in data.values())),
         "oracle": "scripted end-effector phase machines (oracles.py)",
         "success_rates": {k: float(a["success"].mean()) for k, a in data.items()},
         "other_cube_success_rates": {k: float(a["other_success"].mean()) for k, a in data.items()},
-        "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    manifest_path.write_text(json.dumps(manifest, indent=2))
-    return data, manifest, False
+    return data, manifest, not missing
+
+
+Book = dict[str, Any]
+
+
+def _read_book(folder: Path, config: Mapping[str, Any]) -> Book:
+    """The folder's record of its chunks (``manifest.json``), empty for a new folder."""
+    path = folder / "manifest.json"
+    shared = _shared(config)
+    if path.is_file():
+        book = json.loads(path.read_text())
+        if book.get("config") == shared:
+            return dict(book)
+    return {"config": shared, "chunks": {}}
+
+
+def _chunk_name(group: Group, start: int) -> str:
+    return f"{group.key}/{start:05d}"
+
+
+def _starts(counts: Counts, group: Group) -> range:
+    return range(0, counts.of(group.split), CHUNK)
+
+
+def _save(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    """Write an ``.npz`` whole or not at all (a killed run leaves no truncated chunk)."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as f:
+        np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
+    os.replace(tmp, path)
+
+
+def _write_json(path: Path, value: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(value, indent=2))
+    os.replace(tmp, path)
 
 
 Job = tuple[Group, tuple[int, ...], Mapping[str, Any]]
@@ -218,7 +286,7 @@ def _jobs(groups: Sequence[Group], counts: Counts, config: Mapping[str, Any]) ->
     return [
         (g, tuple(range(i, min(i + CHUNK, counts.of(g.split)))), config)
         for g in groups
-        for i in range(0, counts.of(g.split), CHUNK)
+        for i in _starts(counts, g)
     ]
 
 
@@ -243,33 +311,25 @@ def _results(jobs: Sequence[Job], workers: int) -> Iterator[tuple[Job, dict[str,
         yield from pool.imap_unordered(_run, jobs)
 
 
-def _collect_all(
-    groups: Sequence[Group],
-    counts: Counts,
-    config: Mapping[str, Any],
-    *,
-    progress: bool,
-    workers: int,
-) -> tuple[dict[str, dict[str, np.ndarray]], float]:
+def _collect_chunks(
+    jobs: Sequence[Job], *, progress: bool, workers: int
+) -> tuple[list[tuple[Job, dict[str, np.ndarray]]], dict[str, float]]:
+    """Simulate ``jobs``; returns the results and each chunk's share of the wall time."""
     from tqdm.auto import tqdm
 
-    jobs = _jobs(groups, counts, config)
-    parts: dict[tuple[str, int], dict[str, np.ndarray]] = {}
+    if not jobs:
+        return [], {}
+    results = []
     start = time.perf_counter()
     total = sum(len(job[1]) for job in jobs)
     bar = tqdm(total=total, desc="ManiSkill oracle episodes", unit="ep", disable=not progress)
     with bar:
-        for (group, indices, _), arrays in _results(jobs, workers):
-            parts[group.key, indices[0]] = arrays
-            bar.update(len(indices))
-    data = {
-        g.key: {
-            k: np.concatenate([parts[g.key, i][k] for i in range(0, counts.of(g.split), CHUNK)])
-            for k in parts[g.key, 0]
-        }
-        for g in groups
-    }
-    return data, time.perf_counter() - start
+        for job, arrays in _results(jobs, workers):
+            results.append((job, arrays))
+            bar.update(len(job[1]))
+    seconds = time.perf_counter() - start
+    share = {_chunk_name(g, i[0]): seconds * len(i) / total for g, i, _ in jobs}
+    return results, share
 
 
 def _load(path: Path) -> dict[str, np.ndarray]:

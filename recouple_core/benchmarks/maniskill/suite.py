@@ -8,13 +8,16 @@ segment is drawn at random per pair.
 
 Profiles (oracle episodes per task and target; pair counts are the same in both):
 
-- ``paper``: state 500 training episodes per target (one larger and one smaller episode per
-  training pair on average) and 50 per target in each validation split; images 50 / 10.
-- ``quick``: state 100 / 25, images 25 / 8: segments of the 1000 training pairs are drawn from a
-  fifth as many episodes (about 47 windows of T = 4 each), validation pairs from half as many.
-  Collecting the quick state data of the four tasks (1200 episodes, 60 000 steps) took 8.2
-  minutes with 2 workers and 12.3 with 1 on our 2-core CPU while other jobs shared it; a
-  64-step image episode costs about 2.5 s on a quiet CPU (2.1 s at 64×64).
+- ``paper``: 500 training episodes per target (one larger and one smaller episode per training
+  pair on average for states; exactly one per pair side for whole-episode image segments) and
+  50 per target in each validation split.
+- ``quick``: 100 / 25: segments of the training pairs are drawn from a fifth as many episodes
+  (about 47 windows of T = 4 each for states, 57 of T = 8 for images), validation pairs from half
+  as many. Collecting the quick state data of the four tasks (1200 episodes, 60 000 steps) took
+  8.2 minutes with 2 workers and 12.3 with 1 on our 2-core CPU while other jobs shared it; a
+  64-step image episode costs about 2.5 s on a quiet CPU (2.1 s at 64×64). The image profile had
+  25 / 8 episodes at first: its models fitted their training pairs and failed on new episodes
+  (results/maniskill-image/curve/findings.md), so it now has as many as the state profile.
 
 Observations: ``obs_mode="state"`` gives 52-d states, 50-step episodes, T = 4, 1000 training
 pairs per task; ``"image"`` gives RGB camera frames and 500 training pairs per task, from
@@ -28,9 +31,10 @@ pairs per task; ``"image"`` gives RGB camera frames and 500 training pairs per t
 
 Validation: 50 in-distribution and 50 colour-swapped pairs per task, from separately collected
 episodes. Memory: the pairs hold their frames, so a paper image training set is 2 × 500 × 64
-frames of 48 KiB per task, 3.1 GB (the 4-task set 12.6 GB, and concatenating the tasks copies it
-once more): more than our 24 GB machine holds, fine on a GPU host. A quick one is 2 × 500 × 8
-frames of 48 KiB per task, 0.4 GB.
+frames of 48 KiB per task, 3.1 GB, beside its 2 × 500 episodes of 65 frames, 3.2 GB (the 4-task
+suite about 38 GB at its peak, as concatenating the tasks copies the pairs once more): more than
+our 24 GB machine holds, fine on a GPU host. A quick task is 0.4 GB of pairs and 0.6 GB of
+episodes.
 """
 
 from __future__ import annotations
@@ -57,13 +61,13 @@ TASKS = ("pick", "place", "push", "pull")
 PROFILES: dict[tuple[str, str], Counts] = {
     ("paper", "state"): Counts(train=500, val=50),
     ("quick", "state"): Counts(train=100, val=25),
-    ("paper", "image"): Counts(train=50, val=10),
-    ("quick", "image"): Counts(train=25, val=8),
+    ("paper", "image"): Counts(train=500, val=50),
+    ("quick", "image"): Counts(train=100, val=25),
 }
 PROFILE_DESCRIPTIONS = {
     "paper": "paper pair counts; about one oracle episode per pair side; images 128×128, T = 64",
-    "quick": "paper pair counts, segments drawn from a fifth (state) / half (image) as many "
-    "oracle episodes; images 128×128, T = 8 windows of the 64-step episodes",
+    "quick": "paper pair counts, segments drawn from a fifth as many oracle episodes (validation: "
+    "half as many); images 128×128, T = 8 windows of the 64-step episodes",
 }
 
 
