@@ -355,7 +355,17 @@ def run_experiment(
             result = fit(
                 exp.train, {first_split: exp.splits[first_split]}, config, encoder, progress=False
             )
-            for split, per_task in evaluate(result, exp.splits, encoder).items():
+            accuracies = evaluate(result, exp.splits, encoder)
+            if not bar.disable:  # one line per model, so a long table shows how it is going
+                bar.write(
+                    f"{exp.setting or 'all'} {method} seed {seed}: "
+                    + ", ".join(
+                        f"{split} " + " ".join(f"{t} {a:.3f}" for t, a in per_task.items())
+                        for split, per_task in accuracies.items()
+                    ),
+                    file=bar.fp,
+                )
+            for split, per_task in accuracies.items():
                 rows += [
                     {
                         "setting": exp.setting,

@@ -258,13 +258,13 @@ def test_cache_is_shared_across_tasks_and_grows_by_chunks(
         return collection.load_or_collect(tmp_path, config, counts, progress=False, workers=1)
 
     both, manifest, reused = load(["pick", "pull"], train=2)
-    assert not reused and manifest["collected_seconds"] > 0
+    assert not reused and manifest["collection_seconds"] > 0
     (folder,) = tmp_path.glob("maniskill-state-seed3-*")
     first_chunk = folder / "pull-train-larger" / "00000.npz"
     written = first_chunk.stat().st_mtime_ns
     one, manifest, reused = load(["pull"], train=1)
-    assert reused and manifest["collected_seconds"] == 0
-    assert manifest["collection_seconds"] > 0  # the time once spent on the chunks it uses
+    assert reused and manifest["collection_seconds"] == 0
+    assert manifest["simulation_seconds"] > 0  # the time once spent on the chunks it uses
     np.testing.assert_array_equal(
         one["pull-train-larger"]["obs"], both["pull-train-larger"]["obs"][:1]
     )

@@ -196,8 +196,9 @@ def load_or_collect(
 
     Returns:
         (group key -> arrays, the manifest of this request, whether nothing had to be simulated).
-        The manifest's ``collection_seconds`` is the time once spent simulating the chunks used
-        (``collected_seconds`` the part spent in this call).
+        The manifest's ``collection_seconds`` is the wall time this call spent simulating (0 when
+        the cache held everything), ``simulation_seconds`` the summed worker time once spent on
+        the chunks it uses.
     """
     folder = cache_folder(cache_dir, config)
     groups = groups_of(config["tasks"])
@@ -211,15 +212,15 @@ def load_or_collect(
             chunks[name] = {k: v[: len(indices)] for k, v in _load(path).items()}
         else:
             missing.append(job)
-    collected, seconds = _collect_chunks(missing, progress=progress, workers=workers)
-    for (group, indices, _), arrays in collected:
+    start = time.perf_counter()
+    for (group, indices, _), arrays, seconds in _collect_chunks(missing, progress, workers):
         name = _chunk_name(group, indices[0])
         (folder / group.key).mkdir(parents=True, exist_ok=True)
-        _save(folder / f"{name}.npz", arrays)
-        book["chunks"][name] = {"episodes": len(indices), "seconds": seconds[name]}
-        chunks[name] = arrays
-    if missing:
+        _save(folder / f"{name}.npz", arrays)  # each chunk as it comes: a killed run keeps it
+        book["chunks"][name] = {"episodes": len(indices), "seconds": round(seconds, 2)}
         _write_json(folder / "manifest.json", book)
+        chunks[name] = arrays
+    wall = time.perf_counter() - start if missing else 0.0
     data = {
         g.key: {
             k: np.concatenate([chunks[_chunk_name(g, i)][k] for i in _starts(counts, g)])
@@ -231,8 +232,8 @@ def load_or_collect(
     manifest = {
         "config": dict(config),
         "profile_description": description,
-        "collection_seconds": round(sum(book["chunks"][n]["seconds"] for n in used), 1),
-        "collected_seconds": round(sum(seconds.values()), 1),
+        "collection_seconds": round(wall, 1),
+        "simulation_seconds": round(sum(book["chunks"][n]["seconds"] for n in used), 1),
         "workers": workers,
         "env_steps": int(sum(a["actions"].shape[0] * a["actions"].shape[1] for a in data.values())),
         "oracle": "scripted end-effector phase machines (oracles.py)",
@@ -290,8 +291,10 @@ def _jobs(groups: Sequence[Group], counts: Counts, config: Mapping[str, Any]) ->
     ]
 
 
-def _run(job: Job) -> tuple[Job, dict[str, np.ndarray]]:
-    return job, collect_episodes(*job)
+def _run(job: Job) -> tuple[Job, dict[str, np.ndarray], float]:
+    start = time.perf_counter()
+    arrays = collect_episodes(*job)
+    return job, arrays, time.perf_counter() - start
 
 
 def _init_worker() -> None:
@@ -301,7 +304,9 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _results(jobs: Sequence[Job], workers: int) -> Iterator[tuple[Job, dict[str, np.ndarray]]]:
+def _results(
+    jobs: Sequence[Job], workers: int
+) -> Iterator[tuple[Job, dict[str, np.ndarray], float]]:
     if workers <= 1:
         yield from map(_run, jobs)
         return
@@ -312,24 +317,19 @@ def _results(jobs: Sequence[Job], workers: int) -> Iterator[tuple[Job, dict[str,
 
 
 def _collect_chunks(
-    jobs: Sequence[Job], *, progress: bool, workers: int
-) -> tuple[list[tuple[Job, dict[str, np.ndarray]]], dict[str, float]]:
-    """Simulate ``jobs``; returns the results and each chunk's share of the wall time."""
+    jobs: Sequence[Job], progress: bool, workers: int
+) -> Iterator[tuple[Job, dict[str, np.ndarray], float]]:
+    """Simulate ``jobs``, yielding each chunk (with its worker seconds) as it is done."""
     from tqdm.auto import tqdm
 
     if not jobs:
-        return [], {}
-    results = []
-    start = time.perf_counter()
+        return
     total = sum(len(job[1]) for job in jobs)
     bar = tqdm(total=total, desc="ManiSkill oracle episodes", unit="ep", disable=not progress)
     with bar:
-        for job, arrays in _results(jobs, workers):
-            results.append((job, arrays))
+        for job, arrays, seconds in _results(jobs, workers):
+            yield job, arrays, seconds
             bar.update(len(job[1]))
-    seconds = time.perf_counter() - start
-    share = {_chunk_name(g, i[0]): seconds * len(i) / total for g, i, _ in jobs}
-    return results, share
 
 
 def _load(path: Path) -> dict[str, np.ndarray]:

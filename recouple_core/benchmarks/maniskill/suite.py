@@ -114,6 +114,7 @@ class ManiSkillSuite:
             "cache_path": str(self.cache_path),
             "reused_cache": self.reused,
             "collection_seconds": self.manifest.get("collection_seconds"),
+            "simulation_seconds": self.manifest.get("simulation_seconds"),
             "env_steps": self.manifest.get("env_steps"),
             "train_pairs": dict(Counter(names[i] for i in self.train.task_id.tolist())),
             "val_id_pairs": {t: d.n_pairs for t, d in self.val_id.items()},

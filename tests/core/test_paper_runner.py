@@ -1,0 +1,25 @@
+"""The paper-table runner trains every method per seed and says how each model did."""
+
+from __future__ import annotations
+
+import io
+
+from tqdm import tqdm
+
+from recouple_core.benchmarks.paper import Experiment, run_experiment
+from recouple_core.encoders.language import load_language_encoder
+from recouple_core.synthetic.confound import make_confound_suite
+
+
+def test_run_experiment_rows_and_one_progress_line_per_model() -> None:
+    suite = make_confound_suite(0, n_train=40, n_val=10, tasks=(0,))
+    exp = Experiment("2-task", suite.train, {"ood": suite.val_ood}, ("bt-multi", "recouple-ec"), 3)
+    stream = io.StringIO()
+    with tqdm(total=4, file=stream) as bar:
+        rows = run_experiment(exp, [0, 1], load_language_encoder("hashing:16"), "cpu", bar)
+    assert {(r["method"], r["seed"]) for r in rows} == {(m, s) for m in exp.methods for s in (0, 1)}
+    assert all(r["setting"] == "2-task" and r["split"] == "ood" for r in rows)
+    lines = [line for line in stream.getvalue().splitlines() if line.startswith("2-task ")]
+    assert len(lines) == 4, stream.getvalue()
+    row = next(r for r in rows if (r["method"], r["seed"]) == ("recouple-ec", 1))
+    assert f"2-task recouple-ec seed 1: ood {row['task']} {row['accuracy']:.3f}" in lines
