@@ -2,13 +2,13 @@
 
 An investigation of ``recouple bench paper --table maniskill-image --profile quick``, not a
 table of its own. It trains the table's 2-task data (Pick, Push; the quick profile's 128×128
-frames and T = 8 windows, batch 32, bfloat16; ``--train-episodes`` overrides the profile's
-oracle episodes per task and cube) for ``--updates`` updates and measures each model
-on the in-distribution and the colour-swapped validation pairs every ``--eval-every`` updates
-(final weights of each pass, nothing selected). An under-trained model is near chance on both
-splits; a confounded one (it follows the cube's colour) is high in distribution and below chance
-in the swapped split. The script writes OUT/README.md, curve.csv and curve.png; the reading
-of the committed run is OUT/findings.md, written by hand.
+frames and T = 8 windows, batch 32, bfloat16 where native, else float32; ``--train-episodes``
+overrides the profile's oracle episodes per task and cube) for ``--updates`` updates and
+measures each model on the in-distribution and the colour-swapped validation pairs every
+``--eval-every`` updates (final weights of each pass, nothing selected). An under-trained model
+is near chance on both splits; a confounded one (it follows the cube's colour) is high in
+distribution and below chance in the swapped split. The script writes OUT/README.md, curve.csv
+and curve.png; the reading of a committed run is OUT/findings.md, written by hand.
 
     python bench/maniskill_image_curve.py --updates 600 --eval-every 150 \
         --out results/maniskill-image/curve
@@ -30,6 +30,7 @@ from recouple_core.benchmarks.maniskill import build_maniskill_suite
 from recouple_core.config import TrainConfig
 from recouple_core.dataset import concat_preferences
 from recouple_core.encoders.language import load_language_encoder
+from recouple_core.encoders.trajectory import bf16_is_native
 from recouple_core.training.fit import fit
 
 TASKS = ("pick", "push")
@@ -61,6 +62,7 @@ def main() -> None:
         "ood": concat_preferences([suite.val_ood[t] for t in TASKS]),
     }
     encoder = load_language_encoder("minilm")
+    precision = args.precision = "bf16" if bf16_is_native("cpu") else "fp32"
     rows = []
     for method in args.methods.split(","):
         config = TrainConfig(
@@ -70,7 +72,7 @@ def main() -> None:
             select="final",
             seed=args.seed,
             batch_size=32,
-            precision="bf16",
+            precision=precision,
             scalar_hidden=(512, 512),
         )
         result = fit(train, splits, config, encoder, progress=True)
@@ -106,7 +108,8 @@ def _write_markdown(rows: list[dict], args: argparse.Namespace, minutes: float) 
         + (f" --train-episodes {args.train_episodes}`" if args.train_episodes else "`"),
         f"Oracle episodes per task and cube: {args.episodes['train']} training, "
         f"{args.episodes['val']} per validation split.",
-        f"Training seed {args.seed}, batch 32, bf16, final weights at each pass. "
+        f"Training seed {args.seed}, batch 32, {args.precision} (bf16 where the CPU has native "
+        "bf16 kernels), final weights at each pass. "
         f"Wall time {minutes:.1f} min.",
         "",
         "| method | task | split | " + " | ".join(str(u) for u in updates) + " |",

@@ -8,7 +8,8 @@ for a GPU); ``quick`` cuts the budget so that a state table runs in about an hou
 CPU (the Markdown report states the budget used). The image tables also shrink their data in
 ``quick`` (``metaworld-visual``: 64×64 frames, T = 8, ``metaworld.visual_suite.PROFILES``;
 ``maniskill-image``: T = 8 windows of the 128×128 episodes, ``maniskill.suite.IMAGE_FRAMES``)
-and train with batch 32 under bfloat16 autocast (``IMAGE_TRAINING``); their reports say so.
+and train with batch 32 under bfloat16 autocast where the device has native bf16 kernels, else
+in float32 (``IMAGE_TRAINING``); their reports say so.
 """
 
 from __future__ import annotations
@@ -101,6 +102,7 @@ class TableContext:
     profile: str
     budget: Budget
     progress: bool
+    device: str = "cpu"
 
     def suite_profile(self) -> str:
         """The data profile of the suites (``tiny`` shrinks ``quick``'s collection)."""
@@ -223,15 +225,27 @@ def scaling_table(ctx: TableContext) -> Iterator[Experiment]:
 
 
 def _image_training(ctx: TableContext) -> dict[str, Any]:
-    """The image tables' ``TrainConfig`` overrides of the profile (``IMAGE_TRAINING``)."""
-    return {**IMAGE_TRAINING[ctx.profile], "scalar_hidden": (512, 512)}
+    """The image tables' ``TrainConfig`` overrides of the profile (``IMAGE_TRAINING``).
+
+    A profile's ``bf16`` falls back to ``fp32`` where bfloat16 is not native on the device
+    (:func:`~recouple_core.encoders.trajectory.bf16_is_native`): emulated, it is several times
+    slower. The report's Training line names the precision used.
+    """
+    from recouple_core.encoders.trajectory import bf16_is_native
+
+    training = {**IMAGE_TRAINING[ctx.profile], "scalar_hidden": (512, 512)}
+    if training["precision"] == "bf16" and not bf16_is_native(ctx.device):
+        training["precision"] = "fp32"
+    return training
 
 
-def _training_note(updates: int, training: Mapping[str, Any]) -> str:
+def _training_note(ctx: TableContext, updates: int, training: Mapping[str, Any]) -> str:
+    fallback = training["precision"] != IMAGE_TRAINING[ctx.profile]["precision"]
     return (
         f"Training: {updates} updates per model, batch {training['batch_size']}, precision "
-        f"{training['precision']}, image encoder of METHOD.md §1 on the frames above, BT's "
-        "scalar MLP [512, 512]."
+        f"{training['precision']}"
+        + (f" (bf16 is not native on this {ctx.device})" if fallback else "")
+        + ", image encoder of METHOD.md §1 on the frames above, BT's scalar MLP [512, 512]."
     )
 
 
@@ -252,7 +266,7 @@ def maniskill_image_table(ctx: TableContext) -> Iterator[Experiment]:
         f"of T = {frames.length} steps from {episodes} 64-step oracle episodes per cube and task "
         '(the paper: T = 64, whole episodes); larger ≻ smaller, rationale "the cube is larger"; '
         "OOD swaps the colours.",
-        _training_note(ctx.budget.image, training),
+        _training_note(ctx, ctx.budget.image, training),
     ]
     for setting, tasks in (("2-task", ("pick", "push")), ("4-task", FOUR_TASK)):
         pairs = _ms_pairs(ctx, tasks, obs="image")
@@ -298,7 +312,7 @@ def metaworld_visual_table(ctx: TableContext) -> Iterator[Experiment]:
         "push-wall grey/blue, swapped in ood; rationales: the shaped features without S ("
         + ", ".join(f"{t} {', '.join(rationale_texts(t))}" for t in ("push", "push-wall"))
         + ").",
-        _training_note(ctx.budget.visual, training),
+        _training_note(ctx, ctx.budget.visual, training),
         "Preferred segment also has the larger env return: "
         + ", ".join(f"{k} {v:.0%}" for k, v in suite.manifest.get("return_agreement", {}).items())
         + ". Blue-pixel share preferred/other (first 50 pairs): "
@@ -427,7 +441,7 @@ def run_table(
             visual=max_updates,
             description=f"{budget.description}; overridden: {max_updates} updates",
         )
-    ctx = TableContext(cache_dir, profile, budget, progress)
+    ctx = TableContext(cache_dir, profile, budget, progress, device)
     start = time.perf_counter()
     experiments = list(TABLES[name](ctx))
     data_seconds = time.perf_counter() - start

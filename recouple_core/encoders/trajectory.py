@@ -32,6 +32,22 @@ def _autocast(precision: str, like: torch.Tensor) -> Any:
     return torch.autocast(like.device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
+def bf16_is_native(device: str | torch.device) -> bool:
+    """Whether bfloat16 autocast runs on native kernels on ``device``.
+
+    True on a CUDA device with bf16 and on a CPU whose oneDNN build has bf16 kernels (AVX-512
+    BF16 or AMX). Elsewhere the kernels are emulated and slower than float32: one image-encoder
+    update (batch 32, T = 8, 128×128) took 6.7 s in bf16 against 0.96 s in fp32 on an AVX2-only
+    CPU, and 0.57 s in bf16 on a CPU with AVX-512 BF16.
+    """
+    kind = torch.device(device).type
+    if kind == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    if kind == "cpu":
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return False
+
+
 def _time_weights(steps: int, discount: float, like: torch.Tensor) -> torch.Tensor:
     """(T,) weights γ^t for the discounted sum; all ones when γ = 1."""
     return discount ** torch.arange(steps, dtype=like.dtype, device=like.device)

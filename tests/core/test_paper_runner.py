@@ -3,10 +3,21 @@
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
+import pytest
+import torch
 from tqdm import tqdm
 
-from recouple_core.benchmarks.paper import Experiment, run_experiment
+from recouple_core.benchmarks.paper import (
+    BUDGETS,
+    Experiment,
+    TableContext,
+    _image_training,
+    _training_note,
+    run_experiment,
+)
+from recouple_core.encoders import trajectory
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.synthetic.confound import make_confound_suite
 
@@ -23,3 +34,23 @@ def test_run_experiment_rows_and_one_progress_line_per_model() -> None:
     assert len(lines) == 4, stream.getvalue()
     row = next(r for r in rows if (r["method"], r["seed"]) == ("recouple-ec", 1))
     assert f"2-task recouple-ec seed 1: ood {row['task']} {row['accuracy']:.3f}" in lines
+
+
+def test_image_tables_fall_back_to_fp32_where_bf16_is_emulated(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    ctx = TableContext(tmp_path, "quick", BUDGETS["quick"], progress=False, device="cpu")
+    monkeypatch.setattr(trajectory, "bf16_is_native", lambda device: False)
+    training = _image_training(ctx)
+    assert training["precision"] == "fp32" and training["batch_size"] == 32
+    assert "precision fp32 (bf16 is not native on this cpu)" in _training_note(ctx, 9, training)
+    monkeypatch.setattr(trajectory, "bf16_is_native", lambda device: True)
+    training = _image_training(ctx)
+    assert training["precision"] == "bf16"
+    assert "precision bf16," in _training_note(ctx, 9, training)
+
+
+def test_bf16_is_native_follows_the_cpu_kernels() -> None:
+    native = torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    assert trajectory.bf16_is_native("cpu") is bool(native)
+    assert trajectory.bf16_is_native("meta") is False
