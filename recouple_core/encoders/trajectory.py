@@ -36,9 +36,10 @@ def bf16_is_native(device: str | torch.device) -> bool:
     """Whether bfloat16 autocast runs on native kernels on ``device``.
 
     True on a CUDA device with bf16 and on a CPU whose oneDNN build has bf16 kernels (AVX-512
-    BF16 or AMX). Elsewhere the kernels are emulated and slower than float32: one image-encoder
-    update (batch 32, T = 8, 128×128) took 6.7 s in bf16 against 0.96 s in fp32 on an AVX2-only
-    CPU, and 0.57 s in bf16 on a CPU with AVX-512 BF16.
+    BF16 or AMX). Elsewhere the kernels are emulated and slower than float32: on an AVX2-only
+    CPU, forward and backward of the image encoder on one side of a batch of 32 pairs (256
+    frames of 128×128) took 6.7 s in bf16 against 0.95 s in fp32. A whole training update (both
+    sides) costs 2.0 s in fp32 there, and 0.57 s in bf16 on a CPU with AVX-512 BF16.
     """
     kind = torch.device(device).type
     if kind == "cuda":

@@ -25,9 +25,11 @@ pairs per task; ``"image"`` gives RGB camera frames and 500 training pairs per t
 
 - ``paper``: 128×128 frames and T = 64, so each segment is a whole episode.
 - ``quick``: the same 128×128 frames, T = 8: windows drawn at random starts of the 64-step
-  episodes. On our 2-core CPU one update of the image encoder (forward and backward, bfloat16)
-  on a batch of 32 pairs costs 0.57 s at T = 8. At 64×64 the smaller cube is about one pixel
-  wide, so the quick profile shortens the segments rather than shrinking the frames.
+  episodes. On a 2-core CPU one update of the image encoder (forward and backward) on a batch
+  of 32 pairs at T = 8 costs 0.57 s in bfloat16 where the CPU has native bf16 kernels, 2.0 s in
+  float32 on an AVX2-only one (``encoders.trajectory.bf16_is_native``). At 64×64 the smaller
+  cube is about one pixel wide, so the quick profile shortens the segments rather than
+  shrinking the frames.
 
 Validation: 50 in-distribution and 50 colour-swapped pairs per task, from separately collected
 episodes. Memory: the pairs hold their frames, so a paper image training set is 2 × 500 × 64
