@@ -8,9 +8,9 @@ segment is drawn at random per pair.
 
 Profiles (oracle episodes per task and target; pair counts are the same in both):
 
-- ``paper``: 500 training episodes per target (one larger and one smaller episode per training
-  pair on average for states; exactly one per pair side for whole-episode image segments) and
-  50 per target in each validation split.
+- ``paper``: 500 training episodes per target (on average two segments per episode for the
+  1000 state pairs, one per episode for the 500 whole-episode image pairs) and 50 per target in
+  each validation split.
 - ``quick``: 100 / 25: segments of the training pairs are drawn from a fifth as many episodes
   (about 47 windows of T = 4 each for states, 57 of T = 8 for images), validation pairs from half
   as many. Collecting the quick state data of the four tasks (1200 episodes, 60 000 steps) took
@@ -35,8 +35,8 @@ Validation: 50 in-distribution and 50 colour-swapped pairs per task, from separa
 episodes. Memory: the pairs hold their frames, so a paper image training set is 2 × 500 × 64
 frames of 48 KiB per task, 3.1 GB, beside its 2 × 500 episodes of 65 frames, 3.2 GB (the 4-task
 suite about 38 GB at its peak, as concatenating the tasks copies the pairs once more): more than
-our 24 GB machine holds, fine on a GPU host. A quick task is 0.4 GB of pairs and 0.6 GB of
-episodes.
+our 24 GB machine holds, fine on a GPU host. A quick task is 0.4 GB of pairs and 1.0 GB of
+episodes (0.64 GB of them training).
 """
 
 from __future__ import annotations
