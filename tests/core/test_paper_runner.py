@@ -9,6 +9,7 @@ import pytest
 import torch
 from tqdm import tqdm
 
+from recouple_core.benchmarks import paper
 from recouple_core.benchmarks.paper import (
     BUDGETS,
     Experiment,
@@ -54,3 +55,40 @@ def test_bf16_is_native_follows_the_cpu_kernels() -> None:
     native = torch.ops.mkldnn._is_mkldnn_bf16_supported()
     assert trajectory.bf16_is_native("cpu") is bool(native)
     assert trajectory.bf16_is_native("meta") is False
+
+
+def test_run_table_keeps_a_partial_report_for_the_seeds_it_finished(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    suite = make_confound_suite(0, n_train=40, n_val=10, tasks=(0, 1))
+
+    def table(ctx: TableContext):
+        for setting in ("2-task", "4-task"):
+            yield Experiment(setting, suite.train, {"ood": suite.val_ood}, ("bt-multi",), 2)
+
+    monkeypatch.setitem(paper.TABLES, "toy", table)
+    calls: list[int] = []
+    train = paper.run_experiment
+
+    def stop_in_seed_2(exp, seeds, *args):  # type: ignore[no-untyped-def]
+        calls.append(seeds[0])
+        if seeds == [2]:
+            raise KeyboardInterrupt
+        return train(exp, seeds, *args)
+
+    monkeypatch.setattr(paper, "run_experiment", stop_in_seed_2)
+    run = dict(profile="quick", cache_dir=tmp_path, encoder=load_language_encoder("hashing:16"))
+    with pytest.raises(KeyboardInterrupt):
+        paper.run_table("toy", seeds=[1, 2], out_dir=tmp_path / "a", progress=False, **run)
+    assert calls == [1, 1, 2]  # seeds outermost: both settings of seed 1 before seed 2
+    csv = (tmp_path / "a" / "results.csv").read_text().splitlines()
+    assert len(csv) == 1 + 2 * 2 and all(line.endswith(tuple("0123456789")) for line in csv[1:])
+    assert {line.split(",")[0] for line in csv[1:]} == {"2-task", "4-task"}
+    md = (tmp_path / "a" / "results.md").read_text()
+    assert "Partial: seeds [1] of [1, 2] finished" in md
+
+    monkeypatch.setattr(paper, "run_experiment", train)
+    paper.run_table("toy", seeds=[1, 2], out_dir=tmp_path / "b", progress=False, **run)
+    assert "Partial" not in (tmp_path / "b" / "results.md").read_text()
+    full = (tmp_path / "b" / "results.csv").read_text().splitlines()
+    assert len(full) == 1 + 2 * 2 * 2 and set(csv[1:]) <= set(full[1:])  # seed 1 unchanged
