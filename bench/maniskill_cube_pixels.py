@@ -66,10 +66,12 @@ def main() -> None:
         )[: args.episodes]
         for colour, mask in cube_masks(images).items():
             px = mask.sum(axis=(-2, -1))  # (E, len(STEPS))
+            shift = centroid_shift(mask)
+            seen = shift[~np.isnan(shift)]  # episodes where the cube shows at both ends
             rows.append(
                 {"task": task, "split": split, "episodes": kind, "cube": colour, "n": len(px)}
                 | {f"px_t{t}": round(float(px[:, i].mean()), 1) for i, t in enumerate(STEPS)}
-                | {"moved_px": round(float(np.nanmean(centroid_shift(mask))), 1)}
+                | {"moved_px": round(float(seen.mean()), 1) if seen.size else None}
             )
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "pixels.csv", "w", newline="") as f:
@@ -83,7 +85,7 @@ def main() -> None:
     lines += [
         f"| {r['task']} | {r['split']} | {r['episodes']} cube | {r['cube']} | {r['n']} | "
         + " | ".join(f"{r[f'px_t{t}']:.1f}" for t in STEPS)
-        + f" | {r['moved_px']:.1f} |"
+        + (f" | {r['moved_px']:.1f} |" if r["moved_px"] is not None else " | hidden at the end |")
         for r in rows
     ]
     text = "\n".join(
