@@ -57,7 +57,10 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50, help="per task, split and cube")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
-    data = args.data or max(CACHE.glob("maniskill-image-*"), key=lambda p: p.stat().st_mtime)
+    found = sorted(CACHE.glob("maniskill-image-*"), key=lambda p: p.stat().st_mtime)
+    if not (args.data or found):
+        parser.error(f"--data: no maniskill-image-* folder under {CACHE}; run the table first")
+    data = args.data or found[-1]
     rows = []
     for group in sorted(p for p in data.iterdir() if p.is_dir()):
         task, split, kind = group.name.split("-")

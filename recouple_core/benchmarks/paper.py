@@ -447,33 +447,29 @@ def run_table(
     data_seconds = time.perf_counter() - start
     total = sum(len(e.methods) for e in experiments) * len(seeds)
     bar = tqdm(total=total, desc=f"{name} models", disable=not progress)
+    pairs = "Pairs: " + "; ".join(
+        f"{e.setting or 'all'}: {e.train.n_pairs} train, "
+        + ", ".join(f"{k} {v.n_pairs}" for k, v in e.splits.items())
+        for e in experiments
+    )
     rows: list[dict[str, Any]] = []
     paths: dict[str, Path] = {}
     # Seeds outermost, and the report rewritten after each: a long table that is stopped
     # keeps a whole table for the seeds it finished, marked partial.
     for done, seed in enumerate(seeds, 1):
         rows += [r for e in experiments for r in run_experiment(e, [seed], encoder, device, bar)]
-        partial = (
+        seconds = time.perf_counter() - start
+        notes = [
             f"Partial: seeds {list(seeds[:done])} of {list(seeds)} finished; this report is "
             "rewritten as each seed finishes."
             if done < len(seeds)
-            else ""
-        )
-        seconds = time.perf_counter() - start
-        notes = [
-            partial,
+            else "",
             f"Command: `{command}`" if command else "",
             f"Profile: {budget.description}. Seeds: {list(seeds)} (training seeds; data seed 0).",
             "Final weights at the fixed budget; no selection on validation data.",
             f"Wall time: {seconds / 60:.1f} min ({data_seconds / 60:.1f} min building/loading "
             "data).",
-            "Pairs: "
-            + "; ".join(
-                f"{e.setting or 'all'}: {e.train.n_pairs} train, "
-                + ", ".join(f"{k} {v.n_pairs}" for k, v in e.splits.items())
-                for e in experiments
-            )
-            + ".",
+            pairs + ".",
             *(n for e in experiments for n in e.notes),
         ]
         paths = write_report(
