@@ -1,14 +1,16 @@
 """Is the quick maniskill-image table under-trained, or confounded? Learning curves, ID and OOD.
 
 An investigation of ``recouple bench paper --table maniskill-image --profile quick``, not a
-table of its own. It trains the table's 2-task data (Pick, Push; the quick profile's 128×128
-frames and T = 8 windows, batch 32, bfloat16 where native, else float32; ``--train-episodes``
-overrides the profile's oracle episodes per task and cube) for ``--updates`` updates and
-measures each model on the in-distribution and the colour-swapped validation pairs every
-``--eval-every`` updates (final weights of each pass, nothing selected). An under-trained model
-is near chance on both splits; a confounded one (it follows the cube's colour) is high in
-distribution and below chance in the swapped split. The script writes OUT/README.md, curve.csv
-and curve.png; the reading of a committed run is OUT/findings.md, written by hand.
+table of its own. It trains the table's data (by default the 2-task Pick, Push; ``--tasks``
+picks others; the quick profile's 128×128 frames and T = 8 windows, ``--segment-length 64``
+for the paper's whole episodes; batch 32 unless ``--batch-size``; bfloat16 where native, else
+float32; ``--train-episodes`` overrides the profile's oracle episodes per task and cube) for
+``--updates`` updates and measures each model on the in-distribution and the colour-swapped
+validation pairs every ``--eval-every`` updates (final weights of each pass, nothing selected),
+for each training seed of ``--seeds``. An under-trained model is near chance on both splits; a
+confounded one (it follows the cube's colour) is high in distribution and below chance in the
+swapped split. The script writes OUT/README.md, curve.csv and curve.png (means over seeds);
+the reading of a committed run is OUT/findings.md, written by hand.
 
     python bench/maniskill_image_curve.py --updates 600 --eval-every 150 \
         --out results/maniskill-image/curve
@@ -22,18 +24,20 @@ import time
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from recouple_core.benchmarks.maniskill import build_maniskill_suite
+from recouple_core.benchmarks.maniskill.suite import IMAGE_FRAMES, Frames
 from recouple_core.config import TrainConfig
-from recouple_core.dataset import concat_preferences
-from recouple_core.encoders.language import load_language_encoder
+from recouple_core.dataset import PreferenceData, concat_preferences
+from recouple_core.encoders.language import LanguageEncoder, load_language_encoder
 from recouple_core.encoders.trajectory import bf16_is_native
 from recouple_core.training.fit import fit
 
-TASKS = ("pick", "push")
+TASKS = "pick,push"
 
 
 def main() -> None:
@@ -41,53 +45,44 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=600)
     parser.add_argument("--eval-every", type=int, default=150)
     parser.add_argument("--methods", default="bt-multi,recouple-ec")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", default="0", help="training seeds, comma-separated")
+    parser.add_argument("--tasks", default=TASKS, help="comma-separated (pick,place,push,pull)")
+    parser.add_argument(
+        "--segment-length", type=int, default=IMAGE_FRAMES["quick"].length, help="T (64: whole)"
+    )
+    parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument(
         "--train-episodes", type=int, help="oracle episodes per task and cube (profile's default)"
     )
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
+    args.flags = "".join(
+        f" --{name.replace('_', '-')} {getattr(args, name)}"
+        for name in ("tasks", "segment_length", "batch_size", "seeds", "train_episodes")
+        if getattr(args, name) != parser.get_default(name)
+    )
     start = time.perf_counter()
+    tasks = args.tasks.split(",")
     suite = build_maniskill_suite(
         args.data_dir / "maniskill",
-        tasks=list(TASKS),
+        tasks=tasks,
         obs_mode="image",
         train_episodes=args.train_episodes,
+        frames=Frames(IMAGE_FRAMES["quick"].size, args.segment_length),
     )
     args.episodes = suite.manifest["config"]["counts"]
     train = suite.train
     splits = {
-        "id": concat_preferences([suite.val_id[t] for t in TASKS]),
-        "ood": concat_preferences([suite.val_ood[t] for t in TASKS]),
+        "id": concat_preferences([suite.val_id[t] for t in tasks]),
+        "ood": concat_preferences([suite.val_ood[t] for t in tasks]),
     }
     encoder = load_language_encoder("minilm")
-    precision = args.precision = "bf16" if bf16_is_native("cpu") else "fp32"
+    args.precision = "bf16" if bf16_is_native("cpu") else "fp32"
     rows = []
-    for method in args.methods.split(","):
-        config = TrainConfig(
-            method=method,
-            max_updates=args.updates,
-            eval_every=args.eval_every,
-            select="final",
-            seed=args.seed,
-            batch_size=32,
-            precision=precision,
-            scalar_hidden=(512, 512),
-        )
-        result = fit(train, splits, config, encoder, progress=True)
-        for entry in result.models[None].history:
-            for split in splits:
-                for task, acc in entry[f"acc_{split}"].items():
-                    rows.append(
-                        {
-                            "method": method,
-                            "update": entry["update"],
-                            "split": split,
-                            "task": task,
-                            "accuracy": acc,
-                        }
-                    )
+    for seed in (int(s) for s in args.seeds.split(",")):
+        for method in args.methods.split(","):
+            rows += _train(method, seed, args, train, splits, encoder)
     args.out.mkdir(parents=True, exist_ok=True)
     with (args.out / "curve.csv").open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
@@ -95,37 +90,94 @@ def main() -> None:
         writer.writerows(rows)
     minutes = (time.perf_counter() - start) / 60
     _write_markdown(rows, args, minutes)
-    _plot(rows, args.out / "curve.png")
+    _plot(_mean_rows(rows), args.out / "curve.png")
+
+
+def _train(
+    method: str,
+    seed: int,
+    args: argparse.Namespace,
+    train: PreferenceData,
+    splits: dict[str, PreferenceData],
+    encoder: LanguageEncoder,
+) -> list[dict]:
+    """One model's curve: a row per validation pass, split and task."""
+    config = TrainConfig(
+        method=method,
+        max_updates=args.updates,
+        eval_every=args.eval_every,
+        select="final",
+        seed=seed,
+        batch_size=args.batch_size,
+        precision=args.precision,
+        scalar_hidden=(512, 512),
+    )
+    result = fit(train, splits, config, encoder, progress=True)
+    return [
+        {
+            "method": method,
+            "seed": seed,
+            "update": entry["update"],
+            "split": split,
+            "task": task,
+            "accuracy": acc,
+        }
+        for entry in result.models[None].history
+        for split in splits
+        for task, acc in entry[f"acc_{split}"].items()
+    ]
+
+
+def _mean_rows(rows: list[dict]) -> list[dict]:
+    """Rows averaged over seeds, with the seeds' standard deviation."""
+    groups: dict[tuple, list[float]] = {}
+    for r in rows:
+        groups.setdefault((r["method"], r["task"], r["split"], r["update"]), []).append(
+            r["accuracy"]
+        )
+    return [
+        {
+            "method": m,
+            "task": t,
+            "split": s,
+            "update": u,
+            "accuracy": float(np.mean(v)),
+            "std": float(np.std(v)),
+        }
+        for (m, t, s, u), v in groups.items()
+    ]
 
 
 def _write_markdown(rows: list[dict], args: argparse.Namespace, minutes: float) -> None:
     updates = sorted({r["update"] for r in rows})
     lines = [
-        "# maniskill-image (quick data): learning curves, 2-task (Pick, Push)",
+        f"# maniskill-image (quick data): learning curves, tasks {args.tasks}, "
+        f"T = {args.segment_length}",
         "",
         f"Command: `python bench/maniskill_image_curve.py --updates {args.updates} "
-        f"--eval-every {args.eval_every} --methods {args.methods} --out {args.out}"
-        + (f" --train-episodes {args.train_episodes}`" if args.train_episodes else "`"),
+        f"--eval-every {args.eval_every} --methods {args.methods}{args.flags} --out {args.out}`",
         f"Oracle episodes per task and cube: {args.episodes['train']} training, "
         f"{args.episodes['val']} per validation split.",
-        f"Training seed {args.seed}, batch 32, {args.precision} (bf16 where the CPU has native "
-        "bf16 kernels), final weights at each pass. "
+        f"Training seeds {args.seeds}, batch {args.batch_size}, {args.precision} (bf16 where the "
+        "CPU has native bf16 kernels), final weights at each pass. "
         f"Wall time {minutes:.1f} min.",
+        "",
+        "Mean over seeds (± std over seeds where there are several):",
         "",
         "| method | task | split | " + " | ".join(str(u) for u in updates) + " |",
         "|---|---|---|" + "---|" * len(updates),
     ]
-    keys = sorted({(r["method"], r["task"], r["split"]) for r in rows})
+    means = _mean_rows(rows)
+    several = "," in args.seeds
+    keys = sorted({(r["method"], r["task"], r["split"]) for r in means})
     for method, task, split in keys:
-        accs = {
-            r["update"]: r["accuracy"]
-            for r in rows
+        cells = {
+            r["update"]: f"{r['accuracy']:.3f}" + (f" ± {r['std']:.3f}" if several else "")
+            for r in means
             if (r["method"], r["task"], r["split"]) == (method, task, split)
         }
         lines.append(
-            f"| {method} | {task} | {split} | "
-            + " | ".join(f"{accs[u]:.3f}" for u in updates)
-            + " |"
+            f"| {method} | {task} | {split} | " + " | ".join(cells[u] for u in updates) + " |"
         )
     (args.out / "README.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -20,6 +20,12 @@ task_names     str (K,)                    short names used in tables (optional)
 rationale      str (N,)                    rationale text, "" when none (optional)
 meta           str ()                      JSON object: provenance (optional)
 =============  ==========================  ===============================================
+
+Observations held as a :class:`~recouple_core.segments.SegmentArray` (frames stored once,
+segments as indices into them) are saved without expanding them: ``obs_a`` and ``obs_b`` are
+replaced by ``obs_frames_0`` .. ``obs_frames_{K-1}`` (the flat (F_k, *item) sources, shared by
+both sides), ``obs_a_segments`` and ``obs_b_segments`` (int64 (N, 2): source, offset) and
+``obs_length`` (int64 (): T); loading gives the same lazy arrays back.
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from recouple_core.segments import SegmentArray
 
 FORMAT_VERSION = 1
 ARRAY_KEYS = ("obs_a", "act_a", "obs_b", "act_b")
@@ -46,7 +54,8 @@ class PreferenceData:
     """N labelled pairs of segments, validated on construction.
 
     Args:
-        obs_a: Observations of segment A, shape (N, T, O) float32 or (N, T, H, W, 3) uint8.
+        obs_a: Observations of segment A, shape (N, T, O) float32 or (N, T, H, W, 3) uint8,
+            dense or a :class:`~recouple_core.segments.SegmentArray` (frames held once).
         act_a: Actions of segment A, shape (N, T, A).
         obs_b: Observations of segment B, same shape as ``obs_a``.
         act_b: Actions of segment B, same shape as ``act_a``.
@@ -62,9 +71,9 @@ class PreferenceData:
             id out of range, naming the first offending pair and field.
     """
 
-    obs_a: np.ndarray
+    obs_a: np.ndarray | SegmentArray
     act_a: np.ndarray
-    obs_b: np.ndarray
+    obs_b: np.ndarray | SegmentArray
     act_b: np.ndarray
     label: np.ndarray
     task_id: np.ndarray
@@ -87,9 +96,13 @@ class PreferenceData:
         set_(self, "task_id", _as_int(self.task_id, "task_id"))
         for key in ARRAY_KEYS:
             arr = getattr(self, key)
-            if not isinstance(arr, np.ndarray):
+            lazy_ok = key.startswith("obs") and isinstance(arr, SegmentArray)
+            if not (isinstance(arr, np.ndarray) or lazy_ok):
                 raise DatasetError(f"field {key}: expected an array, got {type(arr).__name__}")
-            if key.startswith("act") or (arr.ndim == 3 and arr.dtype.kind in "fiu"):
+            if lazy_ok:
+                if arr.dtype not in (np.uint8, np.float32):
+                    raise DatasetError(f"field {key}: stored segments must be uint8 or float32")
+            elif key.startswith("act") or (arr.ndim == 3 and arr.dtype.kind in "fiu"):
                 set_(self, key, _as_float(arr, key))
         _validate(self)
 
@@ -113,6 +126,11 @@ class PreferenceData:
     def act_dim(self) -> int:
         """Action width A."""
         return int(self.act_a.shape[2])
+
+    @property
+    def stores_segments(self) -> bool:
+        """True when the observations are indices into frames held once (SegmentArray)."""
+        return isinstance(self.obs_a, SegmentArray)
 
     @property
     def is_image(self) -> bool:
@@ -195,9 +213,8 @@ class PreferenceData:
         with path.open("wb") as fh:
             np.savez_compressed(
                 fh,
-                obs_a=self.obs_a,
+                **_observation_arrays(self.obs_a, self.obs_b),
                 act_a=self.act_a,
-                obs_b=self.obs_b,
                 act_b=self.act_b,
                 label=self.label,
                 task_id=self.task_id,
@@ -231,7 +248,9 @@ def load_preferences(path: str | Path) -> PreferenceData:
         raise DatasetError(f"{path}: not a readable .npz archive ({exc})") from exc
     with archive:
         keys = set(archive.files)
-        required = {*ARRAY_KEYS, "label", "task_id", "task_texts"}
+        stored = "obs_a_segments" in keys
+        obs_keys = ("obs_a_segments", "obs_b_segments") if stored else ("obs_a", "obs_b")
+        required = {*obs_keys, "act_a", "act_b", "label", "task_id", "task_texts"}
         missing = sorted(required - keys)
         if missing:
             raise DatasetError(f"{path}: missing field(s) {', '.join(missing)}")
@@ -246,10 +265,11 @@ def load_preferences(path: str | Path) -> PreferenceData:
         except json.JSONDecodeError as exc:
             raise DatasetError(f"{path}: field meta: not JSON ({exc})") from exc
     try:
+        obs_a, obs_b = _read_observations(arrays)
         return PreferenceData(
-            obs_a=arrays["obs_a"],
+            obs_a=obs_a,
             act_a=arrays["act_a"],
-            obs_b=arrays["obs_b"],
+            obs_b=obs_b,
             act_b=arrays["act_b"],
             label=arrays["label"],
             task_id=arrays["task_id"],
@@ -291,12 +311,54 @@ def concat_preferences(datasets: Sequence[PreferenceData]) -> PreferenceData:
         for key in parts:
             parts[key].append(getattr(data, key))
     return PreferenceData(
-        **{k: np.concatenate(v) for k, v in parts.items()},
+        **{k: _concat(v) for k, v in parts.items()},
         task_id=np.concatenate(task_ids),
         task_texts=tuple(texts),
         task_names=tuple(names),
         meta={"concatenated": [dict(d.meta) for d in datasets]},
     )
+
+
+def _concat(arrays: list[Any]) -> Any:
+    """``np.concatenate``, or :meth:`SegmentArray.concat` where any part stores segments."""
+    if any(isinstance(a, SegmentArray) for a in arrays):
+        return SegmentArray.concat(arrays)
+    return np.concatenate(arrays)
+
+
+def _observation_arrays(obs_a: Any, obs_b: Any) -> dict[str, Any]:
+    """The file's observation keys: dense ``obs_a``/``obs_b``, or the frames once + indices."""
+    if not isinstance(obs_a, SegmentArray):
+        return {"obs_a": obs_a, "obs_b": obs_b}
+    both = SegmentArray.concat([obs_a, obs_b])
+    index = np.stack([both.source, both.offset], axis=1)
+    n = len(obs_a)
+    return {
+        **{f"obs_frames_{k}": src for k, src in enumerate(both.sources)},
+        "obs_a_segments": index[:n],
+        "obs_b_segments": index[n:],
+        "obs_length": np.asarray(both.length, dtype=np.int64),
+    }
+
+
+def _read_observations(arrays: Mapping[str, np.ndarray]) -> tuple[Any, Any]:
+    """``obs_a``, ``obs_b`` from a file's arrays, rebuilding stored segments where present."""
+    if "obs_a_segments" not in arrays:
+        return arrays["obs_a"], arrays["obs_b"]
+    names = [f"obs_frames_{k}" for k in range(sum(k.startswith("obs_frames_") for k in arrays))]
+    if not names or any(k not in arrays for k in names) or "obs_length" not in arrays:
+        raise DatasetError("field obs_frames: stored segments need obs_frames_0.. and obs_length")
+    sources = [arrays[k] for k in names]
+    out = []
+    for key in ("obs_a_segments", "obs_b_segments"):
+        index = np.asarray(arrays[key])
+        if index.ndim != 2 or index.shape[1] != 2 or index.dtype.kind not in "iu":
+            raise DatasetError(f"field {key}: expected int (N, 2), got {index.dtype} {index.shape}")
+        try:
+            out.append(SegmentArray(sources, index[:, 0], index[:, 1], int(arrays["obs_length"])))
+        except ValueError as exc:
+            raise DatasetError(f"field {key}: {exc}") from exc
+    return out[0], out[1]
 
 
 def _as_float(arr: Any, key: str) -> np.ndarray:
@@ -347,7 +409,10 @@ def _validate(d: PreferenceData) -> None:
             raise DatasetError(
                 f"field {key}: expected (N, T={d.obs_a.shape[1]}, A), got {arr.shape}"
             )
-        if arr.dtype.kind == "f":
+        if isinstance(arr, SegmentArray):
+            if arr.dtype.kind == "f" and not all(np.isfinite(s).all() for s in arr.sources):
+                raise DatasetError(f"field {key}: its stored frames contain NaN or Inf")
+        elif arr.dtype.kind == "f":
             bad = ~np.isfinite(arr.reshape(n, -1)).all(axis=1)
             if bad.any():
                 raise DatasetError(f"pair {_first_bad(bad)}, field {key}: contains NaN or Inf")

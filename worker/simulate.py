@@ -255,8 +255,8 @@ def http_loop(
     key = api.call("POST", f"/projects/{pid}/scoring-keys", json={"name": "simulate"})["key"]
     val = data.val
     accuracy = pair_accuracy(
-        score_http(api, pid, key, val.obs_a, val.act_a),
-        score_http(api, pid, key, val.obs_b, val.act_b),
+        score_http(api, pid, key, np.asarray(val.obs_a), val.act_a),
+        score_http(api, pid, key, np.asarray(val.obs_b), val.act_b),
         val.label,
     )
     models = api.call("GET", f"/projects/{pid}/models")["items"]

@@ -3,17 +3,22 @@
 Task and rationale texts are replaced by indices into two embedding tables computed in a single
 encoder call (each distinct string once); a batch is a handful of ``index_select`` calls, with
 no per-item Python work (the authors' release fetched items one by one through a DataLoader).
+Observations stored as segments of shared frames (``recouple_core.segments.SegmentArray``) stay
+that way on the device: the frames are moved there once (on the CPU, shared with the numpy
+arrays, no copy) and a batch gathers its T-step windows from them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 
 from recouple_core.dataset import PreferenceData
 from recouple_core.encoders.language import LanguageEncoder
+from recouple_core.segments import SegmentArray, source_key
 
 
 @dataclass(frozen=True)
@@ -68,8 +73,9 @@ class PairTensors:
         self.task_idx = torch.as_tensor(data.task_id, device=self.device)
         self.has_reason = torch.as_tensor(data.has_rationale, device=self.device)
         self.label = torch.as_tensor(data.label, device=self.device)
-        self.obs_a = torch.as_tensor(data.obs_a, device=self.device)
-        self.obs_b = torch.as_tensor(data.obs_b, device=self.device)
+        frames: dict[tuple[Any, ...], torch.Tensor] = {}
+        self.obs_a = _observations(data.obs_a, frames, self.device)
+        self.obs_b = _observations(data.obs_b, frames, self.device)
         self.act_a = torch.as_tensor(data.act_a, device=self.device)
         self.act_b = torch.as_tensor(data.act_b, device=self.device)
 
@@ -93,5 +99,58 @@ class PairTensors:
 
     def observation_stats(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-feature mean and std of the state observations of both segments, (O,) each."""
-        flat = torch.cat([self.obs_a, self.obs_b]).reshape(-1, self.obs_a.shape[-1]).double()
+        everything = torch.arange(len(self), device=self.device)
+        obs = [self.obs_a[everything], self.obs_b[everything]]
+        flat = torch.cat(obs).reshape(-1, obs[0].shape[-1]).double()
         return flat.mean(0).float(), flat.std(0).float()
+
+
+class StoredSegments:
+    """A :class:`SegmentArray` on a device: frame sources as tensors, segments as indices.
+
+    Args:
+        segments: The segments.
+        frames: Already-moved sources by :func:`source_key` (filled in, so that both sides,
+            which share frames, share the tensor too).
+        device: Where the tensors live.
+    """
+
+    def __init__(
+        self,
+        segments: SegmentArray,
+        frames: dict[tuple[Any, ...], torch.Tensor],
+        device: torch.device,
+    ) -> None:
+        keys = [source_key(src) for src in segments.sources]
+        for key, src in zip(keys, segments.sources, strict=True):
+            if key not in frames:
+                frames[key] = torch.as_tensor(src, device=device)
+        self.sources = [frames[key] for key in keys]
+        self.source = torch.as_tensor(segments.source, device=device)
+        self.offset = torch.as_tensor(segments.offset, device=device)
+        self.steps = torch.arange(segments.length, device=device)
+        self.shape = segments.shape
+
+    def __getitem__(self, index: torch.Tensor) -> torch.Tensor:
+        return self.gather(index)
+
+    def gather(self, index: torch.Tensor) -> torch.Tensor:
+        """Dense (len(index), T, *item) frames of the segments at ``index``."""
+        source, offset = self.source[index], self.offset[index]
+        if len(self.sources) == 1:
+            return self.sources[0][offset[:, None] + self.steps]
+        out = self.sources[0].new_empty((len(index), *self.shape[1:]))
+        for k, frames in enumerate(self.sources):
+            mask = source == k
+            out[mask] = frames[offset[mask][:, None] + self.steps]
+        return out
+
+
+def _observations(
+    obs: np.ndarray | SegmentArray,
+    frames: dict[tuple[Any, ...], torch.Tensor],
+    device: torch.device,
+) -> torch.Tensor | StoredSegments:
+    if isinstance(obs, SegmentArray):
+        return StoredSegments(obs, frames, device)
+    return torch.as_tensor(obs, device=device)

@@ -11,9 +11,15 @@ from recouple_core.training.data import PairTensors
 
 @torch.no_grad()
 def pair_returns(
-    model: RewardModel, pairs: PairTensors, chunk: int = 2048
+    model: RewardModel, pairs: PairTensors, chunk: int | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Total returns (R_A, R_B), each (N,), computed in chunks without gradients."""
+    """Total returns (R_A, R_B), each (N,), computed in chunks without gradients.
+
+    ``chunk`` pairs at a time; by default 2048 state pairs, or image pairs of 4096 frames per
+    side (512 at T = 8, 64 whole 64-step episodes), which bounds the encoder's activations.
+    """
+    if chunk is None:
+        chunk = max(1, 4096 // pairs.data.segment_length) if pairs.data.is_image else 2048
     was_training = model.training
     model.eval()
     out_a, out_b = [], []

@@ -29,6 +29,7 @@ from recouple_core.benchmarks.maniskill import (
 from recouple_core.benchmarks.maniskill.collection import Counts, cache_folder, collection_config
 from recouple_core.benchmarks.maniskill.suite import Frames, _SplitDrawer
 from recouple_core.dataset import PreferenceData
+from recouple_core.segments import SegmentArray
 from tests.benchmarks.bench_cli import run_paper_table
 
 # ManiSkill 3.0.1 calls np.isnan on torch tensors every step (NumPy 2 deprecation, not ours).
@@ -358,6 +359,37 @@ def test_whole_episode_segments_pair_distinct_episodes() -> None:
             annotator=default_annotator(),
             rng=np.random.default_rng(0),
         )
+
+
+def test_image_pairs_index_the_episode_frames_instead_of_copying_them() -> None:
+    def frames(value: float, n: int) -> dict[str, np.ndarray]:
+        episodes = _fake_episodes(value, n=n)
+        images = np.zeros((n, 11, 4, 4, 3), dtype=np.uint8)
+        images[..., 0] = np.arange(11)[None, :, None, None]  # step index
+        images[..., 1] = np.arange(n)[:, None, None, None]  # episode index
+        images[..., 2] = 200 if value > 0 else 100  # which cube
+        return {"images": images, "actions": episodes["actions"]}
+
+    larger, smaller = frames(1.0, 4), frames(-1.0, 5)
+    pairs = make_pairs(
+        larger,
+        smaller,
+        n=60,
+        length=3,
+        annotator=default_annotator(),
+        rng=np.random.default_rng(4),
+        obs_key="images",
+    )
+    obs_a, obs_b = pairs["obs_a"], pairs["obs_b"]
+    assert isinstance(obs_a, SegmentArray) and obs_a.shape == (60, 3, 4, 4, 3)
+    assert obs_a.sources == obs_b.sources and len(obs_a.sources) == 2
+    assert np.shares_memory(obs_a.sources[0], larger["images"])
+    assert np.shares_memory(obs_a.sources[1], smaller["images"])
+    dense_a, dense_b = np.asarray(obs_a), np.asarray(obs_b)
+    np.testing.assert_array_equal(pairs["label"] == 1.0, dense_a[:, 0, 0, 0, 2] == 200)
+    np.testing.assert_array_equal(dense_b[:, 0, 0, 0, 2] == 200, pairs["label"] == 0.0)
+    np.testing.assert_array_equal(np.diff(dense_a[:, :, 0, 0, 0].astype(int), axis=1), 1)
+    np.testing.assert_array_equal(pairs["act_a"][:, 0, 0] == 1.0, pairs["label"] == 1.0)
 
 
 @pytest.mark.sim

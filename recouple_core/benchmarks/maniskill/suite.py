@@ -32,11 +32,13 @@ pairs per task; ``"image"`` gives RGB camera frames and 500 training pairs per t
   shrinking the frames.
 
 Validation: 50 in-distribution and 50 colour-swapped pairs per task, from separately collected
-episodes. Memory: the pairs hold their frames, so a paper image training set is 2 × 500 × 64
-frames of 48 KiB per task, 3.1 GB, beside its 2 × 500 episodes of 65 frames, 3.2 GB (the 4-task
-suite about 38 GB at its peak, as concatenating the tasks copies the pairs once more): more than
-our 24 GB machine holds, fine on a GPU host. A quick task is 0.4 GB of pairs and 1.0 GB of
-episodes (0.64 GB of them training).
+episodes. Memory: image pairs hold no frames of their own. Their observations are
+:class:`~recouple_core.segments.SegmentArray` indices into the collected episodes (frames
+stored once), and concatenating the tasks or taking subsets copies only the indices. A task's
+frames are its episodes': 2 × (500 + 50 + 50) episodes of 65 frames of 48 KiB, 3.8 GB, in the
+paper profile (15.3 GB for the 4-task suite, which fits our 24 GB machine; with the frames
+copied into every pair, as before, the 4-task paper suite peaked at about 38 GB), 0.96 GB in the
+quick one. The trainer moves the frames to its device once and gathers each batch's windows.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ from recouple_core.benchmarks.maniskill.collection import (
 )
 from recouple_core.benchmarks.maniskill.texts import PARAPHRASES, RATIONALE, TASK_TEXTS
 from recouple_core.dataset import PreferenceData, concat_preferences
+from recouple_core.segments import SegmentArray
 from recouple_core.synthetic.annotator import FixedRationale, SegmentTruth, SimulatedAnnotator
 
 TASKS = ("pick", "place", "push", "pull")
@@ -140,13 +143,30 @@ def _side(
     length: int,
 ) -> np.ndarray:
     """One side's segments: ``larger[episode, start:start + length]`` where ``take_larger``,
-    else the smaller-cube episode's; filled in place (image segments are large)."""
+    else the smaller-cube episode's; filled in place."""
     out = np.empty((len(take_larger), length, *larger.shape[2:]), dtype=larger.dtype)
     steps = np.arange(length)
     for source, pick, mask in ((larger, picks[0], take_larger), (smaller, picks[1], ~take_larger)):
         ep, start = pick[mask, 0][:, None], pick[mask, 1][:, None] + steps
         out[mask] = source[ep, start]
     return out
+
+
+def _stored_sides(
+    larger: np.ndarray,
+    smaller: np.ndarray,
+    picks: tuple[np.ndarray, np.ndarray],
+    a_larger: np.ndarray,
+    length: int,
+) -> tuple[SegmentArray, SegmentArray]:
+    """Both sides' frame segments as indices into the episodes (each frame held once)."""
+    take = np.concatenate([a_larger, ~a_larger])  # side A's segments, then side B's
+    pick = np.where(take[:, None], np.concatenate([picks[0]] * 2), np.concatenate([picks[1]] * 2))
+    both = SegmentArray.from_episodes(
+        [larger, smaller], np.where(take, 0, 1), pick[:, 0], pick[:, 1], length
+    )
+    n = len(a_larger)
+    return both[:n], both[n:]
 
 
 def _draw_sides(
@@ -174,7 +194,7 @@ def make_pairs(
     annotator: SimulatedAnnotator,
     rng: np.random.Generator,
     obs_key: str = "obs",
-) -> dict[str, np.ndarray]:
+) -> dict[str, Any]:
     """``n`` labelled pairs of a larger-cube and a smaller-cube segment, sides randomised.
 
     Args:
@@ -189,6 +209,8 @@ def make_pairs(
 
     Returns:
         ``obs_a, act_a, obs_b, act_b, label, rationale`` arrays; skipped pairs are left out.
+        Frames (``obs_key="images"``) come as :class:`SegmentArray` indices into the episodes,
+        so the pairs hold no frame of their own.
     """
     horizon = larger["actions"].shape[1] - length + 1
     if horizon < 1:
@@ -204,10 +226,16 @@ def make_pairs(
     picks, a_larger = (picks_l[keep], picks_s[keep]), a_is_larger[keep]
     obs_l, obs_s = larger[obs_key], smaller[obs_key]
     act_l, act_s = larger["actions"], smaller["actions"]
+    obs_a: np.ndarray | SegmentArray
+    obs_b: np.ndarray | SegmentArray
+    if obs_key == "images":
+        obs_a, obs_b = _stored_sides(obs_l, obs_s, picks, a_larger, length)
+    else:
+        obs_a, obs_b = (_side(obs_l, obs_s, picks, side, length) for side in (a_larger, ~a_larger))
     return {
-        "obs_a": _side(obs_l, obs_s, picks, a_larger, length),
+        "obs_a": obs_a,
         "act_a": _side(act_l, act_s, picks, a_larger, length),
-        "obs_b": _side(obs_l, obs_s, picks, ~a_larger, length),
+        "obs_b": obs_b,
         "act_b": _side(act_l, act_s, picks, ~a_larger, length),
         "label": np.array([j.label for j in judgements if j.label is not None], np.float32),
         "rationale": np.array([j.rationale for j in judgements if j.label is not None], str),
