@@ -128,22 +128,29 @@ class StoredSegments:
         self.sources = [frames[key] for key in keys]
         self.source = torch.as_tensor(segments.source, device=device)
         self.offset = torch.as_tensor(segments.offset, device=device)
-        self.steps = torch.arange(segments.length, device=device)
-        self.shape = segments.shape
+        self.length = segments.length
+        self.item = segments.shape[2:]
+        self.device = device
+        # On the CPU the tensors share memory with these arrays (no copy).
+        self.arrays = [f.numpy() for f in self.sources] if device.type == "cpu" else []
 
     def __getitem__(self, index: torch.Tensor) -> torch.Tensor:
         return self.gather(index)
 
     def gather(self, index: torch.Tensor) -> torch.Tensor:
-        """Dense (len(index), T, *item) frames of the segments at ``index``."""
-        source, offset = self.source[index], self.offset[index]
-        if len(self.sources) == 1:
-            return self.sources[0][offset[:, None] + self.steps]
-        out = self.sources[0].new_empty((len(index), *self.shape[1:]))
-        for k, frames in enumerate(self.sources):
-            mask = source == k
-            out[mask] = frames[offset[mask][:, None] + self.steps]
-        return out
+        """Dense (len(index), T, *item) frames of the segments at ``index``.
+
+        Each segment is a contiguous block of its source, so a batch is one copy per segment.
+        On the CPU the copies go through numpy (``np.stack`` of the blocks), which here was
+        about 5× faster than torch's stack or advanced indexing of uint8 frames.
+        """
+        picks = list(zip(self.source[index].tolist(), self.offset[index].tolist(), strict=True))
+        if not picks:
+            return self.sources[0].new_empty((0, self.length, *self.item))
+        if self.arrays:
+            blocks = [self.arrays[s][o : o + self.length] for s, o in picks]
+            return torch.from_numpy(np.stack(blocks))
+        return torch.stack([self.sources[s][o : o + self.length] for s, o in picks])
 
 
 def _observations(
