@@ -54,12 +54,22 @@ def main() -> None:
     parser.add_argument(
         "--train-episodes", type=int, help="oracle episodes per task and cube (profile's default)"
     )
+    parser.add_argument(
+        "--val-episodes", type=int, help="oracle episodes per task, cube and validation split"
+    )
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     args.flags = "".join(
         f" --{name.replace('_', '-')} {getattr(args, name)}"
-        for name in ("tasks", "segment_length", "batch_size", "seeds", "train_episodes")
+        for name in (
+            "tasks",
+            "segment_length",
+            "batch_size",
+            "seeds",
+            "train_episodes",
+            "val_episodes",
+        )
         if getattr(args, name) != parser.get_default(name)
     )
     start = time.perf_counter()
@@ -69,6 +79,7 @@ def main() -> None:
         tasks=tasks,
         obs_mode="image",
         train_episodes=args.train_episodes,
+        val_episodes=args.val_episodes,
         frames=Frames(IMAGE_FRAMES["quick"].size, args.segment_length),
     )
     args.episodes = suite.manifest["config"]["counts"]
