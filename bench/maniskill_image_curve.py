@@ -195,20 +195,31 @@ def _write_markdown(rows: list[dict], args: argparse.Namespace, minutes: float) 
 
 
 def _plot(rows: list[dict], path: Path) -> None:
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    """Accuracy against updates: a panel per split, a colour per method, a line style per task."""
+    methods = sorted({r["method"] for r in rows})
+    tasks = sorted({r["task"] for r in rows})
+    styles = ["-", "--", ":", "-."]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     for ax, split in zip(axes, ("id", "ood"), strict=True):
-        for key in sorted({(r["method"], r["task"]) for r in rows}):
-            pts = [
-                (r["update"], r["accuracy"])
-                for r in rows
-                if (r["method"], r["task"]) == key and r["split"] == split
-            ]
-            ax.plot(*zip(*pts, strict=True), marker="o", label=f"{key[0]} {key[1]}")
+        for m, method in enumerate(methods):
+            for t, task in enumerate(tasks):
+                pts = sorted(
+                    (r["update"], r["accuracy"])
+                    for r in rows
+                    if (r["method"], r["task"], r["split"]) == (method, task, split)
+                )
+                ax.plot(
+                    *zip(*pts, strict=True),
+                    color=f"C{m}",
+                    ls=styles[t % len(styles)],
+                    marker="o",
+                    label=f"{method} {task}",
+                )
         ax.axhline(0.5, color="grey", lw=0.8, ls="--")
         ax.set_title(f"{split} validation")
         ax.set_xlabel("updates")
     axes[0].set_ylabel("reward accuracy")
-    axes[1].legend(fontsize=8)
+    axes[1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
