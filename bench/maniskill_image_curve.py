@@ -123,20 +123,8 @@ def _train(
         precision=args.precision,
         scalar_hidden=(512, 512),
     )
-    result = fit(train, splits, config, encoder, progress=True)
-    return [
-        {
-            "method": method,
-            "seed": seed,
-            "update": entry["update"],
-            "split": split,
-            "task": task,
-            "accuracy": acc,
-        }
-        for entry in result.models[None].history
-        for split in splits
-        for task, acc in entry[f"acc_{split}"].items()
-    ]
+    result = fit(train, splits, config, encoder, progress=True).models[None]
+    return [{"method": method, "seed": seed, **row} for row in result.curve_rows(splits)]
 
 
 def _mean_rows(rows: list[dict]) -> list[dict]:

@@ -196,19 +196,7 @@ def train_one(
     start = time.perf_counter()
     trained = fit(suite.train, splits, config, encoder, progress=False).models[None]
     seconds = time.perf_counter() - start
-    rows = [
-        {
-            "method": method,
-            "seed": seed,
-            "update": entry["update"],
-            "split": split,
-            "task": task,
-            "accuracy": acc,
-        }
-        for entry in trained.history
-        for split in splits
-        for task, acc in entry[f"acc_{split}"].items()
-    ]
+    rows = [{"method": method, "seed": seed, **row} for row in trained.curve_rows(splits)]
     np.savez(
         stem.with_suffix(".npz"),
         val=per_pair_correct(trained.model, suite.val[NOVEL], encoder),

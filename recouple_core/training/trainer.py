@@ -7,7 +7,7 @@ Budget, early stopping and which checkpoint is returned are explicit choices of
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -62,6 +62,16 @@ class TrainResult:
             "final": {k: v for k, v in last.items() if k.startswith("acc")},
             "best": {k: v for k, v in best.items() if k.startswith("acc")},
         }
+
+    def curve_rows(self, splits: Iterable[str]) -> list[dict[str, Any]]:
+        """The learning curve as flat rows: ``update, split, task, accuracy`` for every
+        validation pass, split of ``splits`` and task (for CSV files and plots)."""
+        return [
+            {"update": entry["update"], "split": split, "task": task, "accuracy": acc}
+            for entry in self.history
+            for split in splits
+            for task, acc in entry[f"acc_{split}"].items()
+        ]
 
 
 def build_model(config: TrainConfig, train: PairTensors, embed_dim: int) -> RewardModel:

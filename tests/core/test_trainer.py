@@ -78,6 +78,16 @@ def test_selection_and_early_stopping_are_reported(rng: np.random.Generator) -> 
     assert result.metrics()["best"]["acc"] == best
 
 
+def test_curve_rows_flatten_every_pass_split_and_task(rng: np.random.Generator) -> None:
+    data = make_random_pairs(rng, 32, tasks=("a b", "c d"))
+    result = _train("recouple-ec", data, updates=40)
+    rows = result.curve_rows(["val"])
+    assert [r["update"] for r in rows] == [20, 20, 40, 40]
+    assert {r["task"] for r in rows} == {"t0", "t1"} and {r["split"] for r in rows} == {"val"}
+    last = result.history[-1]["acc_val"]
+    assert {r["task"]: r["accuracy"] for r in rows[2:]} == last
+
+
 def test_per_task_bt_trains_one_scalar_model_per_task(rng: np.random.Generator) -> None:
     data = make_random_pairs(rng, 48, tasks=("a b", "c d", "e f"))
     cfg = TrainConfig(
