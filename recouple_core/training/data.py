@@ -141,8 +141,8 @@ class StoredSegments:
         """Dense (len(index), T, *item) frames of the segments at ``index``.
 
         Each segment is a contiguous block of its source, so a batch is one copy per segment.
-        On the CPU the copies go through numpy (``np.stack`` of the blocks), which here was
-        about 5× faster than torch's stack or advanced indexing of uint8 frames.
+        On the CPU the copies go through numpy (``np.stack`` of the blocks): on our 2-core
+        CPU, torch's stack and advanced indexing of uint8 frames were several times slower.
         """
         picks = list(zip(self.source[index].tolist(), self.offset[index].tolist(), strict=True))
         if not picks:
