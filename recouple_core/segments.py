@@ -176,16 +176,23 @@ class SegmentArray:
             raise TypeError("SegmentArray: index with an array or a slice (use gather for one)")
         return SegmentArray(self.sources, self.source[index], self.offset[index], self.length)
 
-    def gather(self, index: np.ndarray | None = None) -> np.ndarray:
-        """The dense (len(index), T, *item) frames of the segments at ``index`` (all if None)."""
+    def picks(self, index: np.ndarray | None = None) -> list[tuple[int, int]]:
+        """(source, offset) of the segments at ``index`` (all if None), as Python ints."""
         source = self.source if index is None else self.source[index]
         offset = self.offset if index is None else self.offset[index]
-        out = np.empty((len(source), self.length, *self.sources[0].shape[1:]), self.dtype)
-        steps = np.arange(self.length)
-        for k in np.unique(source):
-            mask = source == k
-            out[mask] = self.sources[int(k)][offset[mask][:, None] + steps]
-        return out
+        return list(zip(source.tolist(), offset.tolist(), strict=True))
+
+    def gather(self, index: np.ndarray | None = None) -> np.ndarray:
+        """The dense (len(index), T, *item) frames of the segments at ``index`` (all if None).
+
+        Each segment is a contiguous block of its source, so this is one copy per segment
+        (``np.stack`` of the blocks: on our 2-core CPU, torch's stack and advanced indexing of
+        uint8 frames were several times slower, ``bench/pair_memory.py``).
+        """
+        picks = self.picks(index)
+        if not picks:
+            return np.empty((0, *self.shape[1:]), self.dtype)
+        return np.stack([self.sources[s][o : o + self.length] for s, o in picks])
 
     def __array__(self, dtype: Any = None, copy: bool | None = None) -> np.ndarray:
         dense = self.gather()

@@ -106,13 +106,17 @@ class PairTensors:
 
 
 class StoredSegments:
-    """A :class:`SegmentArray` on a device: frame sources as tensors, segments as indices.
+    """A :class:`SegmentArray` for the trainer: batches of dense frames on ``device``.
+
+    On the CPU a batch is :meth:`SegmentArray.gather` (the numpy frames, no copy of the
+    sources). On another device the sources are moved there once and a batch stacks its
+    segments' blocks there.
 
     Args:
         segments: The segments.
-        frames: Already-moved sources by :func:`source_key` (filled in, so that both sides,
-            which share frames, share the tensor too).
-        device: Where the tensors live.
+        frames: Sources already moved to ``device``, by :func:`source_key` (filled in, so that
+            both sides, which share frames, share the tensor too).
+        device: Where the batches live.
     """
 
     def __init__(
@@ -121,36 +125,29 @@ class StoredSegments:
         frames: dict[tuple[Any, ...], torch.Tensor],
         device: torch.device,
     ) -> None:
-        keys = [source_key(src) for src in segments.sources]
-        for key, src in zip(keys, segments.sources, strict=True):
-            if key not in frames:
-                frames[key] = torch.as_tensor(src, device=device)
-        self.sources = [frames[key] for key in keys]
-        self.source = torch.as_tensor(segments.source, device=device)
-        self.offset = torch.as_tensor(segments.offset, device=device)
-        self.length = segments.length
-        self.item = segments.shape[2:]
+        self.segments = segments
         self.device = device
-        # On the CPU the tensors share memory with these arrays (no copy).
-        self.arrays = [f.numpy() for f in self.sources] if device.type == "cpu" else []
+        self.sources: list[torch.Tensor] = []
+        if device.type != "cpu":
+            keys = [source_key(src) for src in segments.sources]
+            for key, src in zip(keys, segments.sources, strict=True):
+                if key not in frames:
+                    frames[key] = torch.as_tensor(src, device=device)
+            self.sources = [frames[key] for key in keys]
 
     def __getitem__(self, index: torch.Tensor) -> torch.Tensor:
         return self.gather(index)
 
     def gather(self, index: torch.Tensor) -> torch.Tensor:
-        """Dense (len(index), T, *item) frames of the segments at ``index``.
-
-        Each segment is a contiguous block of its source, so a batch is one copy per segment.
-        On the CPU the copies go through numpy (``np.stack`` of the blocks): on our 2-core
-        CPU, torch's stack and advanced indexing of uint8 frames were several times slower.
-        """
-        picks = list(zip(self.source[index].tolist(), self.offset[index].tolist(), strict=True))
+        """Dense (len(index), T, *item) frames of the segments at ``index``."""
+        idx = index.cpu().numpy()
+        if not self.sources:
+            return torch.from_numpy(self.segments.gather(idx))
+        picks = self.segments.picks(idx)
         if not picks:
-            return self.sources[0].new_empty((0, self.length, *self.item))
-        if self.arrays:
-            blocks = [self.arrays[s][o : o + self.length] for s, o in picks]
-            return torch.from_numpy(np.stack(blocks))
-        return torch.stack([self.sources[s][o : o + self.length] for s, o in picks])
+            return self.sources[0].new_empty((0, *self.segments.shape[1:]))
+        length = self.segments.length
+        return torch.stack([self.sources[s][o : o + length] for s, o in picks])
 
 
 def _observations(
