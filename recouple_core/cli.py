@@ -52,6 +52,9 @@ def register(subparsers: Any) -> None:
     _add_encoder_args(confound)
     confound.set_defaults(handler=run_bench_confound)
     _add_bench_paper(bench)
+    from recouple_core.benchmarks.kit import add_parsers
+
+    add_parsers(bench)
 
 
 def _add_bench_paper(bench: Any) -> None:

@@ -415,6 +415,28 @@ def mean_over_tasks(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     ]
 
 
+def pairs_line(experiments: Sequence[Experiment]) -> str:
+    """The report's line of pair counts per setting and split."""
+    return "Pairs: " + "; ".join(
+        f"{e.setting or 'all'}: {e.train.n_pairs} train, "
+        + ", ".join(f"{k} {v.n_pairs}" for k, v in e.splits.items())
+        for e in experiments
+    )
+
+
+def write_table_report(
+    name: str, rows: Sequence[dict[str, Any]], out_dir: Path, notes: Sequence[str]
+) -> dict[str, Path]:
+    """DIR/results.{csv,md,png} of table ``name`` (means over tasks where the paper has them)."""
+    return write_report(
+        mean_over_tasks(rows) if name in MEAN_OVER_TASKS else rows,
+        out_dir,
+        title=f"Paper table: {name}",
+        notes=[n for n in notes if n],
+        paper=PAPER.get(name),
+    )
+
+
 def run_table(
     name: str,
     *,
@@ -447,11 +469,7 @@ def run_table(
     data_seconds = time.perf_counter() - start
     total = sum(len(e.methods) for e in experiments) * len(seeds)
     bar = tqdm(total=total, desc=f"{name} models", disable=not progress)
-    pairs = "Pairs: " + "; ".join(
-        f"{e.setting or 'all'}: {e.train.n_pairs} train, "
-        + ", ".join(f"{k} {v.n_pairs}" for k, v in e.splits.items())
-        for e in experiments
-    )
+    pairs = pairs_line(experiments)
     rows: list[dict[str, Any]] = []
     paths: dict[str, Path] = {}
     # Seeds outermost, and the report rewritten after each: a long table that is stopped
@@ -472,12 +490,6 @@ def run_table(
             pairs + ".",
             *(n for e in experiments for n in e.notes),
         ]
-        paths = write_report(
-            mean_over_tasks(rows) if name in MEAN_OVER_TASKS else rows,
-            out_dir,
-            title=f"Paper table: {name}",
-            notes=[n for n in notes if n],
-            paper=PAPER.get(name),
-        )
+        paths = write_table_report(name, rows, out_dir, notes)
     bar.close()
     return paths

@@ -12,6 +12,11 @@ Encoders are named by a spec string (used on the command line and stored in chec
   last hidden state, no normalisation (for T5 checkpoints the encoder stack only, EOS included,
   as the authors' release does with t5-small).
 - ``hashing:D``: a deterministic bag-of-words hashing encoder for unit tests; no model at all.
+
+:class:`PrecomputedEncoder` serves a fixed table of another encoder's embeddings under that
+encoder's spec, for machines that cannot load the model (the device kit,
+``recouple_core.benchmarks.kit``): :func:`save_embeddings` writes the table,
+:func:`load_embeddings` reads it.
 """
 
 from __future__ import annotations
@@ -223,6 +228,64 @@ class CachedEncoder:
                 "INSERT OR REPLACE INTO emb VALUES (?, ?, ?)",
                 [(self.spec, t, v.tobytes()) for t, v in zip(texts, vectors, strict=True)],
             )
+
+
+class PrecomputedEncoder:
+    """Embeddings looked up in a fixed table, under the spec of the encoder that made them.
+
+    Args:
+        spec: The spec of the encoder that computed the table.
+        table: Text → float32 (D,) vector.
+        dim: Embedding width D (needed when ``table`` is empty).
+
+    Raises (from :meth:`encode`):
+        ValueError: Naming the first text that is not in the table.
+    """
+
+    def __init__(self, spec: str, table: dict[str, np.ndarray], dim: int) -> None:
+        self.spec = spec
+        self.dim = dim
+        self.table = table
+        for text, vec in table.items():
+            if vec.shape != (dim,):
+                raise ValueError(f"embedding of {text!r}: shape {vec.shape}, expected ({dim},)")
+
+    def encode(self, texts: Sequence[str]) -> np.ndarray:
+        """The stored vectors of ``texts``; float32 (len(texts), D)."""
+        missing = [t for t in texts if t not in self.table]
+        if missing:
+            raise ValueError(
+                f"text {missing[0]!r} has no precomputed {self.spec} embedding "
+                f"({len(set(missing))} missing of {len(set(texts))})"
+            )
+        if not texts:
+            return np.zeros((0, self.dim), np.float32)
+        return np.stack([self.table[t] for t in texts]).astype(np.float32)
+
+
+def save_embeddings(path: str | Path, encoder: LanguageEncoder, texts: Sequence[str]) -> Path:
+    """Embed the distinct ``texts`` with ``encoder`` and write them for :func:`load_embeddings`."""
+    distinct = sorted(set(texts))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("wb") as fh:
+        np.savez_compressed(
+            fh,
+            spec=np.asarray(encoder.spec),
+            texts=np.asarray(distinct, dtype=str),
+            vectors=encoder.encode(distinct).reshape(len(distinct), encoder.dim),
+        )
+    return path
+
+
+def load_embeddings(path: str | Path) -> PrecomputedEncoder:
+    """The :class:`PrecomputedEncoder` of a file written by :func:`save_embeddings`."""
+    with np.load(path, allow_pickle=False) as z:
+        vectors = z["vectors"].astype(np.float32)
+        texts = [str(t) for t in z["texts"]]
+        return PrecomputedEncoder(
+            str(z["spec"]), dict(zip(texts, vectors, strict=True)), vectors.shape[1]
+        )
 
 
 def minilm_path() -> Path:
