@@ -45,10 +45,14 @@ class LossWeights:
 
 
 class LossOutput(NamedTuple):
-    """The scalar loss and detached per-term means for logging."""
+    """The scalar loss and detached per-term means for logging.
+
+    The terms stay tensors (on the loss's device) so that a training step never waits for the
+    device; ``float()`` them where they are logged.
+    """
 
     loss: torch.Tensor
-    terms: dict[str, float]
+    terms: dict[str, torch.Tensor]
 
 
 def bce(logit: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
@@ -98,7 +102,7 @@ class RewardLoss(ABC):
             per_pair = torch.where(has_reason, with_reason, plain)
         else:
             per_pair = plain
-        logged = {k: float(v.detach().mean()) for k, v in terms.items()}
+        logged = {k: v.detach().mean() for k, v in terms.items()}
         return LossOutput(per_pair.mean(), logged)
 
     @abstractmethod

@@ -108,15 +108,18 @@ class PairTensors:
 class StoredSegments:
     """A :class:`SegmentArray` for the trainer: batches of dense frames on ``device``.
 
-    On the CPU a batch is :meth:`SegmentArray.gather` (the numpy frames, no copy of the
-    sources). On another device the sources are moved there once and a batch stacks its
-    segments' blocks there.
+    On the CPU a batch is :meth:`SegmentArray.gather` (numpy copies of each segment's block,
+    no copy of the sources; faster there than torch's indexing of uint8 frames). On another
+    device the sources are moved there once, as one flat tensor, and a batch is one indexing
+    of it by ``start[index] + arange(T)``: no per-batch transfer and no wait for the device.
 
     Args:
         segments: The segments.
-        frames: Sources already moved to ``device``, by :func:`source_key` (filled in, so that
-            both sides, which share frames, share the tensor too).
+        frames: Flat sources already on ``device``, by their :func:`source_key` tuple (filled
+            in, so that both sides, which share frames, share the tensor too).
         device: Where the batches live.
+        flat: Use the flat-tensor path (default: on every device but the CPU; tests run it on
+            the CPU).
     """
 
     def __init__(
@@ -124,30 +127,32 @@ class StoredSegments:
         segments: SegmentArray,
         frames: dict[tuple[Any, ...], torch.Tensor],
         device: torch.device,
+        *,
+        flat: bool | None = None,
     ) -> None:
         self.segments = segments
         self.device = device
-        self.sources: list[torch.Tensor] = []
-        if device.type != "cpu":
-            keys = [source_key(src) for src in segments.sources]
-            for key, src in zip(keys, segments.sources, strict=True):
-                if key not in frames:
-                    frames[key] = torch.as_tensor(src, device=device)
-            self.sources = [frames[key] for key in keys]
+        self.flat: torch.Tensor | None = None
+        if flat if flat is not None else device.type != "cpu":
+            key = tuple(source_key(src) for src in segments.sources)
+            if key not in frames:
+                sources = [torch.as_tensor(src) for src in segments.sources]
+                frames[key] = torch.cat(sources).to(device)
+            self.flat = frames[key]
+            first = np.cumsum([0, *(len(src) for src in segments.sources[:-1])])
+            start = first[segments.source] + segments.offset  # (N,) flat row of step 0
+            self.start = torch.as_tensor(start, device=device)
+            self.steps = torch.arange(segments.length, device=device)
 
     def __getitem__(self, index: torch.Tensor) -> torch.Tensor:
         return self.gather(index)
 
     def gather(self, index: torch.Tensor) -> torch.Tensor:
         """Dense (len(index), T, *item) frames of the segments at ``index``."""
-        idx = index.cpu().numpy()
-        if not self.sources:
-            return torch.from_numpy(self.segments.gather(idx))
-        picks = self.segments.picks(idx)
-        if not picks:
-            return self.sources[0].new_empty((0, *self.segments.shape[1:]))
-        length = self.segments.length
-        return torch.stack([self.sources[s][o : o + length] for s, o in picks])
+        if self.flat is None:
+            return torch.from_numpy(self.segments.gather(index.cpu().numpy()))
+        rows = self.start[index].unsqueeze(1) + self.steps  # (B, T)
+        return self.flat[rows]
 
 
 def _observations(

@@ -147,13 +147,16 @@ class RewardTrainer:
         optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         result = TrainResult(model=model, config=cfg, selected=cfg.select)
         best_acc, best_state, stale = -1.0, None, 0
-        order = torch.randperm(len(train), generator=generator)
+        # The permutation is drawn on the CPU (the same numbers on every device) and moved
+        # once per epoch, so that a batch's index needs no transfer.
+        order = torch.randperm(len(train), generator=generator).to(train.device)
         cursor = 0
         bar = tqdm(total=cfg.max_updates, disable=not self.progress, desc=cfg.method, leave=False)
         for update in range(1, cfg.max_updates + 1):
             if cursor + cfg.batch_size > len(train) and cursor > 0:
-                order, cursor = torch.randperm(len(train), generator=generator), 0
-            index = order[cursor : cursor + cfg.batch_size].to(train.device)
+                order = torch.randperm(len(train), generator=generator).to(train.device)
+                cursor = 0
+            index = order[cursor : cursor + cfg.batch_size]
             cursor += cfg.batch_size
             out = loss_step(model, loss_fn, train.batch(index))
             optimizer.zero_grad(set_to_none=True)
@@ -162,7 +165,8 @@ class RewardTrainer:
             bar.update()
             if not val or (update % cfg.eval_every and update != cfg.max_updates):
                 continue
-            entry = self._evaluate(model, val, update, float(out.loss.detach()), out.terms)
+            terms = {k: float(v) for k, v in out.terms.items()}
+            entry = self._evaluate(model, val, update, float(out.loss.detach()), terms)
             result.history.append(entry)
             bar.set_postfix(loss=f"{entry['loss']:.3f}", acc=f"{entry['acc']:.3f}")
             if entry["acc"] > best_acc:

@@ -12,7 +12,7 @@ from recouple_core.config import TrainConfig
 from recouple_core.dataset import DatasetError, PreferenceData, concat_preferences, load_preferences
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.segments import SegmentArray
-from recouple_core.training.data import PairTensors
+from recouple_core.training.data import PairTensors, StoredSegments
 from recouple_core.training.trainer import RewardTrainer
 
 ENC = load_language_encoder("hashing:16")
@@ -156,3 +156,21 @@ def test_batches_and_training_match_dense_pairs(rng: np.random.Generator) -> Non
     ]
     assert [h["loss"] for h in runs[0].history] == [h["loss"] for h in runs[1].history]
     assert runs[0].history[-1]["acc"] == runs[1].history[-1]["acc"]
+
+
+def test_the_device_path_indexes_one_flat_copy_shared_by_both_sides(
+    rng: np.random.Generator,
+) -> None:
+    # The path every non-CPU device takes, run on the CPU: sources concatenated once.
+    data = _pairs(rng)
+    frames: dict = {}
+    sides = [
+        StoredSegments(getattr(data, k), frames, torch.device("cpu"), flat=True)
+        for k in ("obs_a", "obs_b")
+    ]
+    assert len(frames) == 1 and sides[0].flat is sides[1].flat
+    assert sides[0].flat.shape[0] == sum(len(s) for s in data.obs_a.sources)
+    index = torch.tensor([5, 0, 23, 5, 11])
+    for side, key in zip(sides, ("obs_a", "obs_b"), strict=True):
+        expected = np.asarray(getattr(data, key))[index.numpy()]
+        np.testing.assert_array_equal(side[index].numpy(), expected)
