@@ -695,4 +695,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Through the imported module, so that the workers unpickle its functions and jobs by
+    # their real names rather than as __main__'s.
+    from recouple_core.benchmarks import kit
+
+    sys.exit(kit.main())
