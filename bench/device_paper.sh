@@ -11,6 +11,8 @@
 # DEADLINE_MIN minutes (recouple_core/benchmarks/kit.py plans what fits, claims first) and
 # returns $OUT/summary.md and $OUT/device-run.tar.gz (every table's results.md/.csv/.png,
 # plan.csv, jobs.csv, rows.csv, the log). Needs only PyTorch, numpy, tqdm and matplotlib there.
+# Device time: the machine's start (1-2 min), the device checks and probes (under 1 min), then
+# DEADLINE_MIN; the default 7.5 leaves room in the 15 minutes for one quick rerun.
 set -uo pipefail
 export PYTHONUNBUFFERED=1 HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1
 OUT=${OUT:-/tmp/device-out}

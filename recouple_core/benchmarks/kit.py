@@ -14,15 +14,23 @@ all, machine start included. So ``recouple bench paper --profile paper`` is spli
   ``workers`` processes that share the GPU (one small model's updates leave it mostly idle).
   It first times a probe of each kind of job under the same concurrency (two short runs, so
   that the per-job overhead and the update rate separate), then plans, in priority order, the
-  jobs that end before the deadline: seed 0 before seed 1, the tables in the order given,
-  ReCouPLe-EC, BT-Multi and RFP (the paper's claims) before the other methods. As each job
+  jobs that end before the deadline: seed 0 before seed 1; within a seed the methods that the
+  paper's claims compare (``CLAIMS``) first, then the tables in the order given and the
+  methods in ``METHOD_PRIORITY``. As each job
   ends its rows are appended and its table's report rewritten (:func:`write_table_report`:
   ours beside the paper's numbers); ``summary.md`` gives the device, the measured rates, the
   plan and what ran.
 
+Before the jobs, :func:`device_checks` tests what the CPU tests cannot: stored image segments
+gathered on the device, a short ReCouPLe-EC run there against the CPU's, and the seconds per
+image update at the paper's frame size (to size the image tables' paper budget, whose data do
+not fit a kit: 15 GB of frames).
+
 A job is :func:`~recouple_core.benchmarks.paper.run_experiment` on one method and seed, the
-code ``recouple bench paper`` runs, so its numbers are those that command gives for that
-(method, seed) on the same device. Nothing here selects on validation data.
+code ``recouple bench paper`` runs. The kit's embeddings equal the live encoder's to about
+1e-7 (MiniLM's output moves that much with the other texts of its batch), so a job's numbers
+are that command's for the (method, seed) on the same device, up to that float noise. Nothing
+here selects on validation data.
 """
 
 from __future__ import annotations
@@ -61,12 +69,20 @@ from recouple_core.encoders.language import (
     load_embeddings,
     save_embeddings,
 )
+from recouple_core.segments import SegmentArray
 
 KIT_FILE = "kit.json"
 EMBEDDINGS = "embeddings.npz"
 FORMAT = 1
 METHOD_PRIORITY = ("recouple-ec", "bt-multi", "rfp", "recouple-ic", "bt")
-"""Methods in the order the plan takes them: the paper's claims compare the first three."""
+"""Methods in the order the plan takes them within a table."""
+CLAIMS = {
+    "maniskill": ("recouple-ec", "bt-multi", "rfp"),
+    "metaworld": ("recouple-ec", "recouple-ic", "bt-multi"),
+}
+"""The methods each of the paper's claims compares (ManiSkill: EC above BT-Multi and RFP OOD;
+Meta-World: both ReCouPLe variants above BT-Multi on the novel task): within a seed, these
+jobs come before every other."""
 SAFETY = 1.15
 """The plan counts each job as this many times its probed estimate."""
 VERSIONED = ("numpy", "torch", "transformers", "mani-skill", "metaworld", "recouple")
@@ -287,6 +303,7 @@ def kit_jobs(
         jobs,
         key=lambda j: (
             j.seed,
+            resolve_method(j.method) not in CLAIMS.get(j.table, ()),
             order[j.table],
             rank.get(resolve_method(j.method), len(rank)),
             j.experiment,
@@ -347,6 +364,127 @@ def _run_job(job: Job, estimate: float, deadline: float | None) -> dict[str, Any
         "rows": [{"table": job.table, **r} for r in rows],
         "seconds": time.perf_counter() - start,
     }
+
+
+# ----------------------------------------------------------------------------- checks
+
+
+def synthetic_image_pairs(n: int, length: int, size: int, seed: int = 0) -> PreferenceData:
+    """Image pairs of random frames held once (stored segments), for checks needing no simulator."""
+    rng = np.random.default_rng(seed)
+    episodes = [
+        rng.integers(0, 256, (4, 2 * length, size, size, 3), dtype=np.uint8) for _ in range(2)
+    ]
+
+    def side() -> SegmentArray:
+        source, episode = rng.integers(0, 2, n), rng.integers(0, 4, n)
+        return SegmentArray.from_episodes(
+            episodes, source, episode, rng.integers(0, length + 1, n), length
+        )
+
+    return PreferenceData(
+        obs_a=side(),
+        act_a=rng.normal(size=(n, length, 4)).astype(np.float32),
+        obs_b=side(),
+        act_b=rng.normal(size=(n, length, 4)).astype(np.float32),
+        label=rng.integers(0, 2, n).astype(np.float32),
+        task_id=rng.integers(0, 2, n),
+        task_texts=("lift the cube", "push the cube"),
+        rationale=np.where(rng.random(n) < 0.5, "the cube is larger", ""),
+    )
+
+
+def device_checks(device: str, *, timing: bool = True) -> list[dict[str, str]]:
+    """What the CPU tests cannot show about ``device``: rows of (check, result, detail).
+
+    - Stored image segments gathered on the device equal the CPU's gather (exactly).
+    - ReCouPLe-EC on stored image pairs trains on the device as on the CPU (losses of 10
+      updates from one seed within 1e-3 relative).
+    - With ``timing``: seconds per image update at the paper's frames (128×128, T = 64) for a
+      few batch sizes, so that the paper's image budget can be sized (100k updates, batch 256).
+    """
+    import torch
+
+    from recouple_core.config import TrainConfig
+    from recouple_core.encoders.language import HashingEncoder
+    from recouple_core.training.data import StoredSegments
+    from recouple_core.training.fit import fit
+
+    rows: list[dict[str, str]] = []
+    data = synthetic_image_pairs(32, 8, 32)
+    index = torch.randperm(32, generator=torch.Generator().manual_seed(0))[:16]
+    segments = data.obs_a
+    assert isinstance(segments, SegmentArray)
+    stored = StoredSegments(segments, {}, torch.device(device), flat=True)
+    expected = torch.from_numpy(segments.gather(index.numpy()))
+    equal = torch.equal(stored[index.to(device)].cpu(), expected)
+    rows.append(
+        {
+            "check": "stored image segments gathered on the device",
+            "result": "pass" if equal else "FAIL",
+            "detail": "equal to the CPU's gather" if equal else "differ from the CPU's gather",
+        }
+    )
+    encoder = HashingEncoder(16)
+    losses = []
+    for where in ("cpu", device):
+        cfg = TrainConfig(
+            method="recouple-ec",
+            max_updates=10,
+            batch_size=8,
+            eval_every=5,
+            hidden=(64, 64),
+            seed=0,
+            device=where,
+        )
+        run = fit(data, {"val": data}, cfg, encoder, progress=False).models[None]
+        losses.append(np.array([h["loss"] for h in run.history]))
+    diff = float(np.max(np.abs(losses[1] - losses[0]) / np.maximum(np.abs(losses[0]), 1e-6)))
+    rows.append(
+        {
+            "check": "ReCouPLe-EC on stored image pairs, device against CPU",
+            "result": "pass" if diff < 1e-3 else "FAIL",
+            "detail": f"losses at updates 5, 10: max relative difference {diff:.1e}",
+        }
+    )
+    if timing:
+        rows += _image_timing(device)
+    return rows
+
+
+def _image_timing(device: str) -> list[dict[str, str]]:
+    import torch
+
+    from recouple_core.config import TrainConfig
+    from recouple_core.encoders.language import HashingEncoder
+    from recouple_core.training.fit import fit
+
+    data = synthetic_image_pairs(64, 64, 128)
+    rows = []
+    for batch in (16, 64):
+        seconds = []
+        try:
+            for updates in (2, 6):
+                cfg = TrainConfig(
+                    method="recouple-ec", max_updates=updates, batch_size=batch, device=device
+                )
+                start = time.perf_counter()
+                fit(data, {}, cfg, HashingEncoder(384), progress=False)
+                if device.startswith("cuda"):
+                    torch.cuda.synchronize()
+                seconds.append(time.perf_counter() - start)
+        except torch.OutOfMemoryError:
+            rows.append({"check": f"image update, batch {batch}", "result": "out of memory"})
+            break
+        per_update = (seconds[1] - seconds[0]) / 4
+        rows.append(
+            {
+                "check": f"image update at 128×128, T = 64, batch {batch}, fp32",
+                "result": f"{per_update:.3f} s",
+                "detail": f"100k updates: {per_update * 1e5 / 3600:.1f} h at this batch",
+            }
+        )
+    return rows
 
 
 # ----------------------------------------------------------------------------- run
@@ -493,6 +631,8 @@ def run_kit(
     deadline_s: float = 420.0,
     probe_updates: int = 500,
     max_updates: int | None = None,
+    checks_first: bool = True,
+    check_timing: bool = True,
     command: str = "",
     log: Any = None,
 ) -> dict[str, Any]:
@@ -509,6 +649,8 @@ def run_kit(
         deadline_s: Seconds from the start by which every job must have ended (probes count).
         probe_updates: Updates of the shorter probe run (the longer runs three times as many).
         max_updates: Override of the kit's budget (smoke tests; the reports say so).
+        checks_first: Run :func:`device_checks` before the jobs (their time counts).
+        check_timing: Include the paper-shaped image timing in the checks.
         command: The command line, for the reports.
         log: File for progress lines (default stderr).
 
@@ -531,6 +673,9 @@ def run_kit(
         f"{deadline_s / 60:.1f} min; see summary.md for the plan and the jobs left out.",
     ]
     reports = _Reports(kit, out_dir, [h for h in header if h])
+    checks = device_checks(device, timing=check_timing) if checks_first else []
+    for row in checks:
+        print(f"check {row['check']}: {row['result']} {row.get('detail', '')}", file=log)
     context = multiprocessing.get_context("spawn")
     probes: dict[str, Probe] = {}
     init = (str(kit_dir), device, threads)
@@ -578,6 +723,7 @@ def run_kit(
         "planned": len(planned),
         "done": sum(j["status"] == "done" for j in reports.jobs),
         "probes": [asdict(p) | {"rate": p.rate, "overhead": p.overhead} for p in probes.values()],
+        "checks": checks,
     }
     _write_summary(out_dir / "summary.md", summary, reports.jobs, left_out, budget, command)
     return summary
@@ -612,6 +758,11 @@ def _write_summary(
             f"{p['seconds'][0]:.1f}, {p['seconds'][1]:.1f} | {p['rate']:.0f} | "
             f"{p['rate'] * p['workers']:.0f} | {p['overhead']:.1f} |"
         )
+    if summary["checks"]:
+        lines += ["", "## Device checks", "", "| check | result | detail |", "|---|---|---|"]
+        lines += [
+            f"| {c['check']} | {c['result']} | {c.get('detail', '')} |" for c in summary["checks"]
+        ]
     lines += ["", "## Jobs", "", "| job | status | estimated s | seconds |", "|---|---|---|---|"]
     lines += [f"| {j['job']} | {j['status']} | {j['estimated_s']} | {j['seconds']} |" for j in jobs]
     lines += [f"| {j.name} | left out | | |" for j in left_out]
@@ -646,6 +797,12 @@ def add_parsers(bench: Any) -> None:
     run.add_argument("--deadline-min", type=float, default=7.0)
     run.add_argument("--probe-updates", type=int, default=500)
     run.add_argument("--max-updates", type=int, help="override the kit's budget (smoke tests)")
+    run.add_argument(
+        "--checks",
+        choices=["all", "quick", "none"],
+        default="all",
+        help="device checks before the jobs (quick: without the paper-shaped image timing)",
+    )
     run.set_defaults(handler=_run_run, command_line="recouple " + " ".join(sys.argv[1:]))
 
 
@@ -677,6 +834,8 @@ def _run_run(args: argparse.Namespace) -> int:
         deadline_s=args.deadline_min * 60,
         probe_updates=args.probe_updates,
         max_updates=args.max_updates,
+        checks_first=args.checks != "none",
+        check_timing=args.checks == "all",
         command=args.command_line,
     )
     print((args.out / "summary.md").read_text())

@@ -37,7 +37,9 @@ def toy() -> dict[str, list[Experiment]]:
         "maniskill": [
             Experiment("2-task", suite.train, splits, ("bt", "bt-multi", "recouple-ec"), 8)
         ],
-        "ablation": [Experiment("2-task", suite.train, splits, ("no-consistency",), 8)],
+        "metaworld": [
+            Experiment("2-task", suite.train, splits, ("no-consistency", "recouple-ic"), 8)
+        ],
     }
 
 
@@ -65,13 +67,14 @@ def test_pack_stores_shared_pairs_once_and_orders_jobs_by_claim(
     entry = kit["tables"]["maniskill"]["experiments"][0]
     assert entry["n_tasks"] == 2 and entry["kind"] == "T=4 obs=26 batch=256 fp32"
     jobs = kit_jobs(kit, [0, 1])
-    assert [j.name for j in jobs[:4]] == [
+    assert [j.name for j in jobs[:5]] == [  # the claims' methods, then the rest
         "maniskill/2-task/recouple-ec/seed 0",
         "maniskill/2-task/bt-multi/seed 0",
+        "metaworld/2-task/recouple-ic/seed 0",
         "maniskill/2-task/bt/seed 0",
-        "ablation/2-task/no-consistency/seed 0",
+        "metaworld/2-task/no-consistency/seed 0",
     ]
-    assert {j.seed for j in jobs[4:]} == {1}
+    assert {j.seed for j in jobs[5:]} == {1}
     assert next(j for j in jobs if j.method == "bt").kind.endswith("per-task×2")
     (tmp_path / EMBEDDINGS).unlink()
     with pytest.raises(ValueError, match=f"kit file {EMBEDDINGS} is missing"):
@@ -97,6 +100,7 @@ def test_run_trains_every_job_without_simulators_and_matches_bench_paper(
     out = tmp_path / "out"
     args = ["run", str(tmp_path / "kit"), "--out", str(out), "--device", "cpu"]
     args += ["--workers", "2", "--seeds", "2", "--probe-updates", "3", "--deadline-min", "15"]
+    args += ["--checks", "quick"]
     script = (
         "import sys\n"
         f"for name in {ABSENT!r}: sys.modules[name] = None\n"
@@ -109,17 +113,19 @@ def test_run_trains_every_job_without_simulators_and_matches_bench_paper(
     assert done.returncode == 0, done.stderr[-3000:]
     with (out / "jobs.csv").open() as fh:
         jobs = list(csv.DictReader(fh))
-    assert len(jobs) == 8 and {j["status"] for j in jobs} == {"done"}
+    assert len(jobs) == 10 and {j["status"] for j in jobs} == {"done"}
     with (out / "rows.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     models = {(r["table"], r["method"], r["seed"]) for r in rows}
-    assert len(models) == 8 and len(rows) == 8 * 2 * 2  # 2 tasks, 2 splits each
+    assert len(models) == 10 and len(rows) == 10 * 2 * 2  # 2 tasks, 2 splits each
     report = (out / "maniskill" / "results.md").read_text()
     assert "Models trained: 6:" in report and "(0." in report  # the paper's numbers beside
-    assert (out / "ablation" / "results.png").stat().st_size > 0
+    assert (out / "metaworld" / "results.png").stat().st_size > 0
     summary = (out / "summary.md").read_text()
-    assert "8 planned, 8 done, 0 left out" in summary
+    assert "10 planned, 10 done, 0 left out" in summary
     assert "| T=4 obs=26 batch=256 fp32 per-task×2 | 3, 9 |" in summary
+    assert "| stored image segments gathered on the device | pass |" in summary
+    assert "| ReCouPLe-EC on stored image pairs, device against CPU | pass |" in summary
     # A job's numbers are those of `recouple bench paper` (run_experiment) for that model.
     exp = toy["maniskill"][0]
     with tqdm(disable=True) as bar:
