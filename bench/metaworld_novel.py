@@ -127,14 +127,20 @@ def main() -> None:
     parser.add_argument("--precision", choices=["fp32", "bf16"], default="fp32")
     parser.add_argument("--encoder", default="minilm")
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
+    parser.add_argument(
+        "--profile",
+        choices=["quick", "paper"],
+        default="quick",
+        help="the suite's data: quick (the table's, half the paper's trajectories) or paper",
+    )
     parser.add_argument("--out", type=Path, default=Path("results/metaworld_novel"))
     args = parser.parse_args()
     torch.set_num_threads(2)
     start = time.perf_counter()
     encoder = load_language_encoder(args.encoder)
     cache = args.data_dir / "metaworld"
-    suite = build_metaworld_suite(cache, profile="quick", seed=0)
-    large = build_metaworld_suite(cache, profile="quick", seed=0, val_pairs=args.novel_pairs)
+    suite = build_metaworld_suite(cache, profile=args.profile, seed=0)
+    large = build_metaworld_suite(cache, profile=args.profile, seed=0, val_pairs=args.novel_pairs)
     val = concat_preferences([suite.val[t] for t in suite.val])
     splits = {"val": val, "novel-large": large.val[NOVEL]}
     methods = args.methods.split(",")
@@ -234,9 +240,11 @@ def report(
         "",
         f"Command: `python bench/metaworld_novel.py --updates {args.updates} --eval-every "
         f"{args.eval_every} --seeds {args.seeds} --methods {args.methods} --novel-pairs "
-        f"{args.novel_pairs} --precision {args.precision} --encoder {args.encoder}`",
+        f"{args.novel_pairs} --precision {args.precision} --encoder {args.encoder} "
+        f"--profile {args.profile}`",
         f"Training: {train_minutes:.1f} min summed over the models (this invocation "
-        f"{minutes:.1f} min, on a shared 2-core CPU). Quick-profile data (data seed 0), "
+        f"{minutes:.1f} min, on a shared 2-core CPU). {args.profile.capitalize()}-profile data "
+        "(data seed 0), "
         f"training seeds 0..{args.seeds - 1}, final weights at each pass (no selection), "
         "batch 256.",
         "",

@@ -459,12 +459,12 @@ def _image_timing(device: str) -> list[dict[str, str]]:
     from recouple_core.encoders.language import HashingEncoder
     from recouple_core.training.fit import fit
 
-    data = synthetic_image_pairs(64, 64, 128)
+    data = synthetic_image_pairs(128, 64, 128)
     rows = []
     for batch in (16, 64):
         seconds = []
         try:
-            for updates in (2, 6):
+            for updates in (1, 2, 6):  # the first (1 update) warms the kernels up
                 cfg = TrainConfig(
                     method="recouple-ec", max_updates=updates, batch_size=batch, device=device
                 )
@@ -476,7 +476,7 @@ def _image_timing(device: str) -> list[dict[str, str]]:
         except torch.OutOfMemoryError:
             rows.append({"check": f"image update, batch {batch}", "result": "out of memory"})
             break
-        per_update = (seconds[1] - seconds[0]) / 4
+        per_update = (seconds[2] - seconds[1]) / 4
         rows.append(
             {
                 "check": f"image update at 128×128, T = 64, batch {batch}, fp32",
