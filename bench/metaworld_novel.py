@@ -27,6 +27,7 @@ import csv
 import time
 from collections import Counter
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -133,14 +134,25 @@ def main() -> None:
         default="quick",
         help="the suite's data: quick (the table's, half the paper's trajectories) or paper",
     )
+    parser.add_argument(
+        "--val-profile",
+        choices=["quick", "paper"],
+        help="validation pairs from this profile's held-out trajectories (default: --profile)",
+    )
     parser.add_argument("--out", type=Path, default=Path("results/metaworld_novel"))
     args = parser.parse_args()
     torch.set_num_threads(2)
     start = time.perf_counter()
     encoder = load_language_encoder(args.encoder)
     cache = args.data_dir / "metaworld"
-    suite = build_metaworld_suite(cache, profile=args.profile, seed=0)
-    large = build_metaworld_suite(cache, profile=args.profile, seed=0, val_pairs=args.novel_pairs)
+    args.val_profile = args.val_profile or args.profile
+    trained_on = build_metaworld_suite(cache, profile=args.profile, seed=0)
+    held_out = build_metaworld_suite(cache, profile=args.val_profile, seed=0)
+    large = build_metaworld_suite(
+        cache, profile=args.val_profile, seed=0, val_pairs=args.novel_pairs
+    )
+    # Training pairs of one profile, validation pairs of another's held-out trajectories.
+    suite = SimpleNamespace(train=trained_on.train, val=held_out.val)
     val = concat_preferences([suite.val[t] for t in suite.val])
     splits = {"val": val, "novel-large": large.val[NOVEL]}
     methods = args.methods.split(",")
@@ -241,10 +253,11 @@ def report(
         f"Command: `python bench/metaworld_novel.py --updates {args.updates} --eval-every "
         f"{args.eval_every} --seeds {args.seeds} --methods {args.methods} --novel-pairs "
         f"{args.novel_pairs} --precision {args.precision} --encoder {args.encoder} "
-        f"--profile {args.profile}`",
+        f"--profile {args.profile} --val-profile {args.val_profile}`",
         f"Training: {train_minutes:.1f} min summed over the models (this invocation "
-        f"{minutes:.1f} min, on a shared 2-core CPU). {args.profile.capitalize()}-profile data "
-        "(data seed 0), "
+        f"{minutes:.1f} min, on a shared 2-core CPU). Training pairs from the "
+        f"{args.profile} profile's trajectories, validation pairs from the {args.val_profile} "
+        "profile's held-out ones (data seed 0), "
         f"training seeds 0..{args.seeds - 1}, final weights at each pass (no selection), "
         "batch 256.",
         "",
