@@ -135,6 +135,9 @@ def main() -> None:
         help="the suite's data: quick (the table's, half the paper's trajectories) or paper",
     )
     parser.add_argument(
+        "--data-seed", type=int, default=0, help="seeds the trajectories, pairs and labels"
+    )
+    parser.add_argument(
         "--val-profile",
         choices=["quick", "paper"],
         help="validation pairs from this profile's held-out trajectories (default: --profile)",
@@ -146,10 +149,11 @@ def main() -> None:
     encoder = load_language_encoder(args.encoder)
     cache = args.data_dir / "metaworld"
     args.val_profile = args.val_profile or args.profile
-    trained_on = build_metaworld_suite(cache, profile=args.profile, seed=0)
-    held_out = build_metaworld_suite(cache, profile=args.val_profile, seed=0)
+    data_seed = args.data_seed
+    trained_on = build_metaworld_suite(cache, profile=args.profile, seed=data_seed)
+    held_out = build_metaworld_suite(cache, profile=args.val_profile, seed=data_seed)
     large = build_metaworld_suite(
-        cache, profile=args.val_profile, seed=0, val_pairs=args.novel_pairs
+        cache, profile=args.val_profile, seed=data_seed, val_pairs=args.novel_pairs
     )
     # Training pairs of one profile, validation pairs of another's held-out trajectories.
     suite = SimpleNamespace(train=trained_on.train, val=held_out.val)
@@ -253,11 +257,12 @@ def report(
         f"Command: `python bench/metaworld_novel.py --updates {args.updates} --eval-every "
         f"{args.eval_every} --seeds {args.seeds} --methods {args.methods} --novel-pairs "
         f"{args.novel_pairs} --precision {args.precision} --encoder {args.encoder} "
-        f"--profile {args.profile} --val-profile {args.val_profile}`",
+        f"--profile {args.profile} --val-profile {args.val_profile} --data-seed "
+        f"{args.data_seed}`",
         f"Training: {train_minutes:.1f} min summed over the models (this invocation "
         f"{minutes:.1f} min, on a shared 2-core CPU). Training pairs from the "
         f"{args.profile} profile's trajectories, validation pairs from the {args.val_profile} "
-        "profile's held-out ones (data seed 0), "
+        f"profile's held-out ones (data seed {args.data_seed}), "
         f"training seeds 0..{args.seeds - 1}, final weights at each pass (no selection), "
         "batch 256.",
         "",
