@@ -47,7 +47,6 @@ from collections.abc import Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +61,7 @@ from recouple_core.benchmarks.paper import (
     run_experiment,
     write_table_report,
 )
+from recouple_core.benchmarks.provenance import installed_versions
 from recouple_core.config import resolve_method
 from recouple_core.dataset import ARRAY_KEYS, PreferenceData, load_preferences
 from recouple_core.encoders.language import (
@@ -114,13 +114,7 @@ def _job_kind(data: PreferenceData, overrides: Mapping[str, Any]) -> str:
 
 
 def _versions() -> dict[str, str]:
-    out = {"python": sys.version.split()[0]}
-    for name in VERSIONED:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    return {"python": sys.version.split()[0], **installed_versions(VERSIONED)}
 
 
 def pack_experiments(

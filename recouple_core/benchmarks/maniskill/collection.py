@@ -20,13 +20,13 @@ import os
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from recouple_core.benchmarks.maniskill.oracles import ScriptedOracle, make_env, rollout
+from recouple_core.benchmarks.provenance import installed_versions
 
 CACHE_FORMAT = 2  # 2: one file per chunk of a group, shared across tasks and counts
 ORACLE_VERSION = 2  # bump when oracles.py changes its behaviour: cached trajectories go stale
@@ -80,13 +80,7 @@ class Group:
 
 def package_versions() -> dict[str, str]:
     """Versions of the packages a collection depends on."""
-    versions = {}
-    for name in PACKAGES:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = "absent"
-    return versions
+    return installed_versions(PACKAGES)
 
 
 def _shared(config: Mapping[str, Any]) -> dict[str, Any]:

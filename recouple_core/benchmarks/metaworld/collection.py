@@ -14,12 +14,12 @@ import multiprocessing as mp
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from importlib import metadata
 
 import numpy as np
 
 from recouple_core.benchmarks.metaworld.episode import EnvPool, Episode
 from recouple_core.benchmarks.metaworld.tasks import TASKS
+from recouple_core.benchmarks.provenance import installed_versions
 
 NOISE_LEVELS = (0.1, 0.3, 0.5)
 SPLITS = ("train", "val")
@@ -155,10 +155,4 @@ def collect_jobs(
 
 def package_versions() -> dict[str, str]:
     """Versions of the packages a collection depends on."""
-    versions = {}
-    for name in PACKAGES:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = "absent"
-    return versions
+    return installed_versions(PACKAGES)
