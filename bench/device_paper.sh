@@ -20,6 +20,10 @@ KIT=${KIT:-.device/kit}
 RUN=/tmp/device-run
 mkdir -p "$OUT" "$RUN"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader || true
+# Stopped (SIGTERM) two minutes after the deadline at the latest, so that what ran is reported
+# and packed before the device tool's 10-minute limit.
+limit=$(awk "BEGIN { print int(${DEADLINE_MIN:-7.5} * 60 + 120) }")
+timeout "$limit" \
 python3 -m recouple_core.benchmarks.kit run "$KIT" --out "$RUN" --device "${DEVICE:-cuda}" \
     --workers "${WORKERS:-12}" --seeds "${SEEDS:-3}" --deadline-min "${DEADLINE_MIN:-7.5}" \
     --probe-updates "${PROBE_UPDATES:-500}" \

@@ -41,6 +41,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import signal
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -350,8 +351,11 @@ def _run_job(job: Job, estimate: float, deadline: float | None) -> dict[str, Any
         return {"job": job, "status": "skipped: would end after the deadline", "rows": []}
     start = time.perf_counter()
     exp = experiment_of(_WORKER["kit"], job)
-    with tqdm(disable=True) as bar:
-        rows = run_experiment(exp, [job.seed], _WORKER["encoder"], _WORKER["device"], bar)
+    try:
+        with tqdm(disable=True) as bar:
+            rows = run_experiment(exp, [job.seed], _WORKER["encoder"], _WORKER["device"], bar)
+    except Exception as exc:  # one failed job (out of memory, say) must not end the run
+        return {"job": job, "status": f"failed: {exc!r}"[:300], "rows": []}
     return {
         "job": job,
         "status": "done",
@@ -667,19 +671,41 @@ def run_kit(
         f"{deadline_s / 60:.1f} min; see summary.md for the plan and the jobs left out.",
     ]
     reports = _Reports(kit, out_dir, [h for h in header if h])
-    checks = device_checks(device, timing=check_timing) if checks_first else []
+    try:
+        checks = device_checks(device, timing=check_timing) if checks_first else []
+    except Exception as exc:  # reported, and the jobs still run
+        checks = [{"check": "device checks", "result": "FAIL", "detail": repr(exc)[:300]}]
     for row in checks:
         print(f"check {row['check']}: {row['result']} {row.get('detail', '')}", file=log)
-    context = multiprocessing.get_context("spawn")
     probes: dict[str, Probe] = {}
+    planned: list[tuple[Job, float]] = []
+    left_out: list[Job] = []
+
+    def summarise() -> dict[str, Any]:
+        summary = {
+            "device": _device_name(device),
+            "workers": workers,
+            "deadline_s": deadline_s,
+            "seconds": time.time() - start,
+            "jobs": len(jobs),
+            "planned": len(planned),
+            "done": sum(j["status"] == "done" for j in reports.jobs),
+            "probes": [
+                asdict(p) | {"rate": p.rate, "overhead": p.overhead} for p in probes.values()
+            ],
+            "checks": checks,
+        }
+        _write_summary(out_dir / "summary.md", summary, reports.jobs, left_out, budget, command)
+        return summary
+
     init = (str(kit_dir), device, threads)
-    with ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_init_worker, initargs=init
-    ) as pool:
+    context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=init)
+    finished = False
+    try:
         for job in jobs:
             if job.kind not in probes:
-                probes[job.kind] = _probe(pool, job, workers, probe_updates)
-                p = probes[job.kind]
+                probes[job.kind] = p = _probe(pool, job, workers, probe_updates)
                 print(
                     f"probe {job.kind}: {p.rate:.0f} updates/s per worker, "
                     f"{p.overhead:.1f} s overhead",
@@ -692,34 +718,35 @@ def run_kit(
             [{"job": j.name, "kind": j.kind, "estimated_s": round(e, 1)} for j, e in planned]
             + [{"job": j.name, "kind": j.kind, "estimated_s": "left out"} for j in left_out],
         )
-        print(f"plan: {len(planned)} of {len(jobs)} jobs before the deadline", file=log, flush=True)
-        futures: dict[Future, float] = {
-            pool.submit(_run_job, job, estimate / SAFETY, deadline): estimate
+        print(f"plan: {len(planned)} of {len(jobs)} jobs", file=log, flush=True)
+        summarise()
+        futures: dict[Future, tuple[Job, float]] = {
+            pool.submit(_run_job, job, estimate / SAFETY, deadline): (job, estimate)
             for job, estimate in planned
         }
         pending = set(futures)
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
-                result = future.result()
-                reports.add(result, futures[future])
+                job, estimate = futures[future]
+                try:
+                    result = future.result()
+                except Exception as exc:  # a worker that died (the pool is then broken)
+                    result = {"job": job, "status": f"failed: {exc!r}"[:300], "rows": []}
+                reports.add(result, estimate)
+                summarise()
                 print(
-                    f"{time.time() - start:6.0f} s  {result['job'].name}: {result['status']}",
+                    f"{time.time() - start:6.0f} s  {job.name}: {result['status']}",
                     file=log,
                     flush=True,
                 )
-    summary = {
-        "device": _device_name(device),
-        "workers": workers,
-        "deadline_s": deadline_s,
-        "seconds": time.time() - start,
-        "jobs": len(jobs),
-        "planned": len(planned),
-        "done": sum(j["status"] == "done" for j in reports.jobs),
-        "probes": [asdict(p) | {"rate": p.rate, "overhead": p.overhead} for p in probes.values()],
-        "checks": checks,
-    }
-    _write_summary(out_dir / "summary.md", summary, reports.jobs, left_out, budget, command)
+        finished = True
+    finally:  # also when stopped (Ctrl-C, the device script's timeout): what ran is reported
+        summary = summarise()
+        if not finished:  # stopped: abandon the running jobs rather than wait for them
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+        pool.shutdown(wait=finished, cancel_futures=True)
     return summary
 
 
@@ -817,8 +844,26 @@ def _run_pack(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stop(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"stopped by signal {signum}")
+
+
 def _run_run(args: argparse.Namespace) -> int:
-    summary = run_kit(
+    # SIGTERM (the device script's timeout) stops the run as Ctrl-C does: what ran is reported.
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        summary = _run_kit_from(args)
+    except KeyboardInterrupt as exc:
+        print(
+            f"{exc or 'interrupted'}: the reports under {args.out} hold what ran", file=sys.stderr
+        )
+        return 130
+    print((args.out / "summary.md").read_text())
+    return 0 if summary["done"] else 1
+
+
+def _run_kit_from(args: argparse.Namespace) -> dict[str, Any]:
+    return run_kit(
         args.kit,
         args.out,
         seeds=range(args.seeds),
@@ -832,8 +877,6 @@ def _run_run(args: argparse.Namespace) -> int:
         check_timing=args.checks == "all",
         command=args.command_line,
     )
-    print((args.out / "summary.md").read_text())
-    return 0 if summary["done"] else 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:

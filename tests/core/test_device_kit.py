@@ -142,3 +142,30 @@ def test_run_trains_every_job_without_simulators_and_matches_bench_paper(
         if (r["table"], r["method"], r["seed"]) == ("maniskill", "recouple-ec", "1")
     }
     assert remote == {(r["task"], r["split"]): r["accuracy"] for r in local}
+
+
+def test_a_stopped_run_reports_what_ran_and_leaves_no_workers(
+    tmp_path: Path, toy: dict[str, list[Experiment]]
+) -> None:
+    import signal
+    import time
+
+    pack_experiments(
+        toy, tmp_path / "kit", load_language_encoder("hashing:16"), profile="tiny", budget="toy"
+    )
+    out, log = tmp_path / "out", tmp_path / "log"
+    args = [sys.executable, "-m", "recouple_core.benchmarks.kit", "run", str(tmp_path / "kit")]
+    args += ["--out", str(out), "--device", "cpu", "--workers", "2", "--seeds", "1"]
+    args += ["--max-updates", "100000", "--probe-updates", "3", "--deadline-min", "600"]
+    with log.open("w") as fh:
+        run = subprocess.Popen([*args, "--checks", "none"], stderr=fh, stdout=fh)
+        deadline = time.monotonic() + 300
+        while "plan:" not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.5)
+        run.send_signal(signal.SIGTERM)  # what the device script's timeout sends
+        assert run.wait(timeout=60) == 130, log.read_text()[-2000:]
+    assert "the reports under" in log.read_text()
+    summary = (out / "summary.md").read_text()
+    assert "5 planned, 0 done" in summary
+    with (out / "plan.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == 5
