@@ -176,12 +176,6 @@ class SegmentArray:
             raise TypeError("SegmentArray: index with an array or a slice (use gather for one)")
         return SegmentArray(self.sources, self.source[index], self.offset[index], self.length)
 
-    def picks(self, index: np.ndarray | None = None) -> list[tuple[int, int]]:
-        """(source, offset) of the segments at ``index`` (all if None), as Python ints."""
-        source = self.source if index is None else self.source[index]
-        offset = self.offset if index is None else self.offset[index]
-        return list(zip(source.tolist(), offset.tolist(), strict=True))
-
     def gather(self, index: np.ndarray | None = None) -> np.ndarray:
         """The dense (len(index), T, *item) frames of the segments at ``index`` (all if None).
 
@@ -189,7 +183,9 @@ class SegmentArray:
         (``np.stack`` of the blocks: on our 2-core CPU, torch's stack and advanced indexing of
         uint8 frames were several times slower, ``bench/pair_memory.py``).
         """
-        picks = self.picks(index)
+        source = self.source if index is None else self.source[index]
+        offset = self.offset if index is None else self.offset[index]
+        picks = list(zip(source.tolist(), offset.tolist(), strict=True))
         if not picks:
             return np.empty((0, *self.shape[1:]), self.dtype)
         return np.stack([self.sources[s][o : o + self.length] for s, o in picks])

@@ -63,7 +63,7 @@ from recouple_core.benchmarks.paper import (
     write_table_report,
 )
 from recouple_core.benchmarks.provenance import installed_versions
-from recouple_core.config import resolve_method
+from recouple_core.config import METHODS, resolve_method
 from recouple_core.dataset import ARRAY_KEYS, PreferenceData, load_preferences
 from recouple_core.encoders.language import (
     LanguageEncoder,
@@ -271,8 +271,6 @@ def kit_jobs(
         seeds: Training seeds.
         max_updates: Override of the kit's budget (smoke tests; the reports say so).
     """
-    from recouple_core.config import METHODS
-
     rank = {m: i for i, m in enumerate(METHOD_PRIORITY)}
     order = {t: i for i, t in enumerate(kit["tables"])}
     jobs = []
@@ -329,14 +327,13 @@ def _data(name: str) -> PreferenceData:
     return cache[name]
 
 
-def experiment_of(kit: Mapping[str, Any], job: Job, load: Any = None) -> Experiment:
-    """The one-method :class:`Experiment` of ``job`` (``load``: file name → pairs)."""
-    load = load or _data
+def experiment_of(kit: Mapping[str, Any], job: Job) -> Experiment:
+    """The one-method :class:`Experiment` of ``job``, its pairs loaded once per worker."""
     exp = kit["tables"][job.table]["experiments"][job.experiment]
     return Experiment(
         exp["setting"],
-        load(exp["train"]),
-        {k: load(v) for k, v in exp["splits"].items()},
+        _data(exp["train"]),
+        {k: _data(v) for k, v in exp["splits"].items()},
         (job.method,),
         job.max_updates,
         overrides=exp["overrides"],
