@@ -130,16 +130,17 @@ def main() -> None:
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
     parser.add_argument(
         "--profile",
-        choices=["quick", "paper"],
+        choices=["quick", "paper", "half"],
         default="quick",
-        help="the suite's data: quick (the table's, half the paper's trajectories) or paper",
+        help="the suite's data: quick and paper hold the paper's trajectory counts, half holds "
+        "half of them (what quick held until 2026-12-14)",
     )
     parser.add_argument(
         "--data-seed", type=int, default=0, help="seeds the trajectories, pairs and labels"
     )
     parser.add_argument(
         "--val-profile",
-        choices=["quick", "paper"],
+        choices=["quick", "paper", "half"],
         help="validation pairs from this profile's held-out trajectories (default: --profile)",
     )
     parser.add_argument("--out", type=Path, default=Path("results/metaworld_novel"))

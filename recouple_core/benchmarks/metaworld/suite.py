@@ -1,6 +1,6 @@
 """The Meta-World suite (BENCHMARKS.md §2): trajectories, labelled pairs and play data.
 
-Profiles (trajectories per task; pair counts are the same in both):
+Profiles (trajectories per task; pair counts are the same in all):
 
 - ``paper``: the paper's counts for training trajectories, 400 noisy expert (σ 0.1 / 0.3 / 0.5),
   100 random, 100 other-init, 100 sibling; validation trajectories (collected separately, with
@@ -11,6 +11,8 @@ Profiles (trajectories per task; pair counts are the same in both):
   unchanged); with half the trajectories BT-Multi transferred to the novel task better and the
   paper's Meta-World claim did not show, with the paper's counts it does
   (results/metaworld_novel/findings.md), so the quick profile keeps the paper's data.
+- ``half``: those halved counts, kept so that the earlier runs can be reproduced (their
+  commands' ``--profile quick`` is ``--profile half`` today).
 
 Trajectories are collected for all four tasks (pick-place's training trajectories feed only its
 play data: it is the held-out task), cached under ``cache_dir`` in a folder named by the seed
@@ -105,6 +107,13 @@ PROFILES: Mapping[str, SuiteProfile] = {
         TrajectoryCounts(400, 100, 100, 100),
         TrajectoryCounts(100, 25, 25, 25),
         description="the paper's trajectory and pair counts (quick cuts the training budget only)",
+    ),
+    "half": SuiteProfile(
+        "half",
+        TrajectoryCounts(200, 50, 50, 50),
+        TrajectoryCounts(50, 12, 12, 12),
+        description="half the paper's trajectories per task (train 200/50/50/50, val "
+        "50/12/12/12; the quick profile until 2026-12-14); pair counts unchanged",
     ),
 }
 
