@@ -34,9 +34,10 @@ class Size:
 SIZES = {
     "tiny": Size((4, 1, 1, 1, 150), (4, 1, 1, 1, 150), 200, 60, 200, (64, 64), 1, 5),
     "small": Size((8, 2, 2, 2, 150), (4, 1, 1, 1, 150), 200, 100, 300, (256, 256), 2, 5),
-    # The batch benchmark's quick profile and budget (results/metaworld): GPU or patience.
+    # The batch benchmark's quick profile (the paper's trajectory counts) and budget
+    # (results/metaworld): GPU or patience.
     "benchmark": Size(
-        (200, 50, 50, 50, 500), (50, 12, 12, 12, 500), 2000, 100, 300, (512, 512), 3, 5
+        (400, 100, 100, 100, 500), (100, 25, 25, 25, 500), 2000, 100, 300, (512, 512), 3, 5
     ),
 }
 
