@@ -78,6 +78,13 @@ def _add_bench_paper(bench: Any) -> None:
         help="where simulator trajectories are cached",
     )
     p.add_argument("--max-updates", type=int, help="override the profile's budget")
+    p.add_argument(
+        "--data-profile",
+        help="build the suites' data of this profile instead of the profile's own, keeping its "
+        "budget: fifth (ManiSkill states, 100/25 episodes per cube and task, the quick data "
+        "until 2026-12-15) or half (Meta-World, half the trajectories, the quick data until "
+        "2026-12-14), to reproduce the reports made with them",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_encoder_args(p)
@@ -341,8 +348,12 @@ def run_bench_confound(args: argparse.Namespace) -> int:
 
 def run_bench_paper(args: argparse.Namespace) -> int:
     """``recouple bench paper``."""
-    from recouple_core.benchmarks.paper import run_table
+    from recouple_core.benchmarks.paper import check_data_profile, run_table
 
+    try:
+        check_data_profile(args.table, args.data_profile)
+    except ValueError as exc:
+        return _fail(str(exc))
     encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
     command = "recouple " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
     paths = run_table(
@@ -356,6 +367,7 @@ def run_bench_paper(args: argparse.Namespace) -> int:
         max_updates=args.max_updates,
         progress=not args.quiet,
         command=command,
+        data_profile=args.data_profile,
     )
     print(paths["md"].read_text())
     return 0

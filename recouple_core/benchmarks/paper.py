@@ -103,9 +103,14 @@ class TableContext:
     budget: Budget
     progress: bool
     device: str = "cpu"
+    data_profile: str | None = None
+    """The suites' data profile where it is not the profile's own (``--data-profile``: the
+    ManiSkill state suite's ``fifth``, Meta-World's ``half``, the quick data of earlier runs)."""
 
     def suite_profile(self) -> str:
         """The data profile of the suites (``tiny`` shrinks ``quick``'s collection)."""
+        if self.data_profile:
+            return self.data_profile
         return "quick" if self.profile == "tiny" else self.profile
 
     def overrides(self, suite: str) -> dict[str, Any]:
@@ -437,6 +442,29 @@ def write_table_report(
     )
 
 
+def data_profiles(name: str) -> tuple[str, ...]:
+    """The data profiles that table ``name``'s suite knows (``run_table``'s ``data_profile``)."""
+    if name == "metaworld-visual":
+        return ()  # its own profiles are the budget's
+    if name == "metaworld":
+        from recouple_core.benchmarks.metaworld.suite import PROFILES as METAWORLD
+
+        return tuple(METAWORLD)
+    from recouple_core.benchmarks.maniskill.suite import PROFILES as MANISKILL
+
+    obs = "image" if name == "maniskill-image" else "state"
+    return tuple(p for p, o in MANISKILL if o == obs)
+
+
+def check_data_profile(name: str, data_profile: str | None) -> None:
+    """Raise ``ValueError`` naming the known ones where table ``name`` lacks ``data_profile``."""
+    if data_profile is not None and data_profile not in data_profiles(name):
+        known = ", ".join(data_profiles(name)) or "none"
+        raise ValueError(
+            f"data_profile: table {name!r} has no data profile {data_profile!r} (known: {known})"
+        )
+
+
 def run_table(
     name: str,
     *,
@@ -449,10 +477,16 @@ def run_table(
     max_updates: int | None = None,
     progress: bool = True,
     command: str = "",
+    data_profile: str | None = None,
 ) -> dict[str, Path]:
-    """Build the data, train, evaluate and write DIR/results.{csv,md,png} for one table."""
+    """Build the data, train, evaluate and write DIR/results.{csv,md,png} for one table.
+
+    ``data_profile`` builds the suites' data of that profile instead of the profile's own
+    (``TableContext.data_profile``); the training budget stays the profile's.
+    """
     if name not in TABLES:
         raise ValueError(f"unknown table {name!r}; known: {', '.join(TABLES)}")
+    check_data_profile(name, data_profile)
     budget = BUDGETS[profile]
     if max_updates is not None:
         budget = replace(
@@ -463,7 +497,7 @@ def run_table(
             visual=max_updates,
             description=f"{budget.description}; overridden: {max_updates} updates",
         )
-    ctx = TableContext(cache_dir, profile, budget, progress, device)
+    ctx = TableContext(cache_dir, profile, budget, progress, device, data_profile)
     start = time.perf_counter()
     experiments = list(TABLES[name](ctx))
     data_seconds = time.perf_counter() - start
@@ -484,6 +518,9 @@ def run_table(
             else "",
             f"Command: `{command}`" if command else "",
             f"Profile: {budget.description}. Seeds: {list(seeds)} (training seeds; data seed 0).",
+            f"Data profile: {data_profile} (the suites' data of that profile)."
+            if data_profile
+            else "",
             "Final weights at the fixed budget; no selection on validation data.",
             f"Wall time: {seconds / 60:.1f} min ({data_seconds / 60:.1f} min building/loading "
             "data).",

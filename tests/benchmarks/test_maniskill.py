@@ -189,10 +189,11 @@ def _rows(arrays: np.ndarray) -> set[bytes]:
     return {row.tobytes() for row in arrays.reshape(-1, arrays.shape[-1])}
 
 
-def _tiny_suite(cache: Path) -> Any:
+def _tiny_suite(cache: Path, profile: str = "quick") -> Any:
     return build_maniskill_suite(
         cache,
         tasks=["pick"],
+        profile=profile,
         seed=1,
         train_episodes=2,
         val_episodes=1,
@@ -223,7 +224,7 @@ def test_suite_builds_end_to_end_and_reuses_its_cache(tmp_path: Path) -> None:
     assert not _rows(other) & larger_rows
     ood_state = suite.val_ood["pick"].obs_a[0, 0]
     assert _larger_rgba(ood_state).tolist() == BLUE
-    again = _tiny_suite(tmp_path)
+    again = _tiny_suite(tmp_path, profile="fifth")  # every profile shares the cache
     assert again.reused
     np.testing.assert_array_equal(again.train.obs_a, train.obs_a)
 

@@ -107,6 +107,11 @@ def test_bad_input_gives_a_clear_error(files: dict[str, Path]) -> None:
         extra = ["--table", "metaworld"] if table == "paper" else []
         zero = recouple("bench", table, *extra, "--seeds", "0", "--out", files["dir"] / "b")
         assert zero.returncode == 2 and "--seeds: must be at least 1" in zero.stderr
+    args = ("bench", "paper", "--out", files["dir"] / "b", "--data-profile", "fifth")
+    image = recouple(*args, "--table", "maniskill-image")
+    assert image.returncode == 2 and "Traceback" not in image.stderr
+    assert "data_profile: table 'maniskill-image' has no data profile 'fifth'" in image.stderr
+    assert "(known: paper, quick)" in image.stderr
 
 
 def test_help_lists_the_commands() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -92,3 +93,33 @@ def test_run_table_keeps_a_partial_report_for_the_seeds_it_finished(
     assert "Partial" not in (tmp_path / "b" / "results.md").read_text()
     full = (tmp_path / "b" / "results.csv").read_text().splitlines()
     assert len(full) == 1 + 2 * 2 * 2 and set(csv[1:]) <= set(full[1:])  # seed 1 unchanged
+
+
+def test_a_data_profile_replaces_the_suites_profile_only_where_the_suite_has_it(
+    tmp_path: Path,
+) -> None:
+    tiny = TableContext(tmp_path, "tiny", BUDGETS["tiny"], progress=False)
+    assert tiny.suite_profile() == "quick"
+    fifth = replace(tiny, profile="quick", data_profile="fifth")
+    assert fifth.suite_profile() == "fifth" and fifth.budget == BUDGETS["tiny"]
+    assert set(paper.data_profiles("maniskill")) == {"paper", "quick", "fifth"}
+    assert set(paper.data_profiles("metaworld")) == {"paper", "quick", "half"}
+    paper.check_data_profile("sparse", "fifth")
+    paper.check_data_profile("metaworld", "half")
+    for table, profile in (
+        ("metaworld", "fifth"),
+        ("maniskill", "half"),
+        ("metaworld-visual", "quick"),
+    ):
+        with pytest.raises(ValueError, match=f"table '{table}' has no data profile '{profile}'"):
+            paper.check_data_profile(table, profile)
+    with pytest.raises(ValueError, match="data profile 'half'"):
+        paper.run_table(
+            "scaling",
+            profile="tiny",
+            seeds=[0],
+            out_dir=tmp_path,
+            cache_dir=tmp_path,
+            encoder=load_language_encoder("hashing:8"),
+            data_profile="half",
+        )

@@ -6,18 +6,25 @@ trajectory of the same task; the shared simulated annotator prefers the larger-c
 of 16 paraphrases per task with ``paraphrases=True``). Which side (A / B) holds the larger-cube
 segment is drawn at random per pair.
 
-Profiles (oracle episodes per task and target; pair counts are the same in both):
+Profiles (oracle episodes per task and target; pair counts are the same in all):
 
 - ``paper``: 500 training episodes per target (on average two segments per episode for the
   1000 state pairs, one per episode for the 500 whole-episode image pairs) and 50 per target in
   each validation split.
-- ``quick``: 100 / 25: segments of the training pairs are drawn from a fifth as many episodes
-  (about 47 windows of T = 4 each for states, 57 of T = 8 for images), validation pairs from half
-  as many. Collecting the quick state data of the four tasks (1200 episodes, 60 000 steps) took
-  8.2 minutes with 2 workers and 12.3 with 1 on our 2-core CPU while other jobs shared it; a
-  64-step image episode costs about 2.5 s on a quiet CPU (2.1 s at 64×64). The image profile had
-  25 / 8 episodes at first: its models fitted their training pairs and failed on new episodes
-  (results/maniskill-image/curve/findings.md), so it now has as many as the state profile.
+- ``quick``: the paper's episodes for states (quick cuts only the training budget); 100 / 25
+  for images (each 64-step episode offers 57 windows of T = 8; validation from half as many
+  episodes), whose 500 episodes per target would take about 4 h to render on our CPU.
+  Collecting the paper's state data of the four tasks (4800 episodes) takes about 7 minutes
+  with 2 workers on an idle 2-core CPU; a 64-step image episode costs about 2.5 s on a quiet
+  CPU (2.1 s at 64×64).
+- ``fifth``: the state profile of ``quick`` until 2026-12-15, 100 / 25 (a fifth of the paper's
+  training episodes, half its validation episodes), kept so that the reports made with it
+  reproduce: their ``--profile quick`` is ``--profile quick --data-profile fifth`` now. On
+  those data the 4-task methods were 7–10 points lower out of distribution
+  (results/maniskill-paper-data/findings.md), which is why quick moved to the paper's episodes.
+
+The image profile had 25 / 8 episodes at first: its models fitted their training pairs and
+failed on new episodes (results/maniskill-image/curve/findings.md), so it went to 100 / 25.
 
 Observations: ``obs_mode="state"`` gives 52-d states, 50-step episodes, T = 4, 1000 training
 pairs per task; ``"image"`` gives RGB camera frames and 500 training pairs per task, from
@@ -65,14 +72,17 @@ from recouple_core.synthetic.annotator import FixedRationale, SegmentTruth, Simu
 TASKS = ("pick", "place", "push", "pull")
 PROFILES: dict[tuple[str, str], Counts] = {
     ("paper", "state"): Counts(train=500, val=50),
-    ("quick", "state"): Counts(train=100, val=25),
+    ("quick", "state"): Counts(train=500, val=50),
+    ("fifth", "state"): Counts(train=100, val=25),
     ("paper", "image"): Counts(train=500, val=50),
     ("quick", "image"): Counts(train=100, val=25),
 }
 PROFILE_DESCRIPTIONS = {
     "paper": "paper pair counts; about one oracle episode per pair side; images 128×128, T = 64",
-    "quick": "paper pair counts, segments drawn from a fifth as many oracle episodes (validation: "
-    "half as many); images 128×128, T = 8 windows of the 64-step episodes",
+    "quick": "paper pair counts; states from the paper's oracle episodes; images from a fifth as "
+    "many (validation: half as many), 128×128, T = 8 windows of the 64-step episodes",
+    "fifth": "paper pair counts, segments drawn from a fifth as many oracle episodes (validation: "
+    "half as many); the quick state profile until 2026-12-15",
 }
 
 
@@ -287,7 +297,7 @@ def build_maniskill_suite(
         ValueError: On an unknown task, observation mode or profile.
     """
     counts = _episode_counts(tasks, obs_mode, profile, train_episodes, val_episodes)
-    frames = frames or IMAGE_FRAMES[profile]
+    frames = frames or IMAGE_FRAMES.get(profile, IMAGE_FRAMES["quick"])  # states: unused
     config = collection_config(
         tasks, counts, obs_mode=obs_mode, seed=seed, shuffle=shuffle, image_size=frames.size
     )

@@ -12,13 +12,14 @@ Profiles (trajectories per task; pair counts are the same in all):
   paper's Meta-World claim did not show, with the paper's counts it does
   (results/metaworld_novel/findings.md), so the quick profile keeps the paper's data.
 - ``half``: those halved counts, kept so that the earlier runs can be reproduced (their
-  commands' ``--profile quick`` is ``--profile half`` today).
+  commands' ``--profile quick`` is ``--profile half`` in ``bench/metaworld_novel.py`` today,
+  ``--profile quick --data-profile half`` in ``recouple bench paper``).
 
 Trajectories are collected for all four tasks (pick-place's training trajectories feed only its
 play data: it is the held-out task), cached under ``cache_dir`` in a folder named by the seed
-and a hash of the counts and package versions (not the profile: both profiles share it), with a
-``manifest.json``; a second call with the same settings reuses them. Pairs and play segments
-are drawn afresh from the cache (seeded).
+and a hash of the counts and package versions (not the profile: profiles with equal counts
+share it), with a ``manifest.json``; a second call with the same settings reuses them. Pairs
+and play segments are drawn afresh from the cache (seeded).
 
 Exact ties are labelled "equal" (0.5, no rationale). They are common in pick-place-wall (about
 47% of its pairs): its v2 reward is exactly 0 until the gripper cages and
