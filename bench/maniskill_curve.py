@@ -1,19 +1,30 @@
-"""Is the quick maniskill-image table under-trained, or confounded? Learning curves, ID and OOD.
+"""Learning curves of the ManiSkill tables, ID and OOD: under-trained, confounded, or budget-bound?
 
-An investigation of ``recouple bench paper --table maniskill-image --profile quick``, not a
-table of its own. It trains the table's data (by default the 2-task Pick, Push; ``--tasks``
-picks others; the quick profile's 128×128 frames and T = 8 windows, ``--segment-length 64``
-for the paper's whole episodes; batch 32 unless ``--batch-size``; bfloat16 where native, else
-float32; ``--train-episodes`` overrides the profile's oracle episodes per task and cube) for
-``--updates`` updates and measures each model on the in-distribution and the colour-swapped
-validation pairs every ``--eval-every`` updates (final weights of each pass, nothing selected),
-for each training seed of ``--seeds``. An under-trained model is near chance on both splits; a
-confounded one (it follows the cube's colour) is high in distribution and below chance in the
-swapped split. The script writes OUT/README.md, curve.csv and curve.png (means over seeds);
-the reading of a committed run is OUT/findings.md, written by hand.
+An investigation of ``recouple bench paper --table maniskill-image`` (``--obs image``, the
+default) or ``--table maniskill`` (``--obs state``), not a table of its own. It trains the
+table's data for ``--updates`` updates and measures each model on the in-distribution and the
+colour-swapped validation pairs every ``--eval-every`` updates (final weights of each pass,
+nothing selected), for each training seed of ``--seeds``. The trainer has no learning-rate
+schedule, so the pass at update u is the model a run of u updates ends with: the state curve
+at 500 is the quick table's cell, and later passes show where the paper's 100k-update budget
+would head.
 
-    python bench/maniskill_image_curve.py --updates 600 --eval-every 150 \
+- Images: by default the 2-task Pick, Push (``--tasks`` picks others), the quick profile's
+  128×128 frames and T = 8 windows (``--segment-length 64`` for the paper's whole episodes),
+  batch 32 unless ``--batch-size``, bfloat16 where native, else float32.
+- States: by default the 4-task suite, T = 4, batch 256, float32, the quick profile's data
+  (the paper's episodes), as in the table.
+
+``--train-episodes`` / ``--val-episodes`` override the profile's oracle episodes per task and
+cube. An under-trained model is near chance on both splits; a confounded one (it follows the
+cube's colour) is high in distribution and below chance in the swapped split. The script writes
+OUT/README.md, curve.csv and curve.png (means over seeds); the reading of a committed run is
+OUT/findings.md, written by hand.
+
+    python bench/maniskill_curve.py --updates 600 --eval-every 150 \
         --out results/maniskill-image/curve
+    python bench/maniskill_curve.py --obs state --updates 10000 --eval-every 500 \
+        --methods bt-multi,rfp,recouple-ec --out results/maniskill/curve
 """
 
 from __future__ import annotations
@@ -37,7 +48,8 @@ from recouple_core.encoders.language import LanguageEncoder, load_language_encod
 from recouple_core.encoders.trajectory import bf16_is_native
 from recouple_core.training.fit import fit
 
-TASKS = "pick,push"
+TASKS = {"image": "pick,push", "state": "pick,place,push,pull"}
+BATCH = {"image": 32, "state": 256}
 
 
 def main() -> None:
@@ -46,11 +58,16 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=150)
     parser.add_argument("--methods", default="bt-multi,recouple-ec")
     parser.add_argument("--seeds", default="0", help="training seeds, comma-separated")
-    parser.add_argument("--tasks", default=TASKS, help="comma-separated (pick,place,push,pull)")
+    parser.add_argument("--obs", choices=list(TASKS), default="image", help="observations")
+    parser.add_argument(
+        "--tasks",
+        help="comma-separated (pick,place,push,pull); default pick,push for images, all 4 "
+        "for states",
+    )
     parser.add_argument(
         "--segment-length", type=int, default=IMAGE_FRAMES["quick"].length, help="T (64: whole)"
     )
-    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--batch-size", type=int, help="default 32 for images, 256 for states")
     parser.add_argument(
         "--train-episodes", type=int, help="oracle episodes per task and cube (profile's default)"
     )
@@ -60,9 +77,12 @@ def main() -> None:
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
+    args.tasks = args.tasks or TASKS[args.obs]
+    args.batch_size = args.batch_size or BATCH[args.obs]
     args.flags = "".join(
         f" --{name.replace('_', '-')} {getattr(args, name)}"
         for name in (
+            "obs",
             "tasks",
             "segment_length",
             "batch_size",
@@ -70,17 +90,17 @@ def main() -> None:
             "train_episodes",
             "val_episodes",
         )
-        if getattr(args, name) != parser.get_default(name)
+        if getattr(args, name) not in (parser.get_default(name), _default(args, name))
     )
     start = time.perf_counter()
     tasks = args.tasks.split(",")
     suite = build_maniskill_suite(
         args.data_dir / "maniskill",
         tasks=tasks,
-        obs_mode="image",
+        obs_mode=args.obs,
         train_episodes=args.train_episodes,
         val_episodes=args.val_episodes,
-        frames=Frames(IMAGE_FRAMES["quick"].size, args.segment_length),
+        frames=Frames(IMAGE_FRAMES["quick"].size, args.segment_length),  # images only
     )
     args.episodes = suite.manifest["config"]["counts"]
     train = suite.train
@@ -89,7 +109,7 @@ def main() -> None:
         "ood": concat_preferences([suite.val_ood[t] for t in tasks]),
     }
     encoder = load_language_encoder("minilm")
-    args.precision = "bf16" if bf16_is_native("cpu") else "fp32"
+    args.precision = "bf16" if args.obs == "image" and bf16_is_native("cpu") else "fp32"
     rows = []
     for seed in (int(s) for s in args.seeds.split(",")):
         for method in args.methods.split(","):
@@ -102,6 +122,11 @@ def main() -> None:
     minutes = (time.perf_counter() - start) / 60
     _write_markdown(rows, args, minutes)
     _plot(_mean_rows(rows), args.out / "curve.png")
+
+
+def _default(args: argparse.Namespace, name: str) -> object:
+    """The observation mode's own default of a flag (left out of the recorded command)."""
+    return {"tasks": TASKS[args.obs], "batch_size": BATCH[args.obs]}.get(name)
 
 
 def _train(
@@ -121,7 +146,8 @@ def _train(
         seed=seed,
         batch_size=args.batch_size,
         precision=args.precision,
-        scalar_hidden=(512, 512),
+        # The image tables' single-task BT MLP; the state tables keep METHOD.md's [256, 256].
+        **({"scalar_hidden": (512, 512)} if args.obs == "image" else {}),
     )
     result = fit(train, splits, config, encoder, progress=True).models[None]
     return [{"method": method, "seed": seed, **row} for row in result.curve_rows(splits)]
@@ -149,16 +175,22 @@ def _mean_rows(rows: list[dict]) -> list[dict]:
 
 def _write_markdown(rows: list[dict], args: argparse.Namespace, minutes: float) -> None:
     updates = sorted({r["update"] for r in rows})
+    title = (
+        f"maniskill-image (quick data): learning curves, tasks {args.tasks}, "
+        f"T = {args.segment_length}"
+        if args.obs == "image"
+        else f"maniskill state: learning curves, tasks {args.tasks}, T = 4"
+    )
     lines = [
-        f"# maniskill-image (quick data): learning curves, tasks {args.tasks}, "
-        f"T = {args.segment_length}",
+        f"# {title}",
         "",
-        f"Command: `python bench/maniskill_image_curve.py --updates {args.updates} "
+        f"Command: `python bench/maniskill_curve.py --updates {args.updates} "
         f"--eval-every {args.eval_every} --methods {args.methods}{args.flags} --out {args.out}`",
         f"Oracle episodes per task and cube: {args.episodes['train']} training, "
         f"{args.episodes['val']} per validation split.",
-        f"Training seeds {args.seeds}, batch {args.batch_size}, {args.precision} (bf16 where the "
-        "CPU has native bf16 kernels), final weights at each pass. "
+        f"Training seeds {args.seeds}, batch {args.batch_size}, {args.precision}"
+        + (" (bf16 where the CPU has native bf16 kernels)" if args.obs == "image" else "")
+        + ", final weights at each pass, no learning-rate schedule. "
         f"Wall time {minutes:.1f} min.",
         "",
         "Mean over seeds (± std over seeds where there are several):",
