@@ -16,10 +16,12 @@ would head.
   (the paper's episodes), as in the table.
 
 ``--train-episodes`` / ``--val-episodes`` override the profile's oracle episodes per task and
-cube. An under-trained model is near chance on both splits; a confounded one (it follows the
-cube's colour) is high in distribution and below chance in the swapped split. The script writes
-OUT/README.md, curve.csv and curve.png (means over seeds); the reading of a committed run is
-OUT/findings.md, written by hand.
+cube; ``--raw-obs`` trains on the raw state instead of the z-scored one (``TrainConfig``'s
+``normalize_obs``: with z-scores a cube's half-size, 0.025 against 0.015, weighs as much at the
+input as its colour channels, which differ by 1). An under-trained model is near chance on
+both splits; a confounded one (it follows the cube's colour) is high in distribution and below
+chance in the swapped split. The script writes OUT/README.md, curve.csv and curve.png (means
+over seeds); the reading of a committed run is OUT/findings.md, written by hand.
 
     python bench/maniskill_curve.py --updates 600 --eval-every 150 \
         --out results/maniskill-image/curve
@@ -74,6 +76,7 @@ def main() -> None:
     parser.add_argument(
         "--val-episodes", type=int, help="oracle episodes per task, cube and validation split"
     )
+    parser.add_argument("--raw-obs", action="store_true", help="no z-scoring of state observations")
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
@@ -91,7 +94,7 @@ def main() -> None:
             "val_episodes",
         )
         if getattr(args, name) not in (parser.get_default(name), _default(args, name))
-    )
+    ) + (" --raw-obs" if args.raw_obs else "")
     start = time.perf_counter()
     tasks = args.tasks.split(",")
     suite = build_maniskill_suite(
@@ -146,6 +149,7 @@ def _train(
         seed=seed,
         batch_size=args.batch_size,
         precision=args.precision,
+        normalize_obs=not args.raw_obs,
         # The image tables' single-task BT MLP; the state tables keep METHOD.md's [256, 256].
         **({"scalar_hidden": (512, 512)} if args.obs == "image" else {}),
     )
@@ -190,6 +194,13 @@ def _write_markdown(rows: list[dict], args: argparse.Namespace, minutes: float) 
         f"{args.episodes['val']} per validation split.",
         f"Training seeds {args.seeds}, batch {args.batch_size}, {args.precision}"
         + (" (bf16 where the CPU has native bf16 kernels)" if args.obs == "image" else "")
+        + (
+            ", raw state inputs"
+            if args.raw_obs
+            else ", z-scored state inputs"
+            if args.obs == "state"
+            else ""
+        )
         + ", final weights at each pass, no learning-rate schedule. "
         f"Wall time {minutes:.1f} min.",
         "",
