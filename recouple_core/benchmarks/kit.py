@@ -27,10 +27,10 @@ image update at the paper's frame size (to size the image tables' paper budget, 
 not fit a kit: 15 GB of frames).
 
 A job is :func:`~recouple_core.benchmarks.paper.run_experiment` on one method and seed, the
-code ``recouple bench paper`` runs. The kit's embeddings equal the live encoder's to about
-1e-7 (MiniLM's output moves that much with the other texts of its batch), so a job's numbers
-are that command's for the (method, seed) on the same device, up to that float noise. Nothing
-here selects on validation data.
+code ``recouple bench paper`` runs. The kit's embeddings are the live encoder's (it encodes
+each text on its own, so a vector does not depend on the texts beside it), so a job's numbers
+are that command's for the (method, seed) on the same device. Nothing here selects on
+validation data.
 """
 
 from __future__ import annotations

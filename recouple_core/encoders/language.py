@@ -61,8 +61,13 @@ class HuggingFaceEncoder:
         spec: Spec string recorded in checkpoints; defaults to ``hf:PATH``.
         normalize: L2-normalise the pooled vectors (sentence-transformers models do).
         device: Torch device for the forward pass.
-        batch_size: Texts per forward pass.
         max_length: Tokenizer truncation length.
+
+    Each text gets a forward pass of its own, so that its vector does not depend on the texts
+    it is encoded with: padding to a longer batch-mate, or the batch size alone (another
+    matrix-multiply kernel), moves MiniLM's output by about 1e-7, which is enough to change a
+    trained model's accuracy by a pair between two runs of one seed. A text costs about 10 ms
+    on a CPU, and :class:`CachedEncoder` encodes each distinct string once.
     """
 
     def __init__(
@@ -72,7 +77,6 @@ class HuggingFaceEncoder:
         spec: str | None = None,
         normalize: bool = False,
         device: str = "cpu",
-        batch_size: int = 64,
         max_length: int = 128,
     ) -> None:
         self.path = Path(path)
@@ -81,7 +85,6 @@ class HuggingFaceEncoder:
         self.spec = spec or f"hf:{self.path}"
         self.normalize = normalize
         self.device = device
-        self.batch_size = batch_size
         self.max_length = max_length
         self.n_loads = 0
         self._model: Any = None
@@ -113,19 +116,15 @@ class HuggingFaceEncoder:
         if self._model is None:
             self._load()
         out = []
-        for start in range(0, len(texts), self.batch_size):
+        for text in texts:  # one at a time: the class docstring says why
             batch = self._tokenizer(
-                list(texts[start : start + self.batch_size]),
-                padding=True,
-                truncation=True,
-                max_length=self.max_length,
-                return_tensors="pt",
+                [text], truncation=True, max_length=self.max_length, return_tensors="pt"
             ).to(self.device)
             hidden = self._model(
                 input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]
-            ).last_hidden_state  # (N, L, D)
-            mask = batch["attention_mask"].unsqueeze(-1).to(hidden.dtype)  # (N, L, 1)
-            pooled = (hidden * mask).sum(1) / mask.sum(1).clamp_min(1e-9)  # (N, D)
+            ).last_hidden_state  # (1, L, D)
+            mask = batch["attention_mask"].unsqueeze(-1).to(hidden.dtype)  # (1, L, 1)
+            pooled = (hidden * mask).sum(1) / mask.sum(1).clamp_min(1e-9)  # (1, D)
             if self.normalize:
                 pooled = torch.nn.functional.normalize(pooled, dim=-1)
             out.append(pooled.float().cpu().numpy())

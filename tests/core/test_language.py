@@ -41,6 +41,19 @@ def test_minilm_matches_sentence_transformers(minilm: CachedEncoder) -> None:
     np.testing.assert_allclose(minilm.encode(texts), reference, atol=1e-5)
 
 
+def test_a_texts_vector_does_not_depend_on_the_texts_encoded_beside_it(
+    minilm: CachedEncoder,
+) -> None:
+    # Batched with padding (a longer batch-mate) or with equal-length ones, MiniLM's output
+    # moved by about 1e-7; enough to change a trained model by a pair. Bit for bit here.
+    base = minilm.base
+    text = "the cube is larger"
+    alone = base.encode([text])[0]
+    for mates in (["pick up larger cube to target sphere and then place it"], ["the cube is big"]):
+        for batch in ([text, *mates], [*mates, text], [*mates * 5, text]):
+            np.testing.assert_array_equal(base.encode(batch)[batch.index(text)], alone)
+
+
 def test_cache_encodes_each_string_once_and_loads_the_model_once(
     minilm: CachedEncoder, tmp_path: Path
 ) -> None:
