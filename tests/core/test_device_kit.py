@@ -156,7 +156,8 @@ def test_a_stopped_run_reports_what_ran_and_leaves_no_workers(
     out, log = tmp_path / "out", tmp_path / "log"
     args = [sys.executable, "-m", "recouple_core.benchmarks.kit", "run", str(tmp_path / "kit")]
     args += ["--out", str(out), "--device", "cpu", "--workers", "2", "--seeds", "1"]
-    args += ["--max-updates", "100000", "--probe-updates", "3", "--deadline-min", "600"]
+    # A deadline no machine can miss, however loaded: every job is planned, none ends.
+    args += ["--max-updates", "100000", "--probe-updates", "3", "--deadline-min", "1000000"]
     with log.open("w") as fh:
         run = subprocess.Popen([*args, "--checks", "none"], stderr=fh, stdout=fh)
         deadline = time.monotonic() + 300
