@@ -21,7 +21,7 @@ Profiles (oracle episodes per task and target; pair counts are the same in all):
   training episodes, half its validation episodes), kept so that the reports made with it
   reproduce: their ``--profile quick`` is ``--profile quick --data-profile fifth`` now. On
   those data the 4-task methods were 7–10 points lower out of distribution
-  (results/maniskill-paper-data/findings.md), which is why quick moved to the paper's episodes.
+  (results/maniskill/findings.md), which is why quick moved to the paper's episodes.
 
 The image profile had 25 / 8 episodes at first: its models fitted their training pairs and
 failed on new episodes (results/maniskill-image/curve/findings.md), so it went to 100 / 25.
