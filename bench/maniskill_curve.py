@@ -18,7 +18,10 @@ would head.
 ``--train-episodes`` / ``--val-episodes`` override the profile's oracle episodes per task and
 cube; ``--raw-obs`` trains on the raw state instead of the z-scored one (``TrainConfig``'s
 ``normalize_obs``: with z-scores a cube's half-size, 0.025 against 0.015, weighs as much at the
-input as its colour channels, which differ by 1). An under-trained model is near chance on
+input as its colour channels, which differ by 1); ``--hide`` zeroes state fields of
+``envs.STATE_LAYOUT`` in every training and validation segment (``cube0_half_size,
+cube1_half_size``: is size read from somewhere else, such as the heights? ``cube0_rgba,
+cube1_rgba``: no colour, so no confound to learn). An under-trained model is near chance on
 both splits; a confounded one (it follows the cube's colour) is high in distribution and below
 chance in the swapped split. The script writes OUT/README.md, curve.csv and curve.png (means
 over seeds); the reading of a committed run is OUT/findings.md, written by hand.
@@ -34,6 +37,7 @@ from __future__ import annotations
 import argparse
 import csv
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
@@ -43,6 +47,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from recouple_core.benchmarks.maniskill import build_maniskill_suite
+from recouple_core.benchmarks.maniskill.envs import STATE_LAYOUT
 from recouple_core.benchmarks.maniskill.suite import IMAGE_FRAMES, Frames
 from recouple_core.config import TrainConfig
 from recouple_core.dataset import PreferenceData, concat_preferences
@@ -77,6 +82,9 @@ def main() -> None:
         "--val-episodes", type=int, help="oracle episodes per task, cube and validation split"
     )
     parser.add_argument("--raw-obs", action="store_true", help="no z-scoring of state observations")
+    parser.add_argument(
+        "--hide", help="comma-separated STATE_LAYOUT fields to zero in every segment (states)"
+    )
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
@@ -92,6 +100,7 @@ def main() -> None:
             "seeds",
             "train_episodes",
             "val_episodes",
+            "hide",
         )
         if getattr(args, name) not in (parser.get_default(name), _default(args, name))
     ) + (" --raw-obs" if args.raw_obs else "")
@@ -106,10 +115,11 @@ def main() -> None:
         frames=Frames(IMAGE_FRAMES["quick"].size, args.segment_length),  # images only
     )
     args.episodes = suite.manifest["config"]["counts"]
-    train = suite.train
+    hide = _hidden_columns(args.hide, args.obs)
+    train = _zero(suite.train, hide)
     splits = {
-        "id": concat_preferences([suite.val_id[t] for t in tasks]),
-        "ood": concat_preferences([suite.val_ood[t] for t in tasks]),
+        "id": _zero(concat_preferences([suite.val_id[t] for t in tasks]), hide),
+        "ood": _zero(concat_preferences([suite.val_ood[t] for t in tasks]), hide),
     }
     encoder = load_language_encoder("minilm")
     args.precision = "bf16" if args.obs == "image" and bf16_is_native("cpu") else "fp32"
@@ -125,6 +135,30 @@ def main() -> None:
     minutes = (time.perf_counter() - start) / 60
     _write_markdown(rows, args, minutes)
     _plot(_mean_rows(rows), args.out / "curve.png")
+
+
+def _hidden_columns(hide: str | None, obs: str) -> list[int]:
+    """State columns of the ``--hide`` fields; exits naming an unknown field."""
+    if not hide:
+        return []
+    if obs != "state":
+        raise SystemExit("--hide: state observations only (--obs state)")
+    unknown = sorted(set(hide.split(",")) - set(STATE_LAYOUT))
+    if unknown:
+        raise SystemExit(f"--hide: unknown fields {unknown}; known: {', '.join(STATE_LAYOUT)}")
+    return [c for name in hide.split(",") for c in range(52)[STATE_LAYOUT[name]]]
+
+
+def _zero(data: PreferenceData, columns: list[int]) -> PreferenceData:
+    """``data`` with the given state columns zeroed in both segments of every pair."""
+    if not columns:
+        return data
+    masked = {}
+    for key in ("obs_a", "obs_b"):
+        obs = np.array(getattr(data, key), copy=True)
+        obs[..., columns] = 0.0
+        masked[key] = obs
+    return replace(data, **masked)
 
 
 def _default(args: argparse.Namespace, name: str) -> object:
@@ -201,6 +235,7 @@ def _write_markdown(rows: list[dict], args: argparse.Namespace, minutes: float) 
             if args.obs == "state"
             else ""
         )
+        + (f", zeroed in every segment: {args.hide}" if args.hide else "")
         + ", final weights at each pass, no learning-rate schedule. "
         f"Wall time {minutes:.1f} min.",
         "",
