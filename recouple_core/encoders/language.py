@@ -66,7 +66,7 @@ class HuggingFaceEncoder:
     Each text gets a forward pass of its own, so that its vector does not depend on the texts
     it is encoded with: padding to a longer batch-mate, or the batch size alone (another
     matrix-multiply kernel), moves MiniLM's output by about 1e-7, which is enough to change a
-    trained model's accuracy by a pair between two runs of one seed. A text costs about 10 ms
+    trained model's accuracy by a pair between two runs of one seed. A text costs about 6 ms
     on a CPU, and :class:`CachedEncoder` encodes each distinct string once.
     """
 
