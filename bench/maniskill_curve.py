@@ -146,7 +146,8 @@ def _hidden_columns(hide: str | None, obs: str) -> list[int]:
     unknown = sorted(set(hide.split(",")) - set(STATE_LAYOUT))
     if unknown:
         raise SystemExit(f"--hide: unknown fields {unknown}; known: {', '.join(STATE_LAYOUT)}")
-    return [c for name in hide.split(",") for c in range(52)[STATE_LAYOUT[name]]]
+    fields = [STATE_LAYOUT[name] for name in hide.split(",")]
+    return [c for f in fields for c in range(f.start, f.stop)]
 
 
 def _zero(data: PreferenceData, columns: list[int]) -> PreferenceData:
