@@ -8,7 +8,7 @@
 # Then one call of the device tool:
 #   run(command="bash bench/device_paper.sh", carry=[".device"], timeout_s=600)
 # It trains the kit's jobs at the paper's budgets with WORKERS processes sharing the GPU until
-# DEADLINE_MIN minutes (recouple_core/benchmarks/kit.py plans what fits, claims first) and
+# DEADLINE_MIN minutes (experiments/device_kit.py plans what fits, claims first) and
 # returns $OUT/summary.md and $OUT/device-run.tar.gz (every table's results.md/.csv/.png,
 # plan.csv, jobs.csv, rows.csv, the log). Needs only PyTorch, numpy, tqdm and matplotlib there.
 # Device time: the machine's start (1-2 min), the device checks and probes (under 1 min), then
@@ -24,7 +24,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader ||
 # and packed before the device tool's 10-minute limit.
 limit=$(awk "BEGIN { print int(${DEADLINE_MIN:-7.5} * 60 + 120) }")
 timeout "$limit" \
-python3 -m recouple_core.benchmarks.kit run "$KIT" --out "$RUN" --device "${DEVICE:-cuda}" \
+python3 -m experiments.device_kit run "$KIT" --out "$RUN" --device "${DEVICE:-cuda}" \
     --workers "${WORKERS:-12}" --seeds "${SEEDS:-3}" --deadline-min "${DEADLINE_MIN:-7.5}" \
     --probe-updates "${PROBE_UPDATES:-500}" \
     2>&1 | tee "$RUN/run.log"

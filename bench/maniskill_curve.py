@@ -46,13 +46,13 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from recouple_core.benchmarks.maniskill import build_maniskill_suite
-from recouple_core.benchmarks.maniskill.envs import STATE_LAYOUT
-from recouple_core.benchmarks.maniskill.suite import IMAGE_FRAMES, Frames
 from recouple_core.config import TrainConfig
 from recouple_core.dataset import PreferenceData, concat_preferences
 from recouple_core.encoders.language import LanguageEncoder, load_language_encoder
 from recouple_core.encoders.trajectory import bf16_is_native
+from recouple_core.simulators.maniskill import build_maniskill_suite
+from recouple_core.simulators.maniskill.envs import STATE_LAYOUT
+from recouple_core.simulators.maniskill.suite import IMAGE_FRAMES, Frames
 from recouple_core.training.fit import fit
 
 TASKS = {"image": "pick,push", "state": "pick,place,push,pull"}

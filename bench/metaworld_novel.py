@@ -34,10 +34,10 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from recouple_core.benchmarks.metaworld import build_metaworld_suite
 from recouple_core.config import TrainConfig
 from recouple_core.dataset import PreferenceData, concat_preferences
 from recouple_core.encoders.language import LanguageEncoder, load_language_encoder
+from recouple_core.simulators.metaworld import build_metaworld_suite
 from recouple_core.training.data import PairTensors
 from recouple_core.training.evaluation import correct_mask, pair_returns
 from recouple_core.training.fit import fit

@@ -62,9 +62,9 @@ def measure(train: int, val: int, length: int, mode: str) -> dict[str, float]:
     """Build the pairs in this process; peak memory above the start and one batch's time."""
     import torch
 
-    from recouple_core.benchmarks.maniskill.suite import _SplitDrawer, default_annotator
     from recouple_core.dataset import PreferenceData, concat_preferences
     from recouple_core.encoders.language import load_language_encoder
+    from recouple_core.simulators.maniskill.suite import _SplitDrawer, default_annotator
     from recouple_core.training.data import PairTensors
 
     encoder = load_language_encoder("hashing:16")

@@ -54,7 +54,7 @@ TASK = "push the puck to the goal"
 
 def meta_world_trajectory(steps: int) -> tuple[np.ndarray, np.ndarray]:
     """(obs, actions) of a noisy-expert Meta-World push rollout of ``steps`` steps."""
-    from recouple_core.benchmarks.metaworld import collect_episode
+    from recouple_core.simulators.metaworld import collect_episode
 
     ep = collect_episode("push", noise=0.1, seed=0, max_steps=steps)
     if len(ep) < steps:

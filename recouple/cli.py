@@ -13,8 +13,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-# Modules that add sub-commands. The library's own (train, eval, score, bench) come first.
-COMMAND_MODULES = ("recouple_core.cli", "server.cli", "worker.cli", "worker.simulate")
+# Modules that add sub-commands. The library's own (train, eval, score) come first, then the
+# experiments' (bench, simulate).
+COMMAND_MODULES = ("recouple_core.cli", "experiments.cli", "server.cli", "worker.cli")
 OPTIONAL = {"fastapi", "sqlalchemy", "uvicorn", "alembic", "pydantic_settings", "celery"}
 
 

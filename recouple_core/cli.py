@@ -1,4 +1,8 @@
-"""The library's sub-commands of ``recouple``: train, eval, score and bench confound."""
+"""The library's sub-commands of ``recouple``: train, eval and score.
+
+The experiments' commands (``recouple bench ...``, ``recouple simulate``) are in
+:mod:`experiments.cli`.
+"""
 
 from __future__ import annotations
 
@@ -23,7 +27,7 @@ from recouple_core.training.fit import FitResult, fit, task_subset
 TASKS_INDEX = "tasks.json"  # written by per-task (BT) runs: task text -> sub-directory
 
 
-def _at_least_one(text: str) -> int:
+def at_least_one(text: str) -> int:
     """argparse type: an integer ≥ 1 (``--seeds 0`` would train nothing)."""
     try:
         value = int(text)
@@ -35,63 +39,13 @@ def _at_least_one(text: str) -> int:
 
 
 def register(subparsers: Any) -> None:
-    """Add ``train``, ``eval``, ``score`` and ``bench`` to the ``recouple`` parser."""
+    """Add ``train``, ``eval`` and ``score`` to the ``recouple`` parser."""
     _add_train(subparsers)
     _add_eval(subparsers)
     _add_score(subparsers)
-    bench = subparsers.add_parser("bench", help="run a benchmark").add_subparsers(
-        dest="bench", required=True, metavar="BENCHMARK"
-    )
-    confound = bench.add_parser("confound", help="all methods on the fast synthetic confound suite")
-    confound.add_argument("--seeds", type=_at_least_one, default=3, help="number of seeds (0..N-1)")
-    confound.add_argument("--out", type=Path, required=True, help="output directory")
-    confound.add_argument("--max-updates", type=int, default=200, help="updates per model")
-    confound.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    confound.add_argument("--n-train", type=int, default=1000, help="training pairs per task")
-    confound.add_argument("--n-val", type=int, default=100, help="validation pairs per split")
-    _add_encoder_args(confound)
-    confound.set_defaults(handler=run_bench_confound)
-    _add_bench_paper(bench)
-    from recouple_core.benchmarks.kit import add_parsers
-
-    add_parsers(bench)
 
 
-def _add_bench_paper(bench: Any) -> None:
-    from recouple_core.benchmarks.paper import BUDGETS, TABLES
-
-    p = bench.add_parser(
-        "paper",
-        help="reproduce one of the paper's tables (simulated annotators, real simulators)",
-        description="Builds or reuses the table's data (ManiSkill / Meta-World), trains each "
-        "method per seed and writes OUT/results.csv, results.md (ours beside the paper's "
-        "numbers) and results.png. Profiles: " + "; ".join(b.description for b in BUDGETS.values()),
-    )
-    p.add_argument("--table", required=True, choices=list(TABLES))
-    p.add_argument("--profile", default="quick", choices=list(BUDGETS))
-    p.add_argument("--seeds", type=_at_least_one, default=3, help="training seeds 0..N-1")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument(
-        "--data-dir",
-        type=Path,
-        default=Path(".recouple/benchmarks"),
-        help="where simulator trajectories are cached",
-    )
-    p.add_argument("--max-updates", type=int, help="override the profile's budget")
-    p.add_argument(
-        "--data-profile",
-        help="build the suites' data of this profile instead of the profile's own, keeping its "
-        "budget: fifth (ManiSkill states, 100/25 episodes per cube and task, the quick data "
-        "until 2026-12-15) or half (Meta-World, half the trajectories, the quick data until "
-        "2026-12-14), to reproduce the reports made with them",
-    )
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    _add_encoder_args(p)
-    p.set_defaults(handler=run_bench_paper)
-
-
-def _add_encoder_args(p: argparse.ArgumentParser) -> None:
+def add_encoder_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--encoder", default="minilm", help="minilm (default), hf:PATH or hashing:D")
     p.add_argument("--cache-dir", type=Path, help="on-disk embedding cache directory")
 
@@ -134,7 +88,7 @@ def _add_train(subparsers: Any) -> None:
     p.add_argument("--lambda-eq", type=float, default=w.lambda_eq)
     p.add_argument("--lambda-ineq", type=float, default=w.lambda_ineq)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    _add_encoder_args(p)
+    add_encoder_args(p)
     p.set_defaults(handler=run_train)
 
 
@@ -162,7 +116,8 @@ def _add_score(subparsers: Any) -> None:
     p.set_defaults(handler=run_score)
 
 
-def _fail(message: str) -> int:
+def fail(message: str) -> int:
+    """Print ``message`` as the command's error and return the usage-error status (2)."""
     print(f"recouple: error: {message}", file=sys.stderr)
     return 2
 
@@ -206,7 +161,7 @@ def run_train(args: argparse.Namespace) -> int:
             train, val = _split(data, args.val_fraction, config.seed)
         encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
     except (DatasetError, ValueError) as exc:
-        return _fail(str(exc))
+        return fail(str(exc))
     result = fit(train, {"val": val}, config, encoder, progress=not args.quiet)
     _save_fit(result, args.out, encoder.spec, encoder.dim, train)
     for name, res in result.models.items():
@@ -252,7 +207,7 @@ def run_eval(args: argparse.Namespace) -> int:
         data = _load_all(args.data)
         per_task = _evaluate_checkpoint(args.checkpoint, data, args.cache_dir)
     except (DatasetError, ValueError) as exc:
-        return _fail(str(exc))
+        return fail(str(exc))
     if args.json:
         print(json.dumps(per_task, indent=1))
         return 0
@@ -313,7 +268,7 @@ def run_score(args: argparse.Namespace) -> int:
         obs, act = _read_trajectory(args.trajectory)
         result = RewardScorer(ckpt.model, encoder).score(obs, act, args.task, args.rationale)
     except ValueError as exc:
-        return _fail(str(exc))
+        return fail(str(exc))
     out: dict[str, Any] = {
         "step_rewards": result.step_rewards.tolist(),
         "returns": result.returns.tolist(),
@@ -321,53 +276,4 @@ def run_score(args: argparse.Namespace) -> int:
     if result.aligned is not None and result.orthogonal is not None:
         out["aligned"], out["orthogonal"] = result.aligned.tolist(), result.orthogonal.tolist()
     print(json.dumps(out))
-    return 0
-
-
-def run_bench_confound(args: argparse.Namespace) -> int:
-    """``recouple bench confound``."""
-    import torch
-
-    from recouple_core.benchmarks.confound import ec_margin, timed_run, write_confound_report
-
-    torch.set_num_threads(args.threads)
-    encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
-    rows, seconds = timed_run(
-        range(args.seeds),
-        encoder,
-        max_updates=args.max_updates,
-        n_train=args.n_train,
-        n_val=args.n_val,
-    )
-    paths = write_confound_report(rows, args.out, seconds=seconds, max_updates=args.max_updates)
-    print(paths["md"].read_text())
-    margins = ec_margin(rows)
-    print(f"wall time {seconds:.0f} s; EC - BT-Multi OOD margin per seed: {margins}")
-    return 0
-
-
-def run_bench_paper(args: argparse.Namespace) -> int:
-    """``recouple bench paper``."""
-    from recouple_core.benchmarks.paper import check_data_profile, run_table
-
-    try:
-        check_data_profile(args.table, args.data_profile)
-    except ValueError as exc:
-        return _fail(str(exc))
-    encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
-    command = "recouple " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
-    paths = run_table(
-        args.table,
-        profile=args.profile,
-        seeds=range(args.seeds),
-        out_dir=args.out,
-        cache_dir=args.data_dir,
-        encoder=encoder,
-        device=args.device,
-        max_updates=args.max_updates,
-        progress=not args.quiet,
-        command=command,
-        data_profile=args.data_profile,
-    )
-    print(paths["md"].read_text())
     return 0

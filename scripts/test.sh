@@ -13,6 +13,6 @@ export RECOUPLE_TEST_REDIS_URL="${RECOUPLE_TEST_REDIS_URL:-redis://127.0.0.1:637
 export RECOUPLE_TESTS_REQUIRE_SERVICES=1
 echo "== ruff check";  ruff check .
 echo "== ruff format"; ruff format --check .
-echo "== mypy";        mypy recouple_core recouple server worker
+echo "== mypy";        mypy recouple_core recouple server worker experiments
 echo "== lint-imports"; lint-imports
 echo "== pytest";      pytest "$@"

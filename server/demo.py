@@ -51,7 +51,7 @@ class DemoInfo:
 
 def collect_demo_episodes() -> list[TrajectoryArrays]:
     """Roll out the demo episodes (needs Meta-World), keeping simulator states for rendering."""
-    from recouple_core.benchmarks.metaworld import collect_episode
+    from recouple_core.simulators.metaworld import collect_episode
 
     out = []
     for policy, noise, seed in EPISODES:
@@ -85,7 +85,7 @@ def collect_demo_episodes() -> list[TrajectoryArrays]:
 
 
 def _create_demo_project(session: Session, settings: Settings) -> Project:
-    from recouple_core.benchmarks.metaworld import task_spec
+    from recouple_core.simulators.metaworld import task_spec
 
     project = create_project(
         session,

@@ -55,19 +55,10 @@ class StateRenderer(Protocol):
 
 
 def simulator_frames(simulator: str, states: np.ndarray) -> np.ndarray:
-    """Re-render states of ``metaworld:<task>`` or ``maniskill:<env id>`` with its benchmark."""
-    suite, _, task = simulator.partition(":")
-    if suite == "maniskill":
-        from recouple_core.benchmarks.maniskill import render_states as render_maniskill
+    """Re-render states of ``simulator`` (``suite:task``) with its suite's renderer."""
+    from recouple_core.simulators.registry import render_states
 
-        return np.asarray(render_maniskill(task, states), dtype=np.uint8)
-    if suite != "metaworld":
-        raise ValueError(
-            f"no renderer for simulator {simulator!r} (known: metaworld:<task>, maniskill:<env id>)"
-        )
-    from recouple_core.benchmarks.metaworld import render_states
-
-    return np.asarray(render_states(task, states), dtype=np.uint8)
+    return render_states(simulator, states)
 
 
 def frames_path(settings: Settings, frames_hash: str) -> Path:

@@ -15,7 +15,7 @@ Encoders are named by a spec string (used on the command line and stored in chec
 
 :class:`PrecomputedEncoder` serves a fixed table of another encoder's embeddings under that
 encoder's spec, for machines that cannot load the model (the device kit,
-``recouple_core.benchmarks.kit``): :func:`save_embeddings` writes the table,
+``experiments.device_kit``): :func:`save_embeddings` writes the table,
 :func:`load_embeddings` reads it.
 """
 

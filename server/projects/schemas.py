@@ -47,19 +47,12 @@ class ProjectCreate(BaseModel):
 
 def _check_simulator(simulator: str) -> None:
     """Only simulators the render job can re-render are accepted."""
-    from recouple_core.benchmarks.maniskill.render import ENV_IDS
-    from recouple_core.benchmarks.metaworld import TASKS
+    from recouple_core.simulators.registry import check_simulator
 
-    suite, _, task = simulator.partition(":")
-    if suite == "maniskill":
-        if task not in ENV_IDS:
-            known = ", ".join(ENV_IDS)
-            raise ValueError(f"simulator: no renderer for ManiSkill env {task!r} (known: {known})")
-        return
-    if suite != "metaworld":
-        raise ValueError(f"simulator: no renderer for {suite!r} (known: metaworld, maniskill)")
-    if task not in TASKS:
-        raise ValueError(f"simulator: unknown Meta-World task {task!r} (known: {', '.join(TASKS)})")
+    try:
+        check_simulator(simulator)
+    except ValueError as exc:
+        raise ValueError(f"simulator: {exc}") from None
 
 
 class ProjectRead(BaseModel):

@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 from recouple_core.dataset import load_preferences
 from server.annotation.service import shown_segments
 from server.db.models import Annotation, Choice, PresentedOrder, Query, Segment, Trajectory
-from server.export.service import label_for
+from server.labels import label_for
 from server.trajectories.blobs import unpack
 from tests.server.factories import (
     admin_token,

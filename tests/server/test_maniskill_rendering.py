@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from recouple_core.benchmarks.maniskill import ScriptedOracle, make_env, rollout
+from recouple_core.simulators.maniskill import ScriptedOracle, make_env, rollout
 from server.config import Settings
 from server.db.models import RenderStatus, Trajectory
 from server.rendering import simulator_frames, video_path

@@ -8,7 +8,6 @@ labels neither was trained on.
 from __future__ import annotations
 
 import hashlib
-import io
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -19,7 +18,8 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Session, aliased
 
 from recouple_core.dataset import PreferenceData
-from server.db.models import Annotation, Choice, PresentedOrder, Project, Query, Segment, Trajectory
+from server.db.models import Annotation, Choice, Project, Query, Segment
+from server.labels import labelled_dataset, trajectory_arrays
 
 LABELLED = (Choice.LEFT, Choice.RIGHT, Choice.EQUAL)
 
@@ -35,13 +35,6 @@ class LabelSnapshot:
     train: PreferenceData
     holdout: PreferenceData | None
     record: dict[str, Any]
-
-
-def label_value(choice: Choice, order: PresentedOrder) -> float:
-    """1 when segment A was preferred, 0 when B was, 0.5 for equal."""
-    if choice is Choice.EQUAL:
-        return 0.5
-    return 1.0 if (choice is Choice.LEFT) == (order is PresentedOrder.AB) else 0.0
 
 
 def is_held_out(annotation_id: uuid.UUID, fraction: float) -> bool:
@@ -74,15 +67,6 @@ def _label_rows(session: Session, project_id: uuid.UUID) -> list[Any]:
     return list(session.execute(stmt).all())
 
 
-def _arrays(session: Session, ids: set[uuid.UUID]) -> dict[uuid.UUID, dict[str, np.ndarray]]:
-    stmt = sa.select(Trajectory.id, Trajectory.arrays).where(Trajectory.id.in_(ids))
-    out = {}
-    for traj_id, blob in session.execute(stmt).all():
-        with np.load(io.BytesIO(blob), allow_pickle=False) as archive:
-            out[traj_id] = {"obs": archive["obs"], "actions": archive["actions"]}
-    return out
-
-
 def take_snapshot(
     session: Session, project_id: uuid.UUID, holdout_fraction: float
 ) -> LabelSnapshot:
@@ -95,7 +79,7 @@ def take_snapshot(
     train_rows = [r for r, h in zip(rows, held, strict=True) if not h]
     if not train_rows:
         raise SnapshotError(f"project has {len(rows)} labels, none left to train on")
-    arrays = _arrays(session, {s.trajectory_id for r in rows for s in r[1:]})
+    arrays = trajectory_arrays(session, {s.trajectory_id for r in rows for s in r[1:]})
     hold_rows = [r for r, h in zip(rows, held, strict=True) if h]
     ids = [str(r[0].id) for r in rows]
     digest = hashlib.sha256()
@@ -119,19 +103,6 @@ def take_snapshot(
 def _dataset(
     project: Project, rows: Sequence[Any], arrays: dict[uuid.UUID, dict[str, np.ndarray]]
 ) -> PreferenceData:
-    def cut(segment: Segment, key: str) -> np.ndarray:
-        return arrays[segment.trajectory_id][key][segment.start : segment.end]
-
-    annotations = [r[0] for r in rows]
-    return PreferenceData(
-        obs_a=np.stack([cut(r[1], "obs") for r in rows]),
-        act_a=np.stack([cut(r[1], "actions") for r in rows]).astype(np.float32),
-        obs_b=np.stack([cut(r[2], "obs") for r in rows]),
-        act_b=np.stack([cut(r[2], "actions") for r in rows]).astype(np.float32),
-        label=np.array([label_value(a.choice, a.presented_order) for a in annotations], np.float32),
-        task_id=np.zeros(len(rows), dtype=np.int64),
-        task_texts=(project.task_text,),
-        task_names=(project.name,),
-        rationale=np.array([a.rationale for a in annotations], dtype=str),
-        meta={"project_id": str(project.id), "annotation_ids": [str(a.id) for a in annotations]},
-    )
+    pairs = [(r[0], r[1], r[2]) for r in rows]
+    meta = {"project_id": str(project.id), "annotation_ids": [str(a.id) for a, _, _ in pairs]}
+    return labelled_dataset(project, pairs, arrays, meta)

@@ -1,0 +1,120 @@
+"""The experiments' sub-commands of ``recouple``: ``bench confound|paper|device`` and ``simulate``.
+
+Registered by :mod:`recouple.cli` beside the library's own commands, so that the library
+(:mod:`recouple_core`) never imports the experiments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from recouple_core.cli import add_encoder_args, at_least_one, fail
+from recouple_core.encoders.language import load_language_encoder
+
+
+def register(subparsers: Any) -> None:
+    """Add ``bench`` and ``simulate`` to the ``recouple`` parser."""
+    bench = subparsers.add_parser("bench", help="run a benchmark").add_subparsers(
+        dest="bench", required=True, metavar="BENCHMARK"
+    )
+    confound = bench.add_parser("confound", help="all methods on the fast synthetic confound suite")
+    confound.add_argument("--seeds", type=at_least_one, default=3, help="number of seeds (0..N-1)")
+    confound.add_argument("--out", type=Path, required=True, help="output directory")
+    confound.add_argument("--max-updates", type=int, default=200, help="updates per model")
+    confound.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    confound.add_argument("--n-train", type=int, default=1000, help="training pairs per task")
+    confound.add_argument("--n-val", type=int, default=100, help="validation pairs per split")
+    add_encoder_args(confound)
+    confound.set_defaults(handler=run_bench_confound)
+    _add_bench_paper(bench)
+    from experiments.device_kit import add_parsers
+    from experiments.simulation.http_loop import add_parser as add_simulate
+
+    add_parsers(bench)
+    add_simulate(subparsers)
+
+
+def _add_bench_paper(bench: Any) -> None:
+    from experiments.paper.tables import BUDGETS, TABLES
+
+    p = bench.add_parser(
+        "paper",
+        help="reproduce one of the paper's tables (simulated annotators, real simulators)",
+        description="Builds or reuses the table's data (ManiSkill / Meta-World), trains each "
+        "method per seed and writes OUT/results.csv, results.md (ours beside the paper's "
+        "numbers) and results.png. Profiles: " + "; ".join(b.description for b in BUDGETS.values()),
+    )
+    p.add_argument("--table", required=True, choices=list(TABLES))
+    p.add_argument("--profile", default="quick", choices=list(BUDGETS))
+    p.add_argument("--seeds", type=at_least_one, default=3, help="training seeds 0..N-1")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument(
+        "--data-dir",
+        type=Path,
+        default=Path(".recouple/benchmarks"),
+        help="where simulator trajectories are cached",
+    )
+    p.add_argument("--max-updates", type=int, help="override the profile's budget")
+    p.add_argument(
+        "--data-profile",
+        help="build the suites' data of this profile instead of the profile's own, keeping its "
+        "budget: fifth (ManiSkill states, 100/25 episodes per cube and task, the quick data "
+        "until 2026-12-15) or half (Meta-World, half the trajectories, the quick data until "
+        "2026-12-14), to reproduce the reports made with them",
+    )
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_encoder_args(p)
+    p.set_defaults(handler=run_bench_paper)
+
+
+def run_bench_confound(args: argparse.Namespace) -> int:
+    """``recouple bench confound``."""
+    import torch
+
+    from experiments.confound_table import ec_margin, timed_run, write_confound_report
+
+    torch.set_num_threads(args.threads)
+    encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
+    rows, seconds = timed_run(
+        range(args.seeds),
+        encoder,
+        max_updates=args.max_updates,
+        n_train=args.n_train,
+        n_val=args.n_val,
+    )
+    paths = write_confound_report(rows, args.out, seconds=seconds, max_updates=args.max_updates)
+    print(paths["md"].read_text())
+    margins = ec_margin(rows)
+    print(f"wall time {seconds:.0f} s; EC - BT-Multi OOD margin per seed: {margins}")
+    return 0
+
+
+def run_bench_paper(args: argparse.Namespace) -> int:
+    """``recouple bench paper``."""
+    from experiments.paper.tables import check_data_profile, run_table
+
+    try:
+        check_data_profile(args.table, args.data_profile)
+    except ValueError as exc:
+        return fail(str(exc))
+    encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
+    command = "recouple " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
+    paths = run_table(
+        args.table,
+        profile=args.profile,
+        seeds=range(args.seeds),
+        out_dir=args.out,
+        cache_dir=args.data_dir,
+        encoder=encoder,
+        device=args.device,
+        max_updates=args.max_updates,
+        progress=not args.quiet,
+        command=command,
+        data_profile=args.data_profile,
+    )
+    print(paths["md"].read_text())
+    return 0
