@@ -185,7 +185,7 @@ def _train(
         batch_size=args.batch_size,
         precision=args.precision,
         normalize_obs=not args.raw_obs,
-        # The image tables' single-task BT MLP; the state tables keep METHOD.md's [256, 256].
+        # The image tables' single-task BT MLP; the state tables keep docs/method.md's [256, 256].
         **({"scalar_hidden": (512, 512)} if args.obs == "image" else {}),
     )
     result = fit(train, splits, config, encoder, progress=True).models[None]

@@ -130,17 +130,17 @@ def main() -> None:
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
     parser.add_argument(
         "--profile",
-        choices=["quick", "paper", "half"],
+        choices=["quick", "paper", "half-trajectories", "half"],
         default="quick",
-        help="the suite's data: quick and paper hold the paper's trajectory counts, half holds "
-        "half of them (what quick held until 2026-12-14)",
+        help="the suite's data: quick and paper hold the paper's trajectory counts, "
+        "half-trajectories (alias half) half of them",
     )
     parser.add_argument(
         "--data-seed", type=int, default=0, help="seeds the trajectories, pairs and labels"
     )
     parser.add_argument(
         "--val-profile",
-        choices=["quick", "paper", "half"],
+        choices=["quick", "paper", "half-trajectories", "half"],
         help="validation pairs from this profile's held-out trajectories (default: --profile)",
     )
     parser.add_argument("--out", type=Path, default=Path("results/metaworld_novel"))

@@ -2,7 +2,7 @@
 
 The straightforward one is written the way the authors' release does it: every pair is a dict
 fetched one at a time by a torch DataLoader (default collate), each segment goes through the full
-MLP at every step, each step's embedding is projected onto ψ (METHOD.md §2 as written) and the
+MLP at every step, each step's embedding is projected onto ψ (docs/method.md §2 as written) and the
 parts are summed afterwards, and segments A and B are encoded in two passes. Ours
 keeps the data as tensors (a batch is an ``index_select``), looks the language embeddings up
 from a table, sums the hidden layer over time before the last linear layer, and encodes A and B
@@ -90,7 +90,7 @@ def straightforward_values(
     batch: dict[str, torch.Tensor],
     side: str,
 ) -> tuple[torch.Tensor, ...]:
-    """METHOD.md §2 as written: full MLP per step, per-step projection onto ψ, then sums."""
+    """docs/method.md §2 as written: full MLP per step, per-step projection onto ψ, then sums."""
     x = torch.cat([(batch[f"obs_{side}"] - mean) / std, batch[f"act_{side}"]], -1)
     emb = mlp(x)  # (B, T, D)
     theta, psi = batch["theta"][:, None], batch["psi"][:, None]  # (B, 1, D)

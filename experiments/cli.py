@@ -61,9 +61,9 @@ def _add_bench_paper(bench: Any) -> None:
     p.add_argument(
         "--data-profile",
         help="build the suites' data of this profile instead of the profile's own, keeping its "
-        "budget: fifth (ManiSkill states, 100/25 episodes per cube and task, the quick data "
-        "until 2026-12-15) or half (Meta-World, half the trajectories, the quick data until "
-        "2026-12-14), to reproduce the reports made with them",
+        "budget: episodes-100 (alias fifth: ManiSkill states from 100/25 episodes per cube and "
+        "task) or half-trajectories (alias half: Meta-World with half the trajectories), as "
+        "some committed reports were made",
     )
     p.add_argument("--device", default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

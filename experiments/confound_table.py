@@ -1,7 +1,7 @@
 """``recouple bench confound``: every method on the fast confound suite, several seeds.
 
 Budget (fixed, no selection on validation data): ``max_updates`` updates of batch 256 with the
-final weights kept; the multi-task encoder's MLP is [256, 256] here (METHOD.md's [512, 512] is
+final weights kept; the multi-task encoder's MLP is [256, 256] here (docs/method.md's [512, 512] is
 the paper profile) so that 3 seeds of 5 methods run in under three minutes on one CPU core.
 """
 

@@ -49,7 +49,7 @@ def resolve_method(name: str) -> str:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One training run (METHOD.md §5 defaults).
+    """One training run (docs/method.md §5 defaults).
 
     Attributes:
         method: A key of :data:`METHODS` (or alias).

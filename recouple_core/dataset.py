@@ -2,8 +2,8 @@
 
 A dataset holds N pairs of trajectory segments (A, B) of a common length T, the label, the task
 each pair belongs to and an optional free-text rationale. ``label = 1`` means A ≻ B, ``0`` means
-B ≻ A and ``0.5`` means "equal" (METHOD.md, notation). An empty rationale means "no reason
-given"; such pairs take the plain Bradley-Terry loss (METHOD.md §4).
+B ≻ A and ``0.5`` means "equal" (docs/method.md, "Notation"). An empty rationale means "no reason
+given"; such pairs take the plain Bradley-Terry loss (docs/method.md §4).
 
 File format (``numpy.savez_compressed``, loaded with ``allow_pickle=False``):
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Software Vulkan for SAPIEN / ManiSkill on a machine without a GPU (ENVIRONMENT.md, "ManiSkill 3").
+# Software Vulkan for SAPIEN / ManiSkill on a machine without a GPU (docs/environment.md, "ManiSkill 3").
 #
 # Debian bookworm's own lavapipe (Mesa 22.3) is too old for SAPIEN 3, so this unpacks Mesa 25's
 # lavapipe from bookworm-backports into .vendor/vulkan without installing it system-wide, points

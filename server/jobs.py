@@ -1,9 +1,9 @@
 """Background jobs, enqueued by name and sent only after the request's transaction commits.
 
 The server never imports the worker: it names a job (``recouple.render_trajectory``) and hands
-it to a :class:`JobDispatcher`. Until the Celery worker lands, :class:`ThreadDispatcher` runs
-registered job functions on a thread pool inside the API process; the worker will provide a
-dispatcher whose ``send`` is ``celery_app.send_task(name, kwargs=kwargs)``.
+it to a :class:`JobDispatcher`. :class:`ThreadDispatcher` runs registered job functions on a
+thread pool inside the API process; :class:`server.training.dispatch.CeleryDispatcher` sends
+them to the Celery worker by name (``send_task``).
 """
 
 from __future__ import annotations

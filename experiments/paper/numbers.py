@@ -1,4 +1,4 @@
-"""The paper's reward accuracies (BENCHMARKS.md §5), keyed like our result cells.
+"""The paper's reward accuracies (docs/benchmarks.md §5), keyed like our result cells.
 
 ``PAPER[table][method][(setting, split, task)] = accuracy`` (mean of the paper's 3 seeds).
 Ablation cells are means over tasks, keyed with task ``"mean"``.

@@ -30,8 +30,10 @@ from recouple_core.dataset import PreferenceData, concat_preferences
 from recouple_core.encoders.language import LanguageEncoder
 from recouple_core.training.fit import evaluate, fit
 
-FIVE = ("bt", "bt-multi", "rfp", "recouple-ec", "recouple-ic")
-MULTI = ("bt-multi", "rfp", "recouple-ec", "recouple-ic")
+ALL_METHODS = ("bt", "bt-multi", "rfp", "recouple-ec", "recouple-ic")
+"""The methods of the paper's main tables: the per-task baseline and the four multi-task ones."""
+MULTI_TASK_METHODS = ("bt-multi", "rfp", "recouple-ec", "recouple-ic")
+"""The methods that train one model on every task (the tables without the per-task BT)."""
 TWO_TASK, FOUR_TASK = ("pick", "place"), ("pick", "place", "push", "pull")
 
 
@@ -105,7 +107,7 @@ class TableContext:
     device: str = "cpu"
     data_profile: str | None = None
     """The suites' data profile where it is not the profile's own (``--data-profile``: the
-    ManiSkill state suite's ``fifth``, Meta-World's ``half``, the quick data of earlier runs)."""
+    ManiSkill state suite's ``episodes-100``, Meta-World's ``half-trajectories``)."""
 
     def suite_profile(self) -> str:
         """The data profile of the suites (``tiny`` shrinks ``quick``'s collection)."""
@@ -165,7 +167,9 @@ class Pairs:
         return {n: getattr(self, n) for n in names}
 
 
-def _ms_pairs(ctx: TableContext, tasks: Sequence[str], obs: str = "state", **kw: Any) -> Pairs:
+def _maniskill_pairs(
+    ctx: TableContext, tasks: Sequence[str], obs: str = "state", **kw: Any
+) -> Pairs:
     """One collection of all four tasks serves every setting: its pairs, cut to ``tasks``.
 
     The pairs of a task do not depend on which other tasks were collected with it, so the
@@ -179,10 +183,12 @@ def _ms_pairs(ctx: TableContext, tasks: Sequence[str], obs: str = "state", **kw:
     )
 
 
-def maniskill_table(ctx: TableContext, methods: Sequence[str] = FIVE) -> Iterator[Experiment]:
+def maniskill_table(
+    ctx: TableContext, methods: Sequence[str] = ALL_METHODS
+) -> Iterator[Experiment]:
     """Table 1: 2-task (Pick, Place) and 4-task, ID and colour-swapped OOD."""
     for setting, tasks in (("2-task", TWO_TASK), ("4-task", FOUR_TASK)):
-        pairs = _ms_pairs(ctx, tasks)
+        pairs = _maniskill_pairs(ctx, tasks)
         yield Experiment(
             setting, pairs.train, pairs.splits("id", "ood"), methods, ctx.budget.maniskill
         )
@@ -199,7 +205,7 @@ def diversity_table(ctx: TableContext) -> Iterator[Experiment]:
         ("original", False, ("bt", "recouple-ec", "recouple-ic")),
         ("diversified", True, ("recouple-ec", "recouple-ic")),
     ):
-        pairs = _ms_pairs(ctx, TWO_TASK, paraphrases=para)
+        pairs = _maniskill_pairs(ctx, TWO_TASK, paraphrases=para)
         yield Experiment(setting, pairs.train, pairs.splits("ood"), methods, ctx.budget.maniskill)
 
 
@@ -211,7 +217,7 @@ def sparsify(data: PreferenceData, fraction: float, seed: int) -> PreferenceData
 
 def sparse_table(ctx: TableContext) -> Iterator[Experiment]:
     """Rationales on 25%, 50% and 100% of the pairs (2-task, OOD)."""
-    pairs = _ms_pairs(ctx, TWO_TASK)
+    pairs = _maniskill_pairs(ctx, TWO_TASK)
     for fraction in (0.25, 0.5, 1.0):
         yield Experiment(
             f"{fraction:.0%}",
@@ -225,8 +231,10 @@ def sparse_table(ctx: TableContext) -> Iterator[Experiment]:
 def scaling_table(ctx: TableContext) -> Iterator[Experiment]:
     """200 to 2000 preference queries per task (2-task, OOD)."""
     for n in (200, 500, 1000, 2000):
-        pairs = _ms_pairs(ctx, TWO_TASK, train_pairs=n)
-        yield Experiment(str(n), pairs.train, pairs.splits("ood"), MULTI, ctx.budget.maniskill)
+        pairs = _maniskill_pairs(ctx, TWO_TASK, train_pairs=n)
+        yield Experiment(
+            str(n), pairs.train, pairs.splits("ood"), MULTI_TASK_METHODS, ctx.budget.maniskill
+        )
 
 
 def _image_training(ctx: TableContext) -> dict[str, Any]:
@@ -250,7 +258,7 @@ def _training_note(ctx: TableContext, updates: int, training: Mapping[str, Any])
         f"Training: {updates} updates per model, batch {training['batch_size']}, precision "
         f"{training['precision']}"
         + (f" (bf16 is not native on this {ctx.device})" if fallback else "")
-        + ", image encoder of METHOD.md §1 on the frames above, BT's scalar MLP [512, 512]."
+        + ", image encoder of docs/method.md §1 on the frames above, BT's scalar MLP [512, 512]."
     )
 
 
@@ -274,12 +282,12 @@ def maniskill_image_table(ctx: TableContext) -> Iterator[Experiment]:
         _training_note(ctx, ctx.budget.image, training),
     ]
     for setting, tasks in (("2-task", ("pick", "push")), ("4-task", FOUR_TASK)):
-        pairs = _ms_pairs(ctx, tasks, obs="image")
+        pairs = _maniskill_pairs(ctx, tasks, obs="image")
         yield Experiment(
             setting,
             pairs.train,
             pairs.splits("ood"),
-            FIVE,
+            ALL_METHODS,
             ctx.budget.image,
             overrides=training,
             notes=notes if setting == "4-task" else (),
@@ -298,7 +306,7 @@ def metaworld_table(ctx: TableContext) -> Iterator[Experiment]:
         **ctx.overrides("metaworld"),
     )
     val = concat_preferences([suite.val[t] for t in suite.val])
-    yield Experiment("", suite.train, {"val": val}, MULTI, ctx.budget.metaworld)
+    yield Experiment("", suite.train, {"val": val}, MULTI_TASK_METHODS, ctx.budget.metaworld)
 
 
 def metaworld_visual_table(ctx: TableContext) -> Iterator[Experiment]:
@@ -442,27 +450,44 @@ def write_table_report(
     )
 
 
-def data_profiles(name: str) -> tuple[str, ...]:
-    """The data profiles that table ``name``'s suite knows (``run_table``'s ``data_profile``)."""
+def data_profiles(name: str) -> dict[str, str]:
+    """The data profiles that table ``name``'s suite knows (``run_table``'s ``data_profile``).
+
+    Returns:
+        ``{name or alias: profile}``: each profile under its own name and under its aliases.
+    """
     if name == "metaworld-visual":
-        return ()  # its own profiles are the budget's
+        return {}  # its own profiles are the budget's
     if name == "metaworld":
-        from recouple_core.simulators.metaworld.suite import PROFILES as METAWORLD
+        from recouple_core.simulators.metaworld import suite as metaworld
 
-        return tuple(METAWORLD)
-    from recouple_core.simulators.maniskill.suite import PROFILES as MANISKILL
+        names = list(metaworld.PROFILES)
+        aliases = metaworld.PROFILE_ALIASES
+    else:
+        from recouple_core.simulators.maniskill import suite as maniskill
 
-    obs = "image" if name == "maniskill-image" else "state"
-    return tuple(p for p, o in MANISKILL if o == obs)
+        obs = "image" if name == "maniskill-image" else "state"
+        names = [p for p, o in maniskill.PROFILES if o == obs]
+        aliases = maniskill.PROFILE_ALIASES
+    known = {p: p for p in names}
+    return known | {alias: p for alias, p in aliases.items() if p in known}
 
 
-def check_data_profile(name: str, data_profile: str | None) -> None:
-    """Raise ``ValueError`` naming the known ones where table ``name`` lacks ``data_profile``."""
-    if data_profile is not None and data_profile not in data_profiles(name):
-        known = ", ".join(data_profiles(name)) or "none"
+def check_data_profile(name: str, data_profile: str | None) -> str | None:
+    """The profile that ``data_profile`` names for table ``name`` (aliases resolved).
+
+    Raises:
+        ValueError: Naming the known profiles, where table ``name`` lacks ``data_profile``.
+    """
+    if data_profile is None:
+        return None
+    profiles = data_profiles(name)
+    if data_profile not in profiles:
+        known = ", ".join(profiles) or "none"
         raise ValueError(
             f"data_profile: table {name!r} has no data profile {data_profile!r} (known: {known})"
         )
+    return profiles[data_profile]
 
 
 def run_table(
@@ -486,7 +511,7 @@ def run_table(
     """
     if name not in TABLES:
         raise ValueError(f"unknown table {name!r}; known: {', '.join(TABLES)}")
-    check_data_profile(name, data_profile)
+    data_profile = check_data_profile(name, data_profile)
     budget = BUDGETS[profile]
     if max_updates is not None:
         budget = replace(

@@ -1,6 +1,6 @@
 """Frozen language encoders: text → R^D, computed once per distinct string.
 
-The reward model never back-propagates into the language model (METHOD.md §1), so an encoder is
+The reward model never back-propagates into the language model (docs/method.md §1), so an encoder is
 a function from strings to fixed vectors. :class:`CachedEncoder` wraps any encoder with an
 in-memory cache and, given a directory, a SQLite cache on disk keyed by (encoder id, text).
 

@@ -2,7 +2,7 @@
 
 Both encoders end in a linear layer, so the sum over time can be taken on the last hidden layer
 before that layer (Σ_t W h_t + b = W Σ_t h_t + T b): :meth:`segment_embedding` uses this exact
-identity and saves the last matmul at every step but one (METHOD.md §1).
+identity and saves the last matmul at every step but one (docs/method.md §1).
 
 ``set_precision("bf16")`` (training only, opt-in through ``TrainConfig.precision``) runs the
 hidden layers and convolutions under bfloat16 autocast in training mode and returns their output
@@ -64,7 +64,7 @@ class StateEncoder(nn.Module):
         obs_dim: Observation width O.
         act_dim: Action width A.
         embed_dim: Output width D (the language encoder's width, or 1 for a scalar reward).
-        hidden: Hidden layer widths (METHOD.md: [512, 512]; the BT baseline [256, 256]).
+        hidden: Hidden layer widths (docs/method.md: [512, 512]; the BT baseline [256, 256]).
     """
 
     obs_mean: torch.Tensor

@@ -1,8 +1,8 @@
-"""The rationale decomposition of METHOD.md §2, as pure functions.
+"""The rationale decomposition of docs/method.md §2, as pure functions.
 
 e∥ = (e·ψ / ‖ψ‖²) ψ and e⊥ = e − e∥; with the task embedding θ the return splits into
 R∥ = (φ·ψ)(ψ·θ)/‖ψ‖² and R⊥ = R − R∥. A zero or missing ψ never reaches a division: those
-entries get R∥ = 0, R⊥ = R, and callers route them to the no-reason loss (METHOD.md §4).
+entries get R∥ = 0, R⊥ = R, and callers route them to the no-reason loss (docs/method.md §4).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Every loss of METHOD.md §3, with the sparse-rationale mask and tie labels of §4.
+"""Every loss of docs/method.md §3, with the sparse-rationale mask and tie labels of §4.
 
 A loss receives the :class:`SegmentValues` of segments A and B, the label y ∈ {0, 0.5, 1}
 (1: A ≻ B) and a mask of pairs that carry a rationale. Pairs with a rationale take the method's
@@ -22,7 +22,7 @@ from recouple_core.reward.decomposition import SegmentValues
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Hyper-parameters of the ReCouPLe losses (METHOD.md §3 defaults).
+    """Hyper-parameters of the ReCouPLe losses (docs/method.md §3 defaults).
 
     Attributes:
         alpha: Ratio threshold α (0.4; 0.2 is the other tested value).

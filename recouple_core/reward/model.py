@@ -21,7 +21,7 @@ class RewardModel(nn.Module):
     Args:
         encoder: The per-step encoder (its output width must equal the language width D).
         conditioned: False for the single-task scalar baseline (D = 1, θ ≡ 1).
-        discount: γ of the trajectory embedding φ = Σ_t γ^t e_t (METHOD.md: 1.0).
+        discount: γ of the trajectory embedding φ = Σ_t γ^t e_t (docs/method.md: 1.0).
     """
 
     def __init__(

@@ -5,7 +5,7 @@ on Meta-World, per-step reward features) and returns a :class:`Judgement`: a cho
 "b", "equal" and "skip" and a free-text rationale. It holds no dataset code, so the same object
 labels pairs for the benchmark builders and, later, through the service's HTTP API.
 
-The preference knobs follow B-Pref (Lee et al. 2021, BENCHMARKS.md §3), applied in B-Pref's
+The preference knobs follow B-Pref (Lee et al. 2021, docs/benchmarks.md §3), applied in B-Pref's
 order:
 
 1. skip: both undiscounted returns below ``skip_threshold``;

@@ -1,4 +1,4 @@
-"""A simulator-free confound suite (BENCHMARKS.md §4): size is causal, colour is a confounder.
+"""A simulator-free confound suite (docs/benchmarks.md §4): size is causal, colour is a confounder.
 
 Each task is a tabletop scene with two objects, a larger and a smaller one, coloured red and blue.
 The robot's gripper approaches one of them and moves it towards the task's goal; annotators
@@ -12,9 +12,9 @@ The scene and the goal distribution are the same for every task, and the goal is
 (as in the partially observable Meta-World setting): only the instruction tells the tasks apart.
 A colour rule, whose sign flips across tasks, can then only be read out through the task
 embedding θ, which BT-Multi can do; ReCouPLe's preference rests on the shared rationale
-direction ψ, whose readout ψ·θ is positive for every task, so only size serves it. A first
-design with task-specific, observed goals let every method, ReCouPLe included, learn colour ×
-task from the state: see the issue note.
+direction ψ, whose readout ψ·θ is positive for every task, so only size serves it. The goal is
+hidden because with task-specific, observed goals every method, ReCouPLe included, can learn
+colour × task from the state itself.
 
 Per-step observation (26 dims): goal position (3, zeroed), gripper position (3), gripper
 closure (1), then for each object in random order: position (3), half-size (1), RGB (3),

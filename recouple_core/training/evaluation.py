@@ -1,4 +1,4 @@
-"""Reward accuracy (METHOD.md §5): the share of held-out pairs whose preferred segment gets the
+"""Reward accuracy (docs/method.md §5): the share of held-out pairs whose preferred segment gets the
 higher total return R. Ties in the label are excluded; a tied prediction counts as wrong."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The reward-model trainer (METHOD.md §5): Adam, constant LR, shuffled epochs, seeded.
+"""The reward-model trainer (docs/method.md §5): Adam, constant LR, shuffled epochs, seeded.
 
 Budget, early stopping and which checkpoint is returned are explicit choices of
 :class:`~recouple_core.config.TrainConfig` and are reported in :class:`TrainResult`.

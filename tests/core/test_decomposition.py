@@ -1,4 +1,4 @@
-"""Properties of the rationale decomposition (METHOD.md §2)."""
+"""Properties of the rationale decomposition (docs/method.md §2)."""
 
 from __future__ import annotations
 

@@ -30,7 +30,7 @@ def test_minilm_loads_offline_and_ranks_a_paraphrase_above_an_unrelated_sentence
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-5)
     cos = v @ v.T
     assert cos[0, 1] > cos[0, 2] + 0.3
-    assert cos[0, 1] == pytest.approx(0.95, abs=0.01)  # METHOD.md §6's measurement
+    assert cos[0, 1] == pytest.approx(0.95, abs=0.01)  # docs/method.md §6's measurement
 
 
 def test_minilm_matches_sentence_transformers(minilm: CachedEncoder) -> None:

@@ -1,4 +1,4 @@
-"""The trajectory encoders and the reward model (METHOD.md §1)."""
+"""The trajectory encoders and the reward model (docs/method.md §1)."""
 
 from __future__ import annotations
 

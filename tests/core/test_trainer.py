@@ -1,4 +1,4 @@
-"""The trainer: learning, reproducibility, sparse rationales, ties, selection (METHOD.md §5)."""
+"""The trainer: learning, seeding, sparse rationales, ties, selection (docs/method.md §5)."""
 
 from __future__ import annotations
 

@@ -100,12 +100,15 @@ def test_a_data_profile_replaces_the_suites_profile_only_where_the_suite_has_it(
 ) -> None:
     tiny = TableContext(tmp_path, "tiny", BUDGETS["tiny"], progress=False)
     assert tiny.suite_profile() == "quick"
-    fifth = replace(tiny, profile="quick", data_profile="fifth")
-    assert fifth.suite_profile() == "fifth" and fifth.budget == BUDGETS["tiny"]
-    assert set(paper.data_profiles("maniskill")) == {"paper", "quick", "fifth"}
-    assert set(paper.data_profiles("metaworld")) == {"paper", "quick", "half"}
-    paper.check_data_profile("sparse", "fifth")
-    paper.check_data_profile("metaworld", "half")
+    fewer = replace(tiny, profile="quick", data_profile="episodes-100")
+    assert fewer.suite_profile() == "episodes-100" and fewer.budget == BUDGETS["tiny"]
+    assert set(paper.data_profiles("maniskill")) == {"paper", "quick", "episodes-100", "fifth"}
+    assert set(paper.data_profiles("metaworld")) == {"paper", "quick", "half-trajectories", "half"}
+    assert set(paper.data_profiles("maniskill-image")) == {"paper", "quick"}
+    # The old names that committed reports' commands use name the renamed profiles.
+    assert paper.check_data_profile("sparse", "fifth") == "episodes-100"
+    assert paper.check_data_profile("metaworld", "half") == "half-trajectories"
+    assert paper.check_data_profile("metaworld", "paper") == "paper"
     for table, profile in (
         ("metaworld", "fifth"),
         ("maniskill", "half"),

@@ -1,4 +1,4 @@
-"""ManiSkill two-cube benchmark (BENCHMARKS.md §1): tasks, scripted oracles, preference data.
+"""ManiSkill two-cube benchmark (docs/benchmarks.md §1): tasks, scripted oracles, preference data.
 
 Importing this package needs numpy and torch only; ManiSkill is imported (and the
 ``MS-<Task>-<Target>[-OOD]-v1`` environments registered) by :func:`make_env`.

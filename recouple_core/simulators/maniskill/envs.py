@@ -1,4 +1,4 @@
-"""The four two-cube Panda tabletop tasks of BENCHMARKS.md §1 as ManiSkill environments.
+"""The four two-cube Panda tabletop tasks of docs/benchmarks.md §1 as ManiSkill environments.
 
 This module imports ManiSkill and SAPIEN at the top and registers its environments on import;
 the rest of the package imports it lazily (:func:`recouple_core.simulators.maniskill.make_env`),

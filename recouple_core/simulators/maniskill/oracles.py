@@ -1,7 +1,7 @@
 """Scripted end-effector oracles for the two-cube tasks, and their rollouts.
 
 The paper trained SAC policies on the larger and smaller versions of each task; any oracle that
-reliably manipulates the intended cube will do (BENCHMARKS.md §1). These are phase machines on
+reliably manipulates the intended cube will do (docs/benchmarks.md §1). These are phase machines on
 privileged simulator state (TCP pose, target cube pose, goal), acting through
 ``pd_ee_delta_pose``: a proportional servo on the TCP position, a yaw servo that keeps the
 gripper pointing down, and the gripper command.

@@ -1,4 +1,4 @@
-"""The ManiSkill suite (BENCHMARKS.md §1): oracle trajectories -> labelled preference pairs.
+"""The ManiSkill suite (docs/benchmarks.md §1): oracle trajectories -> labelled preference pairs.
 
 Every pair joins a segment of a larger-cube oracle trajectory with one of a smaller-cube oracle
 trajectory of the same task; the shared simulated annotator prefers the larger-cube segment
@@ -17,14 +17,13 @@ Profiles (oracle episodes per task and target; pair counts are the same in all):
   Collecting the paper's state data of the four tasks (4800 episodes) takes about 7 minutes
   with 2 workers on an idle 2-core CPU; a 64-step image episode costs about 2.5 s on a quiet
   CPU (2.1 s at 64×64).
-- ``fifth``: the state profile of ``quick`` until 2026-12-15, 100 / 25 (a fifth of the paper's
-  training episodes, half its validation episodes), kept so that the reports made with it
-  reproduce: their ``--profile quick`` is ``--profile quick --data-profile fifth`` now. On
-  those data the 4-task methods were 7–10 points lower out of distribution
-  (results/maniskill/findings.md), which is why quick moved to the paper's episodes.
+- ``episodes-100`` (alias ``fifth``, the name the earlier reports' commands use): states from
+  100 training episodes per task and target (a fifth of the paper's) and 25 per validation split
+  (half), for ``--data-profile``. On these data the 4-task methods are 7–10 points lower out
+  of distribution (results/maniskill/findings.md).
 
-The image profile had 25 / 8 episodes at first: its models fitted their training pairs and
-failed on new episodes (results/maniskill-image/curve/findings.md), so it went to 100 / 25.
+With 25 / 8 image episodes the models fit their training pairs and fail on new episodes
+(results/maniskill-image/curve/findings.md); the image profile takes 100 / 25.
 
 Observations: ``obs_mode="state"`` gives 52-d states, 50-step episodes, T = 4, 1000 training
 pairs per task; ``"image"`` gives RGB camera frames and 500 training pairs per task, from
@@ -44,8 +43,8 @@ episodes. Memory: image pairs hold no frames of their own. Their observations ar
 stored once), and concatenating the tasks or taking subsets copies only the indices. A task's
 frames are its episodes': 2 × (500 + 50 + 50) episodes of 65 frames of 48 KiB, 3.8 GB, in the
 paper profile (15.3 GB for the 4-task suite, which fits our 24 GB machine; with the frames
-copied into every pair, as before, the 4-task paper suite peaked at about 38 GB), 0.96 GB in the
-quick one. The trainer moves the frames to its device once and gathers each batch's windows.
+copied into every pair the 4-task paper suite peaks at about 38 GB, results/pair-memory), 0.96 GB
+in the quick one. The trainer moves the frames to its device once and gathers each batch's windows.
 """
 
 from __future__ import annotations
@@ -73,7 +72,7 @@ TASKS = ("pick", "place", "push", "pull")
 PROFILES: dict[tuple[str, str], Counts] = {
     ("paper", "state"): Counts(train=500, val=50),
     ("quick", "state"): Counts(train=500, val=50),
-    ("fifth", "state"): Counts(train=100, val=25),
+    ("episodes-100", "state"): Counts(train=100, val=25),
     ("paper", "image"): Counts(train=500, val=50),
     ("quick", "image"): Counts(train=100, val=25),
 }
@@ -81,9 +80,11 @@ PROFILE_DESCRIPTIONS = {
     "paper": "paper pair counts; about one oracle episode per pair side; images 128×128, T = 64",
     "quick": "paper pair counts; states from the paper's oracle episodes; images from a fifth as "
     "many (validation: half as many), 128×128, T = 8 windows of the 64-step episodes",
-    "fifth": "paper pair counts, segments drawn from a fifth as many oracle episodes (validation: "
-    "half as many); the quick state profile until 2026-12-15",
+    "episodes-100": "paper pair counts, segments drawn from a fifth as many oracle episodes "
+    "(validation: half as many)",
 }
+PROFILE_ALIASES = {"fifth": "episodes-100"}
+"""Old profile names that committed reports' commands use, and the profile each names."""
 
 
 @dataclass(frozen=True)
@@ -296,6 +297,7 @@ def build_maniskill_suite(
     Raises:
         ValueError: On an unknown task, observation mode or profile.
     """
+    profile = PROFILE_ALIASES.get(profile, profile)
     counts = _episode_counts(tasks, obs_mode, profile, train_episodes, val_episodes)
     frames = frames or IMAGE_FRAMES.get(profile, IMAGE_FRAMES["quick"])  # states: unused
     config = collection_config(

@@ -1,4 +1,4 @@
-"""Task texts and rationales of the ManiSkill suite (BENCHMARKS.md §1).
+"""Task texts and rationales of the ManiSkill suite (docs/benchmarks.md §1).
 
 :data:`PARAPHRASES` holds the diversity experiment's 16 rationales per task: synonyms ("cube is
 bigger", "object is larger"), descriptors naming the larger cube's training colour ("red cube

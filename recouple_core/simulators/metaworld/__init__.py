@@ -1,4 +1,4 @@
-"""The Meta-World suite (BENCHMARKS.md §2): tasks, feature decomposition, rollouts and pairs.
+"""The Meta-World suite (docs/benchmarks.md §2): tasks, feature decomposition, rollouts and pairs.
 
 Modules: ``tasks`` (task table, rationale texts, per-step features of the v2 reward),
 ``episode`` (rollouts and re-rendering), ``collection`` (parallel, seeded collection),

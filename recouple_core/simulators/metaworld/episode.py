@@ -1,6 +1,6 @@
 """Rolling out one Meta-World episode with a chosen behaviour policy, and re-rendering it.
 
-Policies (BENCHMARKS.md §2):
+Policies (docs/benchmarks.md §2):
 
 - ``expert``: the task's scripted expert (``metaworld.policies``), plus Gaussian action noise.
 - ``random``: actions uniform in [-1, 1]^4 (``noise`` is ignored).
@@ -340,7 +340,7 @@ def _set_state(env: Any, state: np.ndarray) -> None:
 def render_frame(renderer: Any, env: Any, camera: str) -> np.ndarray:
     """One upright RGB frame of ``env``'s current state seen from ``camera``.
 
-    Uses the fast settings of ENVIRONMENT.md (no shadows or reflections). Meta-World poses its
+    Uses the fast settings of docs/environment.md (no shadows or reflections). Meta-World poses its
     corner cameras with the image's up axis pointing below the horizon (world z of -0.96, -0.87,
     -0.53, -0.87 for ``corner`` to ``corner4``), so MuJoCo draws their views upside down; a
     frame is turned by 180° whenever the camera's up axis points downwards, which leaves the
@@ -367,7 +367,7 @@ def render_states(
 ) -> np.ndarray:
     """Re-render stored simulator states as RGB frames.
 
-    Rendering uses the fast settings of ENVIRONMENT.md (no shadows, reflections or
+    Rendering uses the fast settings of docs/environment.md (no shadows, reflections or
     multisampling), frames upright whatever the camera (:func:`render_frame`).
     The OpenGL backend is the caller's choice (``MUJOCO_GL=egl`` on a headless machine).
 

@@ -1,4 +1,4 @@
-"""The Meta-World suite (BENCHMARKS.md §2): trajectories, labelled pairs and play data.
+"""The Meta-World suite (docs/benchmarks.md §2): trajectories, labelled pairs and play data.
 
 Profiles (trajectories per task; pair counts are the same in all):
 
@@ -6,14 +6,12 @@ Profiles (trajectories per task; pair counts are the same in all):
   100 random, 100 other-init, 100 sibling; validation trajectories (collected separately, with
   other seeds; the paper gives no count) a quarter of that: 100 / 25 / 25 / 25.
 - ``quick``: the same data (the tables' ``quick`` profile cuts only the training budget; the
-  collection takes about 10 minutes on two cores and is cached). Until 2026-12-14 it halved every
-  trajectory count (training 200 / 50 / 50 / 50, validation 50 / 12 / 12 / 12, pair counts
-  unchanged); with half the trajectories BT-Multi transferred to the novel task better and the
-  paper's Meta-World claim did not show, with the paper's counts it does
-  (results/metaworld_novel/findings.md), so the quick profile keeps the paper's data.
-- ``half``: those halved counts, kept so that the earlier runs can be reproduced (their
-  commands' ``--profile quick`` is ``--profile half`` in ``bench/metaworld_novel.py`` today,
-  ``--profile quick --data-profile half`` in ``recouple bench paper``).
+  collection takes about 10 minutes on two cores and is cached).
+- ``half-trajectories`` (alias ``half``, the name the earlier reports' commands use): half of
+  every trajectory count (training 200 / 50 / 50 / 50, validation 50 / 12 / 12 / 12), the same
+  pair counts. With these data BT-Multi transfers to the novel task better and the paper's
+  Meta-World claim does not show; with the paper's counts it does
+  (results/metaworld_novel/findings.md).
 
 Trajectories are collected for all four tasks (pick-place's training trajectories feed only its
 play data: it is the held-out task), cached under ``cache_dir`` in a folder named by the seed
@@ -30,7 +28,7 @@ annotator with a skip threshold, e.g. ``SimulatedAnnotator(skip_threshold=1e-9, 
 
 Measured collection cost: about 850 environment steps per CPU-second (other-init about 450: it
 steps two simulators); the paper's counts are about 920k steps (10.4 minutes on two idle
-cores, measured on 2026-12-14).
+cores).
 """
 
 from __future__ import annotations
@@ -109,14 +107,16 @@ PROFILES: Mapping[str, SuiteProfile] = {
         TrajectoryCounts(100, 25, 25, 25),
         description="the paper's trajectory and pair counts (quick cuts the training budget only)",
     ),
-    "half": SuiteProfile(
-        "half",
+    "half-trajectories": SuiteProfile(
+        "half-trajectories",
         TrajectoryCounts(200, 50, 50, 50),
         TrajectoryCounts(50, 12, 12, 12),
         description="half the paper's trajectories per task (train 200/50/50/50, val "
-        "50/12/12/12; the quick profile until 2026-12-14); pair counts unchanged",
+        "50/12/12/12); pair counts unchanged",
     ),
 }
+PROFILE_ALIASES = {"half": "half-trajectories"}
+"""Old profile names that committed reports' commands use, and the profile each names."""
 
 
 def default_annotator(spec: TaskSpec) -> SimulatedAnnotator:
@@ -311,6 +311,7 @@ def build_metaworld_suite(
     Raises:
         ValueError: On an unknown profile.
     """
+    profile = PROFILE_ALIASES.get(profile, profile)
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; expected one of {sorted(PROFILES)}")
     base = PROFILES[profile]

@@ -1,11 +1,12 @@
 """Meta-World task table and the per-step feature decomposition of the v2 reward.
 
-BENCHMARKS.md §2 fixes four tasks, their instructions, and for each an ordered list of weighted,
-gated features F_j with ``reward == Σ_j F_j``. The features here are computed from the very terms
-that Meta-World 3's ``sawyer_*_v3.py`` use in ``compute_reward`` (``reward_function_version="v2"``):
-``tolerance`` in-place terms, ``_gripper_caging_reward`` and ``hamacher_product``, evaluated on the
-same observation and action the environment scored. When the object is within the target radius
-the reward is the success bonus S = 10 and every other feature is zero.
+docs/benchmarks.md §2 fixes four tasks, their instructions, and for each an ordered list of
+weighted, gated features F_j with ``reward == Σ_j F_j``. The features here are computed from the
+very terms that Meta-World 3's ``sawyer_*_v3.py`` use in ``compute_reward``
+(``reward_function_version="v2"``): ``tolerance`` in-place terms, ``_gripper_caging_reward`` and
+``hamacher_product``, evaluated on the same observation and action the environment scored. When
+the object is within the target radius the reward is the success bonus S = 10 and every other
+feature is zero.
 
 Measured on real rollouts of all four tasks, ``Σ_j F_j`` matches the environment's reward to
 within 1e-6: the features are float64, while the environment's gripper term inherits float32 from
@@ -46,7 +47,7 @@ RATIONALE_TEXTS: Mapping[str, str] = {
     "I_goal_L_PW": "carries puck toward goal after clearing wall",
     "S": "finishes at goal spot",
 }
-"""Rationale text of every feature code (BENCHMARKS.md §2)."""
+"""Rationale text of every feature code (docs/benchmarks.md §2)."""
 
 FeatureFn = Callable[[Any, np.ndarray, np.ndarray], dict[str, float]]
 
@@ -114,7 +115,7 @@ TASKS: Mapping[str, TaskSpec] = {
         ),
     )
 }
-"""The suite's tasks in BENCHMARKS.md order."""
+"""The suite's tasks in docs/benchmarks.md order."""
 TRAIN_TASKS = ("push", "push-wall", "pick-place-wall")
 NOVEL_TASK = "pick-place"
 

@@ -1,4 +1,4 @@
-"""Meta-World's visual confound variant (BENCHMARKS.md §2, "Visual confound variant").
+"""Meta-World's visual confound variant (docs/benchmarks.md §2, "Visual confound variant").
 
 Push and Push-Wall seen from a camera. Every pair joins a segment of a preferred trajectory (the
 scripted expert with Gaussian action noise σ = 0.1) with one of a non-preferred trajectory (the
@@ -87,7 +87,7 @@ def blue_share(frames: np.ndarray) -> float:
 class FloorRenderer:
     """Renders stored Meta-World states with a chosen floor colour, in the real MuJoCo model.
 
-    Rendering uses ENVIRONMENT.md's fast settings (no shadows, reflections or multisampling),
+    Rendering uses docs/environment.md's fast settings (no shadows, reflections or multisampling),
     frames upright (:func:`~recouple_core.simulators.metaworld.episode.render_frame`).
     ``close`` releases the GL context and the simulator.
 

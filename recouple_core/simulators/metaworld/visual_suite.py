@@ -2,7 +2,7 @@
 
 The variant itself (floors, rendering, pairs) is :mod:`.visual`.
 
-Profiles (per task; sizes for the paper are our reading, BENCHMARKS.md gives none for this
+Profiles (per task; sizes for the paper are our reading, docs/benchmarks.md gives none for this
 variant beyond the tasks and colours):
 
 - ``paper``: 128×128 frames, T = 32 (Meta-World's segment length), 500 training pairs per task
