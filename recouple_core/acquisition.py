@@ -1,0 +1,154 @@
+"""Acquisition functions: which unlabelled pairs an ensemble of reward models learns most from.
+
+Every function scores M candidate pairs from the returns that K ensemble members give their
+two segments. Member k's preference for A over B is the Bradley-Terry probability
+``P_k = σ(R_k(A) − R_k(B))`` (docs/method.md §3). Higher scores mean "ask this first".
+
+- :func:`disagreement`: the std over members of P_k (PEBBLE, B-Pref's ``disagree``).
+- :func:`information_gain`: BALD, ``H(mean_k P_k) − mean_k H(P_k)`` in nats: the mutual
+  information between the label and the member, high where members are each confident but
+  disagree.
+- :func:`reason_gap`: the ReCouPLe-specific score (below).
+- :func:`kcenter_greedy`: diversity over segment embeddings, applied to the best-scored part of
+  a pool after either of the first two (B-Pref's ``kcenter_disagree`` / ``kcenter_entropy``).
+
+The reason gap
+--------------
+ReCouPLe makes a preference rest on the part of the reward along the annotator's reason, R∥
+(docs/method.md §2–3). Given a reason ψ (for a pair not yet labelled: a reason the project's
+annotators give often), member k has a *reason-only* preference ``Q_k = σ(Δ∥_k)`` with
+``Δ∥_k = R∥_k(A) − R∥_k(B)``, beside its total preference ``P_k = σ(Δ_k)``. The score is the
+expected squared gap between one member's reason-only preference and the ensemble's total one,
+``p̄ = mean_k P_k``::
+
+    gap = mean_k (Q_k − p̄)²  =  (mean_k Q_k − p̄)²  +  var_k Q_k
+
+It splits into two parts with a meaning each. The first, the squared bias, is large where the
+model decides the pair by something other than the reason (the orthogonal part R⊥ carries the
+preference): such a pair, labelled with its reason, is what the aligned loss corrects, so it
+targets the confusion the method exists to remove. The second, the members' variance of the
+reason-only preference, is their epistemic disagreement about the reason's reward (the
+disagreement score restricted to R∥). A pair that the reason decides clearly and every member
+agrees on scores 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _check_returns(returns_a: np.ndarray, returns_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.asarray(returns_a, dtype=np.float64)
+    b = np.asarray(returns_b, dtype=np.float64)
+    if a.ndim != 2 or a.shape != b.shape or a.shape[0] < 1:
+        raise ValueError(f"returns must both be (K, M) with K >= 1, got {a.shape} and {b.shape}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("returns contain NaN or Inf")
+    return a, b
+
+
+def preference_probs(returns_a: np.ndarray, returns_b: np.ndarray) -> np.ndarray:
+    """Each member's P_k(A ≻ B) = σ(R_k(A) − R_k(B)).
+
+    Args:
+        returns_a: (K, M) returns of the pairs' A segments under each of K members.
+        returns_b: (K, M) the same for the B segments.
+
+    Returns:
+        (K, M) probabilities.
+
+    Raises:
+        ValueError: On shapes that differ or are not (K, M), or non-finite returns.
+
+    >>> preference_probs(np.array([[0.0]]), np.array([[0.0]])).tolist()
+    [[0.5]]
+    """
+    a, b = _check_returns(returns_a, returns_b)
+    diff = a - b
+    return np.asarray(0.5 * (1.0 + np.tanh(0.5 * diff)))  # σ(x), stable for large |x|
+
+
+def disagreement(probs: np.ndarray) -> np.ndarray:
+    """(M,) std over members (axis 0) of the (K, M) preference probabilities (ddof 0)."""
+    return np.asarray(np.std(np.asarray(probs, dtype=np.float64), axis=0))
+
+
+def _entropy(p: np.ndarray) -> np.ndarray:
+    """Binary entropy in nats, 0 at p in {0, 1}."""
+    p = np.clip(p, 0.0, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = -(p * np.log(p)) - ((1.0 - p) * np.log1p(-p))
+    return np.asarray(np.nan_to_num(terms, nan=0.0))
+
+
+def information_gain(probs: np.ndarray) -> np.ndarray:
+    """(M,) BALD: H(mean_k P_k) − mean_k H(P_k), in nats, for (K, M) probabilities."""
+    p = np.asarray(probs, dtype=np.float64)
+    gain = _entropy(p.mean(axis=0)) - _entropy(p).mean(axis=0)
+    return np.asarray(np.maximum(gain, 0.0))  # ≥ 0 by Jensen; clip rounding below 0
+
+
+def reason_gap(
+    returns_a: np.ndarray,
+    returns_b: np.ndarray,
+    aligned_a: np.ndarray,
+    aligned_b: np.ndarray,
+) -> np.ndarray:
+    """The reason gap mean_k (σ(Δ∥_k) − mean_j σ(Δ_j))² of each pair (module docstring).
+
+    Args:
+        returns_a: (K, M) total returns R_k of the A segments.
+        returns_b: (K, M) total returns of the B segments.
+        aligned_a: (K, M) the parts R∥_k along the reason, of the A segments.
+        aligned_b: (K, M) the same for the B segments.
+
+    Returns:
+        (M,) scores in [0, 1].
+    """
+    total = preference_probs(returns_a, returns_b).mean(axis=0)  # (M,)
+    reason_only = preference_probs(aligned_a, aligned_b)  # (K, M)
+    return np.asarray(((reason_only - total) ** 2).mean(axis=0))
+
+
+def kcenter_greedy(features: np.ndarray, n: int, centers: np.ndarray | None = None) -> list[int]:
+    """Pick ``n`` rows of ``features``, each the farthest from those picked and from ``centers``.
+
+    Args:
+        features: (M, D) candidate embeddings (e.g. both segments' embeddings concatenated).
+        n: How many to pick (at most M).
+        centers: (C, D) embeddings already covered (the labelled pairs'), or None.
+
+    Returns:
+        Indices into ``features`` in the order picked. Without ``centers`` the first pick is
+        row 0 (callers order rows best-scored first); ties go to the lower index.
+
+    Raises:
+        ValueError: On a negative ``n`` or mismatched widths.
+    """
+    x = np.asarray(features, dtype=np.float64)
+    if x.ndim != 2 or n < 0:
+        raise ValueError(f"features must be (M, D) and n >= 0, got {x.shape} and {n}")
+    n = min(n, len(x))
+    if n == 0:
+        return []
+    nearest = np.full(len(x), np.inf)
+    if centers is not None and len(centers):
+        c = np.asarray(centers, dtype=np.float64)
+        if c.ndim != 2 or c.shape[1] != x.shape[1]:
+            raise ValueError(f"centers must be (C, {x.shape[1]}), got {c.shape}")
+        for row in c:
+            nearest = np.minimum(nearest, np.linalg.norm(x - row, axis=1))
+    picked: list[int] = []
+    for _ in range(n):
+        i = 0 if np.isinf(nearest).all() else int(np.argmax(nearest))
+        picked.append(i)
+        nearest = np.minimum(nearest, np.linalg.norm(x - x[i], axis=1))
+        nearest[picked] = -np.inf
+    return picked
+
+
+def select_top(scores: np.ndarray, n: int) -> list[int]:
+    """Indices of the ``n`` highest scores, highest first (ties: the lower index first)."""
+    s = np.asarray(scores, dtype=np.float64)
+    order = np.argsort(-s, kind="stable")
+    return [int(i) for i in order[: max(n, 0)]]
