@@ -121,3 +121,52 @@ class RewardScorer:
             torch.as_tensor(obs, dtype=dtype, device=self.device),
             torch.as_tensor(act, dtype=torch.float32, device=self.device),
         )
+
+
+@dataclass(frozen=True)
+class EnsembleScores:
+    """Returns of N trajectories under each of K ensemble members.
+
+    Attributes:
+        returns: (K, N) segment returns R_k.
+        aligned: (K, N) the parts R∥_k along the rationale, when one was given.
+    """
+
+    returns: np.ndarray
+    aligned: np.ndarray | None = None
+
+    @property
+    def std(self) -> np.ndarray:
+        """(N,) the members' standard deviation of each return (ddof 0)."""
+        return np.asarray(self.returns.std(axis=0))
+
+
+class EnsembleScorer:
+    """Scores trajectories with every member of a bootstrap ensemble.
+
+    Args:
+        members: K reward models of one configuration (the same encoder spec and shapes).
+        encoder: Their language encoder.
+
+    Raises:
+        ValueError: If there are no members.
+    """
+
+    def __init__(self, members: Sequence[RewardModel], encoder: LanguageEncoder | None) -> None:
+        if not members:
+            raise ValueError("an ensemble needs at least one member")
+        self.scorers = [RewardScorer(m, encoder) for m in members]
+
+    def score(
+        self,
+        obs: np.ndarray,
+        act: np.ndarray,
+        task_text: str | Sequence[str],
+        rationale: str | Sequence[str] | None = None,
+    ) -> EnsembleScores:
+        """Score N trajectories with each member (arguments as :meth:`RewardScorer.score`)."""
+        results = [s.score(obs, act, task_text, rationale) for s in self.scorers]
+        returns = np.stack([r.returns for r in results])
+        if any(r.aligned is None for r in results):
+            return EnsembleScores(returns)
+        return EnsembleScores(returns, np.stack([np.asarray(r.aligned) for r in results]))
