@@ -102,6 +102,17 @@ class RewardScorer:
             step_par.cpu().numpy(),
         )
 
+    @torch.no_grad()
+    def embed(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """(N, D) trajectory embeddings φ = Σ_t γ^t e_t of N trajectories (shapes as :meth:`score`).
+
+        Raises:
+            ValueError: On shapes that do not match the model.
+        """
+        obs_t, act_t = self._inputs(obs, act)
+        phi = self.model.encoder.segment_embedding(obs_t, act_t, self.model.discount)
+        return np.asarray(phi.cpu().numpy())
+
     def _inputs(self, obs: np.ndarray, act: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         config = self.model.encoder.config()
         obs_shape, act_dim = tuple(config["obs_shape"]), int(config["act_dim"])

@@ -7,8 +7,11 @@ from datetime import timedelta
 
 from fastapi import APIRouter, Query, Response
 
+from recouple_core.encoders.language import load_language_encoder
 from server.annotation import repository as repo
 from server.annotation import service
+from server.annotation.active import active_scorer
+from server.annotation.samplers import ACTIVE_SAMPLERS
 from server.annotation.schemas import (
     AnnotationCreate,
     AnnotationRead,
@@ -34,11 +37,18 @@ router = APIRouter(tags=["annotation"])
 
 @router.post("/projects/{project_id}/queries", response_model=PairsCreated, status_code=201)
 def create_pairs(
-    project_id: uuid.UUID, body: PairsCreate, session: SessionDep, admin: AdminDep
+    project_id: uuid.UUID,
+    body: PairsCreate,
+    session: SessionDep,
+    admin: AdminDep,
+    settings: SettingsDep,
 ) -> PairsCreated:
-    """Make new pairs to label with a sampler (admin)."""
+    """Make new pairs to label with a sampler (admin); active ones use the active model."""
     project = get_project(session, project_id, admin)
-    queries = service.make_pairs(session, project, body)
+    scorer = None
+    if body.sampler in ACTIVE_SAMPLERS:
+        scorer = active_scorer(session, project, settings.data_dir, load_language_encoder)
+    queries = service.make_pairs(session, project, body, scorer)
     segments = repo.segments_by_id(
         session, [s for q in queries for s in (q.segment_a_id, q.segment_b_id)]
     )

@@ -1,13 +1,26 @@
-"""Pair samplers: which segments to compare. Uniform now; active selection plugs in here."""
+"""Pair samplers: which segments to compare.
+
+``uniform`` draws pairs at random. The active samplers score a pool of uniformly drawn pairs,
+:data:`POOL_FACTOR` times the batch, with the project's reward-model ensemble
+(:mod:`recouple_core.acquisition`) and keep the best: ``disagreement`` (the std of the
+members' preference probabilities, PEBBLE / B-Pref), ``information-gain`` (BALD),
+``reason-gap`` (ReCouPLe's: where the model would decide a pair by something other than the
+project's most used reason, or its members disagree about the reason's reward), and the
+``kcenter-`` variants of the first two, which keep the better-scored half of the pool and then
+pick pairs far apart in segment-embedding space (B-Pref's ``kcenter_disagree``). Scoring is
+injected (:class:`PoolScorer`), so this module needs numpy only.
+"""
 
 from __future__ import annotations
 
 import uuid
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
+
+from recouple_core import acquisition
 
 
 @dataclass(frozen=True)
@@ -96,3 +109,129 @@ class UniformSampler:
 
 
 SAMPLERS: dict[str, PairSampler] = {UniformSampler.name: UniformSampler()}
+
+POOL_FACTOR = 10
+
+
+@dataclass(frozen=True)
+class PoolScores:
+    """What K ensemble members make of a pool of M pairs.
+
+    Attributes:
+        returns_a: (K, M) returns of the A segments.
+        returns_b: (K, M) returns of the B segments.
+        aligned_a: (K, M) the parts along the project's reason (None without a reason).
+        aligned_b: (K, M) the same for B.
+        features: (M, D) the pairs' segment embeddings (A's and B's, concatenated).
+    """
+
+    returns_a: np.ndarray
+    returns_b: np.ndarray
+    aligned_a: np.ndarray | None
+    aligned_b: np.ndarray | None
+    features: np.ndarray
+
+
+class PoolScorer(Protocol):
+    """Scores a pool of proposed pairs with the project's ensemble."""
+
+    def __call__(self, pool: Sequence[PairProposal]) -> PoolScores:
+        """Each member's returns (and reason-aligned parts) for every pair of ``pool``."""
+        ...
+
+
+def _disagreement(scores: PoolScores) -> np.ndarray:
+    return acquisition.disagreement(
+        acquisition.preference_probs(scores.returns_a, scores.returns_b)
+    )
+
+
+def _information_gain(scores: PoolScores) -> np.ndarray:
+    probs = acquisition.preference_probs(scores.returns_a, scores.returns_b)
+    return acquisition.information_gain(probs)
+
+
+def _reason_gap(scores: PoolScores) -> np.ndarray:
+    if scores.aligned_a is None or scores.aligned_b is None:
+        raise ValueError("sampler: reason-gap needs a rationale the project's annotators gave")
+    return acquisition.reason_gap(
+        scores.returns_a, scores.returns_b, scores.aligned_a, scores.aligned_b
+    )
+
+
+@dataclass(frozen=True)
+class ActiveSampler:
+    """Scores a uniform pool with an acquisition function and keeps the best pairs.
+
+    Attributes:
+        name: The sampler's name in the API.
+        acquisition: (PoolScores) -> (M,) scores, higher first.
+        diverse: Keep the better half of the pool, then pick by k-center greedy.
+        min_members: Ensemble members the score needs to mean anything.
+    """
+
+    name: str
+    acquisition: Callable[[PoolScores], np.ndarray]
+    diverse: bool = False
+    min_members: int = 2
+
+    def select(
+        self, pool: Sequence[PairProposal], scores: PoolScores, n_pairs: int
+    ) -> list[PairProposal]:
+        """The ``n_pairs`` pairs of ``pool`` to ask first, each with its acquisition score."""
+        members = scores.returns_a.shape[0]
+        if members < self.min_members:
+            raise ValueError(
+                f"sampler: {self.name} needs an ensemble of at least {self.min_members} "
+                f"models (the active version has {members}; train with ensemble_size >= 2)"
+            )
+        value = self.acquisition(scores)
+        if not self.diverse:
+            order = acquisition.select_top(value, n_pairs)
+        else:
+            best = acquisition.select_top(value, max(n_pairs, len(pool) // 2))
+            picked = acquisition.kcenter_greedy(scores.features[best], n_pairs)
+            order = [best[i] for i in picked]
+        return [replace(pool[i], score=float(value[i])) for i in order]
+
+
+ACTIVE_SAMPLERS: dict[str, ActiveSampler] = {
+    s.name: s
+    for s in (
+        ActiveSampler("disagreement", _disagreement),
+        ActiveSampler("information-gain", _information_gain),
+        ActiveSampler("kcenter-disagreement", _disagreement, diverse=True),
+        ActiveSampler("kcenter-information-gain", _information_gain, diverse=True),
+        ActiveSampler("reason-gap", _reason_gap, min_members=1),
+    )
+}
+SAMPLER_NAMES = (*SAMPLERS, *ACTIVE_SAMPLERS)
+"""Every sampler the API accepts by name."""
+
+
+def propose_pairs(
+    sampler: str,
+    candidates: Sequence[Candidate],
+    n_pairs: int,
+    segment_length: int,
+    rng: np.random.Generator,
+    scorer: PoolScorer | None,
+) -> list[PairProposal]:
+    """Up to ``n_pairs`` pairs chosen by ``sampler``; uniform while there is no model.
+
+    Raises:
+        ValueError: ``sampler: ...`` for an unknown name or an ensemble too small for it.
+    """
+    if sampler in SAMPLERS:
+        return SAMPLERS[sampler].propose(candidates, n_pairs, segment_length, rng)
+    if sampler not in ACTIVE_SAMPLERS:
+        raise ValueError(
+            f"sampler: unknown sampler {sampler!r} (known: {', '.join(SAMPLER_NAMES)})"
+        )
+    uniform = UniformSampler()
+    if scorer is None:
+        return uniform.propose(candidates, n_pairs, segment_length, rng)
+    pool = uniform.propose(candidates, POOL_FACTOR * n_pairs, segment_length, rng)
+    if not pool:
+        return []
+    return ACTIVE_SAMPLERS[sampler].select(pool, scorer(pool), n_pairs)

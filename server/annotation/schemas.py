@@ -7,10 +7,10 @@ from datetime import datetime
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.annotation.samplers import SAMPLERS
+from server.annotation.samplers import SAMPLER_NAMES
 from server.db.models import Choice, PresentedOrder
 
-SAMPLER_PATTERN = "^(" + "|".join(SAMPLERS) + ")$"
+SAMPLER_PATTERN = "^(" + "|".join(SAMPLER_NAMES) + ")$"
 
 
 class PairsCreate(BaseModel):

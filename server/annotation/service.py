@@ -10,8 +10,9 @@ from datetime import datetime, timedelta
 import numpy as np
 from sqlalchemy.orm import Session
 
+from server.annotation import queries
 from server.annotation import repository as repo
-from server.annotation.samplers import SAMPLERS, Candidate
+from server.annotation.samplers import ACTIVE_SAMPLERS, PoolScorer
 from server.annotation.schemas import AnnotationCreate, PairsCreate
 from server.db.models import (
     Annotation,
@@ -22,37 +23,35 @@ from server.db.models import (
     Segment,
 )
 from server.errors import Conflict, InvalidInput, NotFound
-from server.trajectories.repository import renderable_lengths
 
 LOCK_BATCH = 5
 
 
-def make_pairs(session: Session, project: Project, body: PairsCreate) -> list[Query]:
-    """Create up to ``n_pairs`` queries from the project's renderable trajectories."""
-    lengths = renderable_lengths(session, project.id)
-    candidates = [Candidate(traj_id, length) for traj_id, length in lengths]
-    if not candidates:
-        raise InvalidInput("project_id", "the project has no trajectories with video to pair")
-    sampler = SAMPLERS[body.sampler]
+def make_pairs(
+    session: Session, project: Project, body: PairsCreate, scorer: PoolScorer | None = None
+) -> list[Query]:
+    """Create up to ``n_pairs`` queries from the project's renderable trajectories.
+
+    ``scorer`` scores pools for an active sampler (the active model's ensemble); without one
+    an active sampler draws uniformly.
+    """
     rng = np.random.default_rng(body.seed)
-    proposals = sampler.propose(candidates, body.n_pairs, project.segment_length, rng)
-    queries = []
-    for p in proposals:
-        seg_a = repo.get_or_create_segment(session, p.a.trajectory_id, p.a.start, p.a.end)
-        seg_b = repo.get_or_create_segment(session, p.b.trajectory_id, p.b.start, p.b.end)
-        query = Query(
-            project_id=project.id,
-            segment_a_id=seg_a.id,
-            segment_b_id=seg_b.id,
-            sampler=sampler.name,
-            acquisition_score=p.score,
-            priority=body.priority,
-            required_annotations=body.required_annotations,
-        )
-        session.add(query)
-        queries.append(query)
-    session.flush()
-    return queries
+    try:
+        proposals = queries.propose(session, project, body.sampler, body.n_pairs, rng, scorer)
+    except ValueError as exc:
+        raise InvalidInput("sampler", str(exc).removeprefix("sampler: ")) from exc
+    if not proposals and not queries.candidates_of(session, project.id):
+        raise InvalidInput("project_id", "the project has no trajectories with video to pair")
+    # An active sampler without a model to score by draws uniformly, and its pairs say so.
+    uniform = scorer is None and body.sampler in ACTIVE_SAMPLERS
+    return queries.insert_queries(
+        session,
+        project,
+        proposals,
+        sampler="uniform" if uniform else body.sampler,
+        priority=body.priority,
+        required_annotations=body.required_annotations,
+    )
 
 
 def next_query(

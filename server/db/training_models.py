@@ -58,6 +58,14 @@ class ProjectTraining(Base):
     train_every: Mapped[int | None] = mapped_column(sa.Integer, nullable=True)
     auto_promote: Mapped[bool] = mapped_column(sa.Boolean, nullable=False, default=True)
     default_config: Mapped[dict[str, Any]] = mapped_column(sa.JSON, nullable=False, default=dict)
+    # After each successful run the worker proposes ``refill_pairs`` pairs (0: none) with this
+    # sampler, from the model active after the run.
+    sampler: Mapped[str] = mapped_column(
+        sa.String(64), nullable=False, default="uniform", server_default="uniform"
+    )
+    refill_pairs: Mapped[int] = mapped_column(
+        sa.Integer, nullable=False, default=0, server_default="0"
+    )
 
 
 class TrainingRun(IDMixin, TimestampMixin, Base):

@@ -8,6 +8,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.annotation.samplers import SAMPLER_NAMES
+from server.annotation.schemas import SAMPLER_PATTERN
 from server.db.training_models import (
     DEFAULT_ENCODER,
     DEFAULT_HOLDOUT_FRACTION,
@@ -31,6 +33,13 @@ class TrainingRunCreate(BaseModel):
         default_factory=dict, description="TrainConfig fields: max_updates, lr, seed, hidden, ..."
     )
     encoder: str = Field(default=DEFAULT_ENCODER, min_length=1, max_length=500)
+    ensemble_size: int = Field(
+        default=1,
+        ge=1,
+        le=16,
+        description="K > 1 also trains K bootstrap members, stored with the version: active "
+        "samplers score pairs by their disagreement",
+    )
     holdout_fraction: float = Field(default=DEFAULT_HOLDOUT_FRACTION, ge=0.0, le=0.9)
     max_attempts: int = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=10)
 
@@ -89,4 +98,16 @@ class TrainingSettings(BaseModel):
     auto_promote: bool = True
     defaults: TrainingRunCreate = Field(
         default_factory=TrainingRunCreate, description="the request label-triggered runs use"
+    )
+    sampler: str = Field(
+        default="uniform",
+        pattern=SAMPLER_PATTERN,
+        description="how the refill after each run chooses pairs: " + ", ".join(SAMPLER_NAMES),
+    )
+    refill_pairs: int = Field(
+        default=0,
+        ge=0,
+        le=10_000,
+        description="pairs the worker proposes after each successful run, from the model "
+        "active after it (uniform while there is none), above older pairs' priority (0: off)",
     )

@@ -22,6 +22,7 @@ from server.training.schemas import TrainingRunCreate, TrainingSettings
 
 # The worker's task name; the server names it and never imports the worker.
 TRAIN_REWARD_MODEL = "recouple.train_reward_model"
+ENSEMBLE_SIZE = "ensemble_size"  # the run config's key for TrainingRunCreate.ensemble_size
 
 
 def checked_request(body: TrainingRunCreate) -> dict[str, object]:
@@ -29,13 +30,17 @@ def checked_request(body: TrainingRunCreate) -> dict[str, object]:
     config = dict(body.config)
     if body.method is not None:
         config["method"] = body.method
+    if ENSEMBLE_SIZE in config:
+        raise InvalidInput("config", f"{ENSEMBLE_SIZE} is a field of the request, not of config")
     try:
         # "auto" stands for the method chosen from the labels when the run starts.
         TrainConfig.from_dict({**config, "method": config.get("method") or "bt-multi"})
     except ValueError as exc:
         field = "method" if "method" in str(exc) else "config"
         raise InvalidInput(field, str(exc).removeprefix("TrainConfig: ")) from exc
-    return {**body.model_dump(exclude={"method"}), "config": config}
+    if body.ensemble_size > 1:  # stored in the run's config, as the worker reads it
+        config[ENSEMBLE_SIZE] = body.ensemble_size
+    return {**body.model_dump(exclude={"method", "ensemble_size"}), "config": config}
 
 
 def create_run(
@@ -75,9 +80,14 @@ def read_settings(session: Session, project_id: uuid.UUID, caller: Annotator) ->
         return TrainingSettings()
     stored = dict(row.default_config or {})
     config = dict(stored.pop("config", {}))
-    defaults = TrainingRunCreate(method=config.pop("method", None), config=config, **stored)
+    method, size = config.pop("method", None), config.pop(ENSEMBLE_SIZE, 1)
+    defaults = TrainingRunCreate(method=method, config=config, ensemble_size=size, **stored)
     return TrainingSettings(
-        train_every=row.train_every, auto_promote=row.auto_promote, defaults=defaults
+        train_every=row.train_every,
+        auto_promote=row.auto_promote,
+        defaults=defaults,
+        sampler=row.sampler,
+        refill_pairs=row.refill_pairs,
     )
 
 
@@ -92,6 +102,7 @@ def write_settings(
         row = ProjectTraining(project_id=project.id)
         session.add(row)
     row.train_every, row.auto_promote = body.train_every, body.auto_promote
+    row.sampler, row.refill_pairs = body.sampler, body.refill_pairs
     row.default_config = request
     session.flush()
     return body

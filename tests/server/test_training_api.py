@@ -148,3 +148,47 @@ def test_an_evaluation_is_queued_by_name(
         "recouple.evaluate_model",
         {"version_id": resp.json()["id"]},
     ) in app.state.dispatcher.sent
+
+
+def test_refill_settings_round_trip_and_refuse_bad_values(client: TestClient, app: FastAPI) -> None:
+    admin = admin_token(app)
+    project = create_project(client, admin)
+    url = f"/api/v1/projects/{project['id']}/training-settings"
+    assert client.get(url, headers=auth(admin)).json()["refill_pairs"] == 0
+    body = {"sampler": "reason-gap", "refill_pairs": 5, "defaults": {"ensemble_size": 3}}
+    assert client.put(url, json=body, headers=auth(admin)).status_code == 200
+    read = client.get(url, headers=auth(admin)).json()
+    assert (read["sampler"], read["refill_pairs"]) == ("reason-gap", 5)
+    assert read["defaults"]["ensemble_size"] == 3
+    with app.state.sessionmaker() as session:  # stored in the run's config, as runs have it
+        row = session.get_one(ProjectTraining, uuid.UUID(project["id"]))
+        assert row.default_config["config"] == {"ensemble_size": 3} and row.sampler == "reason-gap"
+    for bad, field in (
+        ({"sampler": "nope"}, "sampler"),
+        ({"refill_pairs": -1}, "refill_pairs"),
+        ({"defaults": {"ensemble_size": 17}}, "ensemble_size"),
+        ({"defaults": {"config": {"ensemble_size": 2}}}, "config"),
+    ):
+        resp = client.put(url, json=bad, headers=auth(admin))
+        assert resp.status_code == 422 and field in resp.json()["detail"], (bad, resp.json())
+
+
+def test_active_pairs_come_from_the_active_ensemble(
+    client: TestClient, app: FastAPI, settings: Settings
+) -> None:
+    admin = admin_token(app)
+    pid = str(labelled_project(app.state.sessionmaker, 30).project_id)
+    url = f"/api/v1/projects/{pid}/queries"
+    body = {"n_pairs": 4, "sampler": "disagreement", "seed": 1}
+    before = client.post(url, json=body, headers=auth(admin))
+    assert before.status_code == 201, before.text  # no model yet: uniform pairs, named so
+    assert {q["sampler"] for q in before.json()["items"]} == {"uniform"}
+    train(app, queue(client, admin, pid, ensemble_size=2)["id"], settings.data_dir)
+    after = client.post(url, json=body, headers=auth(admin))
+    assert after.status_code == 201, after.text
+    items = after.json()["items"]
+    assert len(items) == 4 and {q["sampler"] for q in items} == {"disagreement"}
+    scores = [q["acquisition_score"] for q in items]
+    assert all(s is not None and s >= 0 for s in scores) and scores == sorted(scores, reverse=True)
+    unknown = client.post(url, json={**body, "sampler": "nope"}, headers=auth(admin))
+    assert unknown.status_code == 422 and "sampler" in unknown.json()["detail"]

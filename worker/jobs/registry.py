@@ -4,6 +4,7 @@ version (keyed by run id) and, when it beats the active model, promotes it."""
 from __future__ import annotations
 
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,10 +48,22 @@ def lock_project(session: Session, project_id: uuid.UUID) -> ProjectTraining:
     return row
 
 
+AfterRegister = Callable[[Session, ProjectTraining, ModelVersion, bool], None]
+"""Called inside the registering transaction: (session, settings, version, promoted)."""
+
+
 def register(
-    factory: sessionmaker[Session], claim: Claim, project_id: uuid.UUID, model: TrainedModel
+    factory: sessionmaker[Session],
+    claim: Claim,
+    project_id: uuid.UUID,
+    model: TrainedModel,
+    after: AfterRegister | None = None,
 ) -> ModelVersion:
-    """Register ``model`` for the claimed run; raises ``ClaimLost`` if the claim was lost."""
+    """Register ``model`` for the claimed run; raises ``ClaimLost`` if the claim was lost.
+
+    ``after`` runs in the same transaction, so what it writes (the queue refill) commits
+    exactly when the run is marked succeeded, once per run.
+    """
     with factory.begin() as session:
         settings = lock_project(session, project_id)
         run = assert_owned(session, claim)
@@ -58,12 +71,15 @@ def register(
         run.status, run.finished_at = TrainingRunStatus.SUCCEEDED, utcnow()
         run.progress = {**run.progress, "version": version.version, "done": True}
         run.label_snapshot = model.label_snapshot
-        if settings.auto_promote and model.beats_active:
+        promoted = settings.auto_promote and model.beats_active
+        if promoted:
             session.add(
                 ModelPromotion(
                     project_id=project_id, version_id=version.id, reason=PromotionReason.AUTO
                 )
             )
+        if after is not None:
+            after(session, settings, version, promoted)
     return version
 
 

@@ -27,6 +27,7 @@ from recouple_core.dataset import PreferenceData
 from recouple_core.encoders.language import LanguageEncoder
 from recouple_core.reward.model import RewardModel
 from recouple_core.training.data import PairTensors
+from recouple_core.training.ensemble import fit_ensemble
 from recouple_core.training.evaluation import accuracy_by_task, mean_accuracy
 from recouple_core.training.fit import fit
 from server.db.training_models import TrainingRun
@@ -39,10 +40,13 @@ from worker.jobs.claims import (
     release,
     update_progress,
 )
+from worker.jobs.refill import refill_after
 from worker.jobs.registry import TrainedModel, current_version, register
 from worker.jobs.snapshot import LabelSnapshot, take_snapshot
 
 log = logging.getLogger(__name__)
+
+ENSEMBLE_SIZE = "ensemble_size"  # the run config's key (server.training.service stores it)
 
 EncoderLoader = Callable[[str], LanguageEncoder]
 
@@ -71,7 +75,7 @@ class JobContext:
 
 def resolve_config(requested: dict[str, Any], data: PreferenceData) -> TrainConfig:
     """The run's TrainConfig; without a method, ReCouPLe-EC if labels carry rationales."""
-    config = dict(requested)
+    config = {k: v for k, v in requested.items() if k != ENSEMBLE_SIZE}
     if config.get("method") in (None, "auto"):
         config["method"] = "recouple-ec" if bool(data.has_rationale.any()) else "bt-multi"
     return TrainConfig.from_dict(config)
@@ -153,6 +157,12 @@ def _train_and_register(factory: sessionmaker[Session], claim: Claim, ctx: JobCo
     save_checkpoint(
         ctx.data_dir / relative, trained.model, encoder_spec=spec, encoder_dim=dim, extra=extra
     )
+    size = int(inputs.requested.get(ENSEMBLE_SIZE, 1))
+    if size > 1:
+        update_progress(factory, claim, {"update": total, "max_updates": total, "ensemble": size})
+        members = fit_ensemble(snapshot.train, val, config, encoder, size)
+        paths = _save_members(ctx.data_dir, relative, members, spec, dim, extra)
+        extra["metrics"]["ensemble"] = {"size": size, "checkpoints": paths}
     model = TrainedModel(
         checkpoint=relative.as_posix(),
         encoder=spec,
@@ -163,7 +173,33 @@ def _train_and_register(factory: sessionmaker[Session], claim: Claim, ctx: JobCo
         label_snapshot=snapshot.record,
         beats_active=_beats(accuracy, rival),
     )
-    register(factory, claim, inputs.project_id, model)
+    register(
+        factory,
+        claim,
+        inputs.project_id,
+        model,
+        refill_after(claim.run_id, ctx.data_dir, ctx.load_encoder),
+    )
+
+
+def _save_members(
+    data_dir: Path,
+    relative: Path,
+    members: list[RewardModel],
+    spec: str,
+    dim: int,
+    extra: dict[str, Any],
+) -> list[str]:
+    """Write each member beside the version's checkpoint (``<run>-members/<k>``)."""
+    paths = []
+    for k, member in enumerate(members):
+        path = relative.parent / f"{relative.name}-members" / str(k)
+        member_extra = {**extra, "ensemble_member": k}
+        save_checkpoint(
+            data_dir / path, member, encoder_spec=spec, encoder_dim=dim, extra=member_extra
+        )
+        paths.append(path.as_posix())
+    return paths
 
 
 def _accuracy(
