@@ -19,6 +19,9 @@ class Settings(BaseSettings):
     )
     data_dir: Path = Field(default=Path("data"), description="videos, frames and exports")
     max_upload_bytes: int = Field(default=64 * 1024 * 1024, gt=0)
+    max_decoded_bytes: int = Field(
+        default=256 * 1024 * 1024, gt=0, description="what the arrays of an .npz body may expand to"
+    )
     max_trajectory_steps: int = Field(default=5000, gt=0)
     lease_seconds: int = Field(default=600, gt=0, description="how long a served query is held")
     video_fps: int = Field(default=20, gt=0, le=120)

@@ -3,23 +3,38 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel
 from sqlalchemy.exc import IntegrityError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 log = logging.getLogger(__name__)
+
+
+ErrorKind = Literal[
+    "bad_request",
+    "invalid_input",
+    "unauthorized",
+    "forbidden",
+    "not_found",
+    "method_not_allowed",
+    "conflict",
+    "payload_too_large",
+    "internal_error",
+]
 
 
 class DomainError(Exception):
     """A request the service refuses; ``status_code`` and ``error`` pick the response."""
 
     status_code = 400
-    error = "bad_request"
+    error: ErrorKind = "bad_request"
 
     def __init__(self, detail: str) -> None:
         super().__init__(detail)
@@ -30,7 +45,7 @@ class InvalidInput(DomainError):
     """The request is well-formed JSON but a field's value is unacceptable."""
 
     status_code = 422
-    error = "invalid_input"
+    error: ErrorKind = "invalid_input"
 
     def __init__(self, field: str, message: str) -> None:
         super().__init__(f"{field}: {message}")
@@ -41,40 +56,74 @@ class Unauthorized(DomainError):
     """No token, or a token that matches nobody."""
 
     status_code = 401
-    error = "unauthorized"
+    error: ErrorKind = "unauthorized"
 
 
 class Forbidden(DomainError):
     """A valid token without the right to do this."""
 
     status_code = 403
-    error = "forbidden"
+    error: ErrorKind = "forbidden"
 
 
 class NotFound(DomainError):
     """An id that names nothing this caller may see."""
 
     status_code = 404
-    error = "not_found"
+    error: ErrorKind = "not_found"
 
 
 class Conflict(DomainError):
     """The request contradicts stored state (a second answer, a duplicate name)."""
 
     status_code = 409
-    error = "conflict"
+    error: ErrorKind = "conflict"
 
 
 class PayloadTooLarge(DomainError):
     """The request body exceeds the configured upload limit."""
 
     status_code = 413
-    error = "payload_too_large"
+    error: ErrorKind = "payload_too_large"
 
 
-def error_response(status_code: int, error: str, detail: str) -> JSONResponse:
+class ErrorBody(BaseModel):
+    """The body of every error response."""
+
+    error: ErrorKind
+    detail: str
+
+
+# Declared on every operation, so a client generated from the schema knows every answer.
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorBody, "description": description}
+    for code, description in (
+        (400, "the body could not be decoded (not UTF-8, not JSON)"),
+        (401, "no token, or an unknown one"),
+        (403, "the token lacks the right"),
+        (404, "no such object visible to the caller"),
+        (409, "the request conflicts with stored state"),
+        (413, "the body exceeds the upload limit"),
+        (422, "a field's value is unacceptable; detail names the field"),
+    )
+}
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
+# Kinds of framework errors (routing, body decoding) by status.
+_HTTP_KINDS: dict[int, ErrorKind] = {
+    400: "bad_request",
+    404: "not_found",
+    405: "method_not_allowed",
+    413: "payload_too_large",
+    422: "invalid_input",
+}
+
+
+def error_response(
+    status_code: int, error: ErrorKind, detail: str, headers: Mapping[str, str] | None = None
+) -> JSONResponse:
     """The one error body shape."""
-    return JSONResponse(status_code=status_code, content={"error": error, "detail": detail})
+    content = {"error": error, "detail": detail}
+    return JSONResponse(status_code=status_code, content=content, headers=headers)
 
 
 def describe_validation_errors(errors: Sequence[Any]) -> str:
@@ -84,6 +133,16 @@ def describe_validation_errors(errors: Sequence[Any]) -> str:
         loc = [str(p) for p in err.get("loc", ()) if p not in ("body", "query", "path")]
         parts.append(f"{'.'.join(loc) or 'body'}: {err.get('msg', 'invalid')}")
     return "; ".join(parts[:5]) + (f" (and {len(parts) - 5} more)" if len(parts) > 5 else "")
+
+
+def _allowed_methods(request: Request) -> str:
+    """The methods some route answers on the request's path (Starlette names one route's)."""
+    allowed = []
+    for method in _METHODS:
+        scope = {**request.scope, "method": method}
+        if any(route.matches(scope)[0] is Match.FULL for route in request.app.router.routes):
+            allowed.append(method)
+    return ", ".join(allowed)
 
 
 def register_exception_handlers(app: FastAPI) -> None:
@@ -98,9 +157,16 @@ def register_exception_handlers(app: FastAPI) -> None:
         return error_response(422, "invalid_input", describe_validation_errors(exc.errors()))
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
-        error = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
-        return error_response(exc.status_code, error, str(exc.detail))
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        fallback: ErrorKind = "bad_request" if exc.status_code < 500 else "internal_error"
+        error = _HTTP_KINDS.get(exc.status_code, fallback)
+        detail = str(exc.detail)
+        if exc.status_code == 400:
+            detail = f"body: {detail} (send UTF-8 JSON)"
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:
+            headers["Allow"] = _allowed_methods(request)
+        return error_response(exc.status_code, error, detail, headers)
 
     @app.exception_handler(IntegrityError)
     async def _integrity(_: Request, exc: IntegrityError) -> JSONResponse:

@@ -13,7 +13,7 @@ from fastapi.staticfiles import StaticFiles
 from server.annotation.router import router as annotation_router
 from server.config import Settings, get_settings
 from server.db.session import engine_from_settings, make_sessionmaker
-from server.errors import register_exception_handlers
+from server.errors import ERROR_RESPONSES, register_exception_handlers
 from server.export.router import router as export_router
 from server.jobs import RENDER_TRAJECTORY, JobDispatcher, ThreadDispatcher
 from server.projects.router import router as projects_router
@@ -50,7 +50,7 @@ def create_app(
     app.state.dispatcher = dispatcher
     app.state.rng = random.Random(settings.seed)
     register_exception_handlers(app)
-    app.include_router(_api_router(), prefix=API_PREFIX)
+    app.include_router(_api_router(), prefix=API_PREFIX, responses=ERROR_RESPONSES)
     if settings.web_dir.is_dir():
         app.mount("/web", StaticFiles(directory=settings.web_dir, html=True), name="web")
 

@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.annotation.samplers import SAMPLERS
 from server.db.models import Choice, PresentedOrder
+from server.fields import Integer, Number
 
 SAMPLER_PATTERN = "^(" + "|".join(SAMPLERS) + ")$"
 
@@ -18,11 +19,11 @@ class PairsCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    n_pairs: int = Field(ge=1, le=10_000)
+    n_pairs: Integer = Field(ge=1, le=10_000)
     sampler: str = Field(default="uniform", pattern=SAMPLER_PATTERN)
-    required_annotations: int = Field(default=1, ge=1, le=100)
-    priority: int = Field(default=0, ge=-1000, le=1000)
-    seed: int | None = Field(default=None, ge=0)
+    required_annotations: Integer = Field(default=1, ge=1, le=100)
+    priority: Integer = Field(default=0, ge=-1000, le=1000)
+    seed: Integer | None = Field(default=None, ge=0, le=2**63 - 1)
 
 
 class SegmentRead(BaseModel):
@@ -106,9 +107,9 @@ class AnnotationCreate(BaseModel):
 
     choice: Choice
     rationale: str = Field(default="", max_length=2000)
-    replays: int = Field(default=0, ge=0, le=100_000)
+    replays: Integer = Field(default=0, ge=0, le=100_000)
     idempotency_key: str | None = Field(default=None, min_length=1, max_length=100)
-    seconds_on_screen: float | None = Field(
+    seconds_on_screen: Number | None = Field(
         default=None, ge=0, le=86_400, description="time since the page showed the pair"
     )
 

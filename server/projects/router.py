@@ -36,8 +36,8 @@ def sign_in(
 
 
 @router.post("/auth/sign-out", status_code=status.HTTP_204_NO_CONTENT, tags=["auth"])
-def sign_out(response: Response) -> None:
-    """Clear the session cookie."""
+def sign_out(response: Response, _: CurrentAnnotator) -> None:
+    """Clear the session cookie (needs the token, like every call but sign-in)."""
     response.delete_cookie(TOKEN_COOKIE)
 
 

@@ -8,6 +8,7 @@ from datetime import datetime
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.db.models import ObservationKind, Role
+from server.fields import Integer
 
 DEFAULT_PROMPT = "Why is the one you chose better?"
 
@@ -21,9 +22,9 @@ class ProjectCreate(BaseModel):
     task_text: str = Field(min_length=1, max_length=2000)
     rationale_prompt: str = Field(default=DEFAULT_PROMPT, min_length=1, max_length=500)
     observation_kind: ObservationKind = ObservationKind.STATE
-    observation_shape: list[int] = Field(min_length=1, max_length=3)
-    action_dim: int = Field(ge=1, le=1024)
-    segment_length: int = Field(ge=1, le=1000)
+    observation_shape: list[Integer] = Field(min_length=1, max_length=3)
+    action_dim: Integer = Field(ge=1, le=1024)
+    segment_length: Integer = Field(ge=1, le=1000)
     simulator: str | None = Field(
         default=None,
         pattern=r"^[a-z0-9_]+:[A-Za-z0-9_.\-]+$",

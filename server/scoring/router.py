@@ -57,9 +57,11 @@ CacheDep = Annotated[ScorerCache, Depends(get_scorer_cache)]
 ReadSessionDep = Annotated[Session, Depends(get_read_session, scope="function")]
 
 
-def _parse(content: bytes, content_type: str) -> tuple[list[service.Item], ScoreRequest]:
+def _parse(
+    content: bytes, content_type: str, max_decoded_bytes: int
+) -> tuple[list[service.Item], ScoreRequest]:
     if content_type.startswith(NPZ_TYPES):
-        return service.items_from_npz(content), ScoreRequest()
+        return service.items_from_npz(content, max_decoded_bytes), ScoreRequest()
     if not content_type.startswith("application/json"):
         raise InvalidInput("content-type", "send application/json or application/x-npz")
     try:
@@ -78,13 +80,14 @@ async def score_trajectories(
     cache: CacheDep,
 ) -> ScoreResponse:
     """Per-step rewards and returns (and, with a rationale, their parts) with the active model."""
-    token = bearer_token(request)
+    # The key is checked before the body is read: an unknown caller costs no memory.
+    project = await run_in_threadpool(service.authorise, session, bearer_token(request), project_id)
     content = await read_limited_body(request, settings.max_upload_bytes)
     rationale = request.query_params.get("rationale")
+    content_type = request.headers.get("content-type", "")
 
     def work() -> ScoreResponse:
-        project = service.authorise(session, token, project_id)
-        items, body = _parse(content, request.headers.get("content-type", ""))
+        items, body = _parse(content, content_type, settings.max_decoded_bytes)
         service.validate(items, project, settings.max_trajectory_steps)
         version = service.active_model(session, project)
         return service.score(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import uuid
 from collections import defaultdict
 from dataclasses import dataclass
@@ -19,6 +18,9 @@ from server.projects.repository import annotator_by_token_hash
 from server.scoring.cache import ScorerCache
 from server.scoring.schemas import ScoreRequest, ScoreResponse, TrajectoryScore
 from server.security import hash_token, new_token
+from server.trajectories.npz import load_npz
+
+NPZ_KEYS = ("obs", "actions", "act")
 
 
 @dataclass(frozen=True)
@@ -86,13 +88,9 @@ def items_from_json(body: ScoreRequest) -> list[Item]:
     return [Item(_array(body.obs, "obs"), _array(body.actions, "actions"), None)]
 
 
-def items_from_npz(content: bytes) -> list[Item]:
+def items_from_npz(content: bytes, max_bytes: int) -> list[Item]:
     """An .npz body: ``obs`` (T, ...) or (N, T, ...), ``actions`` (or ``act``) to match."""
-    try:
-        with np.load(io.BytesIO(content), allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError) as exc:
-        raise InvalidInput("body", f"not a readable .npz file ({exc})") from exc
+    arrays = load_npz(content, "body", max_bytes, NPZ_KEYS, strict=False)
     if "act" in arrays and "actions" not in arrays:
         arrays["actions"] = arrays.pop("act")
     for key in ("obs", "actions"):

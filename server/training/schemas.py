@@ -15,6 +15,7 @@ from server.db.training_models import (
     TrainingRunStatus,
     TrainingTrigger,
 )
+from server.fields import MAX_INT32, Integer, Number
 
 
 class TrainingRunCreate(BaseModel):
@@ -31,8 +32,8 @@ class TrainingRunCreate(BaseModel):
         default_factory=dict, description="TrainConfig fields: max_updates, lr, seed, hidden, ..."
     )
     encoder: str = Field(default=DEFAULT_ENCODER, min_length=1, max_length=500)
-    holdout_fraction: float = Field(default=DEFAULT_HOLDOUT_FRACTION, ge=0.0, le=0.9)
-    max_attempts: int = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=10)
+    holdout_fraction: Number = Field(default=DEFAULT_HOLDOUT_FRACTION, ge=0.0, le=0.9)
+    max_attempts: Integer = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=10)
 
 
 class LabelSnapshotRead(BaseModel):
@@ -83,8 +84,11 @@ class TrainingSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", from_attributes=True)
 
-    train_every: int | None = Field(
-        default=None, ge=1, description="start a run every N new labels (null: on demand only)"
+    train_every: Integer | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_INT32,
+        description="start a run every N new labels (null: on demand only)",
     )
     auto_promote: bool = True
     defaults: TrainingRunCreate = Field(

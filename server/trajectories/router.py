@@ -10,6 +10,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import FormData, UploadFile
 from starlette.types import Message
 
+from server.config import Settings
 from server.db.models import Project, RenderStatus
 from server.deps import AdminDep, CurrentAnnotator, SessionDep, SettingsDep
 from server.errors import InvalidInput, NotFound, PayloadTooLarge
@@ -75,8 +76,9 @@ async def _form_of(request: Request, body: bytes) -> FormData:
 
 
 async def _parse(
-    request: Request, body: bytes, project: Project, max_steps: int
+    request: Request, body: bytes, project: Project, settings: Settings
 ) -> list[TrajectoryArrays]:
+    max_steps, max_decoded_bytes = settings.max_trajectory_steps, settings.max_decoded_bytes
     content_type = request.headers.get("content-type", "")
     if content_type.startswith("application/json"):
         return await run_in_threadpool(service.parse_json_upload, body, project, max_steps)
@@ -91,7 +93,7 @@ async def _parse(
         await form.close()
         source_text = source if isinstance(source, str) and source else "upload"
         return await run_in_threadpool(
-            service.parse_npz_upload, files, source_text, project, max_steps
+            service.parse_npz_upload, files, source_text, project, max_steps, max_decoded_bytes
         )
     raise InvalidInput("content-type", "send application/json or multipart/form-data")
 
@@ -112,7 +114,7 @@ async def upload_trajectories(
     """Upload trajectories as JSON or as .npz files (admin); renders are queued."""
     project = await run_in_threadpool(get_project, session, project_id, admin)
     body = await read_limited_body(request, settings.max_upload_bytes)
-    items = await _parse(request, body, project, settings.max_trajectory_steps)
+    items = await _parse(request, body, project, settings)
     created, duplicates = await run_in_threadpool(
         service.store_trajectories, session, settings, project, items
     )

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import uuid
-import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -23,6 +21,7 @@ from server.rendering import frames_path
 from server.trajectories import arrays, blobs
 from server.trajectories import repository as repo
 from server.trajectories.arrays import TrajectoryArrays
+from server.trajectories.npz import load_npz
 from server.trajectories.schemas import TrajectoryUpload
 
 NPZ_KEYS = frozenset({"obs", "actions", "states", "frames"})
@@ -46,28 +45,23 @@ def parse_json_upload(body: bytes, project: Project, max_steps: int) -> list[Tra
 
 
 def parse_npz_upload(
-    files: Sequence[tuple[str, bytes]], source: str, project: Project, max_steps: int
+    files: Sequence[tuple[str, bytes]],
+    source: str,
+    project: Project,
+    max_steps: int,
+    max_decoded_bytes: int,
 ) -> list[TrajectoryArrays]:
     """Validate ``.npz`` files, one trajectory each (keys obs, actions, states?, frames?)."""
     if not files:
         raise InvalidInput("files", "no .npz file given")
     out = []
+    budget = max_decoded_bytes
     for i, (name, data) in enumerate(files):
         where = f"files[{i}] ({name})"
-        raw = _read_npz(data, where)
+        raw = load_npz(data, where, budget, NPZ_KEYS, strict=True)
+        budget -= sum(arr.nbytes for arr in raw.values())
         out.append(_with_provenance(arrays.validate(raw, project, max_steps, where), source, {}))
     return out
-
-
-def _read_npz(data: bytes, where: str) -> dict[str, np.ndarray]:
-    try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
-            unknown = sorted(set(archive.files) - NPZ_KEYS)
-            if unknown:
-                raise InvalidInput(where, f"unknown key(s) {', '.join(unknown)}")
-            return {k: archive[k] for k in archive.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise InvalidInput(where, f"not a readable .npz archive without objects ({exc})") from exc
 
 
 def _with_provenance(

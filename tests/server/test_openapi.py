@@ -44,3 +44,21 @@ def test_schema_references_resolve_and_routes_are_described(app: FastAPI) -> Non
             assert _resolves(schema, ref, {}), ref
     upload = schema["paths"]["/api/v1/projects/{project_id}/trajectories"]["post"]
     assert set(upload["requestBody"]["content"]) == {"application/json", "multipart/form-data"}
+
+
+ERROR_CODES = {"400", "401", "403", "404", "409", "413", "422"}
+
+
+def test_every_operation_declares_our_error_bodies(app: FastAPI) -> None:
+    schema = app.openapi()
+    assert "HTTPValidationError" not in schema["components"]["schemas"]
+    error = schema["components"]["schemas"]["ErrorBody"]
+    assert error["properties"]["detail"] == {"type": "string", "title": "Detail"}
+    assert "bad_request" in error["properties"]["error"]["enum"]
+    for path, ops in schema["paths"].items():
+        for method, op in ops.items():
+            declared = {c for c in op["responses"] if c in ERROR_CODES}
+            assert declared == ERROR_CODES, (method, path, declared)
+            for code in ERROR_CODES:
+                ref = op["responses"][code]["content"]["application/json"]["schema"]["$ref"]
+                assert ref == "#/components/schemas/ErrorBody", (method, path, code)

@@ -123,3 +123,12 @@ def test_only_renderable_simulators_are_accepted(client: TestClient, app: FastAP
         )
         assert resp.status_code == 422 and "simulator" in resp.json()["detail"], resp.json()
         assert message in resp.json()["detail"]
+
+
+def test_sign_out_needs_a_token(client: TestClient, app: FastAPI) -> None:
+    assert client.post("/api/v1/auth/sign-out").status_code == 401
+    assert client.post("/api/v1/auth/sign-out", headers=auth("rcp_wrong")).status_code == 401
+    admin = admin_token(app)
+    assert client.post("/api/v1/auth/sign-in", json={"token": admin}).status_code == 200
+    resp = client.post("/api/v1/auth/sign-out")  # the cookie is the token
+    assert resp.status_code == 204 and "recouple_token=" in resp.headers["set-cookie"]

@@ -5,6 +5,8 @@ from __future__ import annotations
 import io
 import json
 import uuid
+import zipfile
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -17,7 +19,7 @@ from recouple_core.checkpoint import load_checkpoint
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.inference import RewardScorer
 from server.config import Settings
-from tests.server.factories import admin_token, auth
+from tests.server.factories import admin_token, auth, create_project
 from tests.server.test_training_api import queue, train
 from tests.worker.factories import ACT_DIM, OBS_DIM, TINY_CONFIG, labelled_project
 
@@ -194,3 +196,43 @@ def test_promotion_swaps_the_model_without_failing_requests(
     client.post(f"{url}/rollback", headers=auth(trained["admin"]))
     rolled = post(client, trained, traj).json()
     assert rolled["model_version"] == 1 and rolled["items"][0]["total"] == before
+
+
+def test_the_key_is_checked_before_the_body_is_read(client: TestClient, settings: Settings) -> None:
+    read: list[int] = []
+
+    def body() -> Iterator[bytes]:
+        for _ in range(settings.max_upload_bytes // 2**20 + 2):
+            read.append(1)
+            yield bytes(2**20)
+
+    url = f"/api/v1/projects/{uuid.uuid4()}/score"
+    headers = {**auth("rcp_garbage"), "content-type": "application/json"}
+    resp = client.post(url, content=body(), headers=headers)
+    assert resp.status_code == 401 and resp.json()["error"] == "unauthorized", resp.text
+
+
+def npz_declaring(shape: tuple[int, ...]) -> bytes:
+    """An .npz whose ``obs`` header declares ``shape`` (float64) but holds no data."""
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        header, {"descr": "<f8", "fortran_order": False, "shape": shape}
+    )
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as archive:
+        archive.writestr("obs.npy", header.getvalue())
+        archive.writestr("actions.npy", header.getvalue())
+    return buf.getvalue()
+
+
+def test_an_npz_declaring_huge_arrays_is_refused_before_loading(
+    client: TestClient, app: FastAPI
+) -> None:
+    admin = admin_token(app)
+    project = create_project(client, admin, observation_shape=[OBS_DIM], action_dim=ACT_DIM)
+    headers = {**auth(admin), "content-type": "application/x-npz"}
+    url = f"/api/v1/projects/{project['id']}/score"
+    resp = client.post(url, content=npz_declaring((10**9, OBS_DIM)), headers=headers)
+    assert resp.status_code == 413 and resp.json()["detail"].startswith("body:"), resp.text
+    small = client.post(url, content=npz_declaring((8, OBS_DIM)), headers=headers)
+    assert small.status_code == 422 and "not a readable .npz" in small.json()["detail"]

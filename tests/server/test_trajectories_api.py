@@ -203,3 +203,20 @@ def test_a_dispatcher_failure_keeps_the_upload(client: TestClient, app: FastAPI)
     )
     listed = client.get(f"/api/v1/projects/{project['id']}/trajectories", headers=auth(admin))
     assert [t["render_status"] for t in listed.json()["items"]] == ["pending"]
+
+
+def test_npz_arrays_may_not_expand_beyond_the_limit(clean_db: str, tmp_path: Any) -> None:
+    settings = Settings(database_url=clean_db, data_dir=tmp_path, max_decoded_bytes=100_000)
+    app = build_app(settings)
+    obs, actions = np.zeros((3000, 4)), np.zeros((3000, 2))  # 144 kB, valid otherwise
+    buf = io.BytesIO()
+    np.savez_compressed(buf, obs=obs, actions=actions)  # a few hundred bytes compressed
+    with TestClient(app) as client:
+        admin = admin_token(app)
+        project = create_project(client, admin)
+        url = f"/api/v1/projects/{project['id']}/trajectories"
+        files = [("files", ("z.npz", buf.getvalue()))]
+        resp = client.post(url, files=files, headers=auth(admin))
+        assert resp.status_code == 413, resp.text
+        assert resp.json()["detail"].startswith("files[0] (z.npz): the arrays expand to 144000")
+        assert _count(app) == 0
