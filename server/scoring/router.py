@@ -8,28 +8,26 @@ from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request
-from pydantic import ValidationError
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from server.db.session import unit_of_work
 from server.deps import AdminDep, SessionDep, SettingsDep, bearer_token
-from server.errors import InvalidInput, describe_validation_errors
 from server.projects.service import get_project
-from server.scoring import service
+from server.scoring import decoding, service
 from server.scoring.cache import ScorerCache
 from server.scoring.schemas import ScoreRequest, ScoreResponse, ScoringKeyCreate, ScoringKeyCreated
 from server.trajectories.router import read_limited_body
 
 router = APIRouter(tags=["scoring"])
 _CACHE_LOCK = threading.Lock()
-NPZ_TYPES = ("application/x-npz", "application/octet-stream", "application/zip")
 
 SCORE_DOC = {
     "requestBody": {
         "content": {
             "application/json": {"schema": ScoreRequest.model_json_schema()},
             "application/x-npz": {"schema": {"type": "string", "format": "binary"}},
+            decoding.FLOAT32_TYPE: {"schema": {"type": "string", "format": "binary"}},
         },
         "required": True,
     }
@@ -57,20 +55,6 @@ CacheDep = Annotated[ScorerCache, Depends(get_scorer_cache)]
 ReadSessionDep = Annotated[Session, Depends(get_read_session, scope="function")]
 
 
-def _parse(
-    content: bytes, content_type: str, max_decoded_bytes: int
-) -> tuple[list[service.Item], ScoreRequest]:
-    if content_type.startswith(NPZ_TYPES):
-        return service.items_from_npz(content, max_decoded_bytes), ScoreRequest()
-    if not content_type.startswith("application/json"):
-        raise InvalidInput("content-type", "send application/json or application/x-npz")
-    try:
-        body = ScoreRequest.model_validate_json(content)
-    except ValidationError as exc:
-        raise InvalidInput("body", describe_validation_errors(exc.errors())) from exc
-    return service.items_from_json(body), body
-
-
 @router.post("/projects/{project_id}/score", response_model=ScoreResponse, openapi_extra=SCORE_DOC)
 async def score_trajectories(
     project_id: uuid.UUID,
@@ -84,14 +68,13 @@ async def score_trajectories(
     project = await run_in_threadpool(service.authorise, session, bearer_token(request), project_id)
     content = await read_limited_body(request, settings.max_upload_bytes)
     rationale = request.query_params.get("rationale")
-    content_type = request.headers.get("content-type", "")
 
     def work() -> ScoreResponse:
-        items, body = _parse(content, content_type, settings.max_decoded_bytes)
-        service.validate(items, project, settings.max_trajectory_steps)
+        given = decoding.decode(content, request.headers, project, settings.max_decoded_bytes)
+        service.validate(given.items, project, settings.max_trajectory_steps)
         version = service.active_model(session, project)
         return service.score(
-            cache, version, project, items, body.rationale or rationale, body.task_text
+            cache, version, project, given.items, given.rationale or rationale, given.task_text
         )
 
     return await run_in_threadpool(work)

@@ -16,11 +16,8 @@ from server.db.training_models import ModelVersion, ScoringKey, active_version
 from server.errors import Conflict, Forbidden, InvalidInput, NotFound, Unauthorized
 from server.projects.repository import annotator_by_token_hash
 from server.scoring.cache import ScorerCache
-from server.scoring.schemas import ScoreRequest, ScoreResponse, TrajectoryScore
+from server.scoring.schemas import ScoreResponse, TrajectoryScore
 from server.security import hash_token, new_token
-from server.trajectories.npz import load_npz
-
-NPZ_KEYS = ("obs", "actions", "act")
 
 
 @dataclass(frozen=True)
@@ -66,52 +63,6 @@ def active_model(session: Session, project: Project) -> ModelVersion:
     if version is None:
         raise Conflict("project_id: the project has no active model yet (train one first)")
     return version
-
-
-def items_from_json(body: ScoreRequest) -> list[Item]:
-    """The trajectories of a JSON body."""
-    if body.trajectories is not None:
-        if body.obs is not None or body.actions is not None:
-            raise InvalidInput("body", "send either obs/actions or trajectories, not both")
-        if not body.trajectories:
-            raise InvalidInput("trajectories", "must hold at least one trajectory")
-        return [
-            Item(
-                _array(t.obs, f"trajectories[{i}].obs"),
-                _array(t.actions, f"trajectories[{i}].actions"),
-                t.rationale,
-            )
-            for i, t in enumerate(body.trajectories)
-        ]
-    if body.obs is None or body.actions is None:
-        raise InvalidInput("body", "send obs and actions (one trajectory) or trajectories")
-    return [Item(_array(body.obs, "obs"), _array(body.actions, "actions"), None)]
-
-
-def items_from_npz(content: bytes, max_bytes: int) -> list[Item]:
-    """An .npz body: ``obs`` (T, ...) or (N, T, ...), ``actions`` (or ``act``) to match."""
-    arrays = load_npz(content, "body", max_bytes, NPZ_KEYS, strict=False)
-    if "act" in arrays and "actions" not in arrays:
-        arrays["actions"] = arrays.pop("act")
-    for key in ("obs", "actions"):
-        if key not in arrays:
-            raise InvalidInput(key, "missing from the .npz file")
-    obs, actions = arrays["obs"], arrays["actions"]
-    if actions.ndim == 2:
-        return [Item(obs, actions, None)]
-    if actions.ndim != 3 or len(obs) != len(actions):
-        raise InvalidInput(
-            "actions", f"expected (T, A) or (N, T, A) matching obs, got {actions.shape}"
-        )
-    return [Item(obs[i], actions[i], None) for i in range(len(actions))]
-
-
-def _array(value: Any, field: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (ValueError, TypeError) as exc:
-        raise InvalidInput(field, "must be a rectangular array of numbers") from exc
-    return arr
 
 
 def validate(items: list[Item], project: Project, max_steps: int) -> None:

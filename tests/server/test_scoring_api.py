@@ -117,6 +117,27 @@ def test_an_npz_batch_is_accepted(
     assert resp.json()["items"] == json_resp.json()["items"]
 
 
+def test_a_raw_float32_body_scores_as_json_does(
+    client: TestClient, trained: dict[str, Any], rng: np.random.Generator
+) -> None:
+    obs = rng.normal(size=(3, 6, OBS_DIM)).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(3, 6, ACT_DIM)).astype(np.float32)
+    url = f"/api/v1/projects/{trained['pid']}/score"
+    headers = {**auth(trained["key"]), "content-type": "application/x-recouple-float32"}
+    raw = obs.astype("<f4").tobytes() + act.astype("<f4").tobytes()
+    batch = client.post(url, content=raw, headers={**headers, "x-recouple-shape": "3,6"})
+    assert batch.status_code == 200, batch.text
+    one = obs[1].tobytes() + act[1].tobytes()
+    single = client.post(url, content=one, headers={**headers, "x-recouple-shape": "6"})
+    trajs = [{"obs": o.tolist(), "actions": a.tolist()} for o, a in zip(obs, act, strict=True)]
+    json_resp = post(client, trained, {"trajectories": trajs})
+    assert batch.json()["items"] == json_resp.json()["items"]
+    assert single.json()["items"] == [json_resp.json()["items"][1]]
+    for shape, field in [("3,5", "body"), ("", "x-recouple-shape"), ("3,x", "x-recouple-shape")]:
+        bad = client.post(url, content=raw, headers={**headers, "x-recouple-shape": shape})
+        assert bad.status_code == 422 and bad.json()["detail"].startswith(field + ":"), bad.text
+
+
 @pytest.mark.parametrize(
     ("body", "field"),
     [
@@ -124,6 +145,10 @@ def test_an_npz_batch_is_accepted(
         ({"obs": [[0.0] * 5] * 4, "actions": [[0.0] * ACT_DIM] * 4}, "obs"),
         ({"obs": [[float("nan")] * OBS_DIM], "actions": [[0.0] * ACT_DIM]}, "obs"),
         ({"obs": [[1.0, "x", 0, 0]], "actions": [[0.0] * ACT_DIM]}, "obs"),
+        ({"obs": [[True] + [0.0] * (OBS_DIM - 1)], "actions": [[0.0] * ACT_DIM]}, "obs"),
+        ({"obs": [[0.0] * OBS_DIM, [0.0]], "actions": [[0.0] * ACT_DIM] * 2}, "obs"),
+        ({"obs": [[0.0] * OBS_DIM], "actions": [[0.0] * ACT_DIM], "rationale": 3}, "rationale"),
+        ({"obs": [[0.0] * OBS_DIM], "actions": [[0.0] * ACT_DIM], "extra": 1}, "body"),
         (
             {
                 "trajectories": [
