@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import random
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from typing import Annotated
 
 from fastapi import Depends, Request
@@ -33,6 +34,19 @@ def get_session(request: Request) -> Iterator[Session]:
         yield session
 
 
+def get_read_session(request: Request) -> Iterator[Session]:
+    """A read-only unit of work: it never takes SQLite's write lock."""
+    state = request.app.state
+    with unit_of_work(state.sessionmaker, state.dispatcher, read_only=True) as session:
+        yield session
+
+
+def get_units_of_work(request: Request) -> Callable[[], AbstractContextManager[Session]]:
+    """Fresh units of work, for a request that commits in several transactions."""
+    state = request.app.state
+    return lambda: unit_of_work(state.sessionmaker, state.dispatcher)
+
+
 def get_rng(request: Request) -> random.Random:
     """The app's generator for side randomisation (seeded by ``RECOUPLE_SEED`` in tests)."""
     rng: random.Random = request.app.state.rng
@@ -43,6 +57,10 @@ SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 # scope="function": commit before the response is sent, so an acknowledged write is durable
 # and a failing commit still becomes an error response.
 SessionDep = Annotated[Session, Depends(get_session, scope="function")]
+ReadSessionDep = Annotated[Session, Depends(get_read_session, scope="function")]
+UnitsOfWorkDep = Annotated[
+    Callable[[], AbstractContextManager[Session]], Depends(get_units_of_work)
+]
 RngDep = Annotated[random.Random, Depends(get_rng)]
 
 
@@ -57,6 +75,15 @@ def bearer_token(request: Request) -> str | None:
 
 def get_current_annotator(request: Request, session: SessionDep) -> Annotator:
     """The token holder making the request; 401 without a valid token."""
+    return _token_holder(request, session)
+
+
+def get_current_reader(request: Request, session: ReadSessionDep) -> Annotator:
+    """The token holder, read in a read-only session (routes that write in their own units)."""
+    return _token_holder(request, session)
+
+
+def _token_holder(request: Request, session: Session) -> Annotator:
     token = bearer_token(request)
     if not token:
         raise Unauthorized("missing token: send 'Authorization: Bearer <token>' or sign in")
@@ -77,3 +104,13 @@ def require_admin(annotator: CurrentAnnotator) -> Annotator:
 
 
 AdminDep = Annotated[Annotator, Depends(require_admin)]
+
+
+def require_reading_admin(
+    annotator: Annotated[Annotator, Depends(get_current_reader)],
+) -> Annotator:
+    """An admin caller, looked up without taking the write lock."""
+    return require_admin(annotator)
+
+
+ReadingAdminDep = Annotated[Annotator, Depends(require_reading_admin)]

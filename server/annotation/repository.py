@@ -3,35 +3,40 @@
 from __future__ import annotations
 
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Collection, Sequence
 from datetime import datetime
+from typing import Any
 
 import sqlalchemy as sa
 from sqlalchemy import func, select
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.db.models import Annotation, Query, RationaleTerm, RenderStatus, Segment, Trajectory
 
+SegmentKey = tuple[uuid.UUID, int, int]  # (trajectory id, start, end)
 
-def get_or_create_segment(
-    session: Session, trajectory_id: uuid.UUID, start: int, end: int
-) -> Segment:
-    """The segment row for this step range, inserted if new (safe against a racing insert)."""
-    stmt = select(Segment).where(
-        Segment.trajectory_id == trajectory_id, Segment.start == start, Segment.end == end
+
+def _insert(session: Session) -> Callable[..., Any]:
+    """The dialect's INSERT, which has ON CONFLICT."""
+    return postgresql.insert if session.get_bind().dialect.name == "postgresql" else sqlite.insert
+
+
+def ensure_segments(session: Session, keys: Collection[SegmentKey]) -> dict[SegmentKey, uuid.UUID]:
+    """The ids of the segments with these keys, inserting the missing ones in one statement."""
+    rows = [{"id": uuid.uuid4(), "trajectory_id": t, "start": a, "end": b} for t, a, b in keys]
+    stmt = _insert(session)(Segment).on_conflict_do_nothing(
+        index_elements=["trajectory_id", "start", "end"]
     )
-    segment = session.scalar(stmt)
-    if segment is not None:
-        return segment
-    try:
-        with session.begin_nested():
-            segment = Segment(trajectory_id=trajectory_id, start=start, end=end)
-            session.add(segment)
-    except IntegrityError:
-        return session.scalars(stmt).one()
-    return segment
+    session.execute(stmt, rows)
+    columns = (Segment.trajectory_id, Segment.start, Segment.end)
+    found = session.execute(select(Segment.id, *columns).where(sa.tuple_(*columns).in_(keys)))
+    return {(t, a, b): sid for sid, t, a, b in found}
+
+
+def insert_queries(session: Session, rows: Sequence[dict[str, object]]) -> None:
+    """Insert query rows (with their ids) in one executemany."""
+    session.execute(sa.insert(Query), rows)
 
 
 def _active(now: datetime) -> sa.ColumnElement[bool]:
@@ -139,9 +144,7 @@ def complete_assignment(
 
 def upsert_rationale(session: Session, project_id: uuid.UUID, text: str, now: datetime) -> None:
     """Count one more use of ``text`` in the project's vocabulary (insert or increment)."""
-    dialect = session.get_bind().dialect.name
-    insert = postgresql.insert if dialect == "postgresql" else sqlite.insert
-    stmt = insert(RationaleTerm).values(
+    stmt = _insert(session)(RationaleTerm).values(
         id=uuid.uuid4(), project_id=project_id, text=text, uses=1, last_used_at=now
     )
     stmt = stmt.on_conflict_do_update(

@@ -17,16 +17,22 @@ from server.annotation.schemas import (
     PairsCreate,
     PairsCreated,
     Progress,
-    QueryRead,
     RationaleList,
     RationaleSuggestion,
-    SegmentRead,
     ServedQuery,
     ShownSide,
 )
 from server.db.base import utcnow
 from server.db.models import Segment
-from server.deps import AdminDep, CurrentAnnotator, RngDep, SessionDep, SettingsDep
+from server.deps import (
+    CurrentAnnotator,
+    ReadingAdminDep,
+    ReadSessionDep,
+    RngDep,
+    SessionDep,
+    SettingsDep,
+    UnitsOfWorkDep,
+)
 from server.projects.service import get_project
 
 router = APIRouter(tags=["annotation"])
@@ -34,26 +40,16 @@ router = APIRouter(tags=["annotation"])
 
 @router.post("/projects/{project_id}/queries", response_model=PairsCreated, status_code=201)
 def create_pairs(
-    project_id: uuid.UUID, body: PairsCreate, session: SessionDep, admin: AdminDep
+    project_id: uuid.UUID,
+    body: PairsCreate,
+    session: ReadSessionDep,
+    units: UnitsOfWorkDep,
+    admin: ReadingAdminDep,
 ) -> PairsCreated:
-    """Make new pairs to label with a sampler (admin)."""
+    """Make new pairs to label with a sampler (admin); written in chunks of 500 pairs."""
     project = get_project(session, project_id, admin)
-    queries = service.make_pairs(session, project, body)
-    segments = repo.segments_by_id(
-        session, [s for q in queries for s in (q.segment_a_id, q.segment_b_id)]
-    )
-    items = [
-        QueryRead(
-            id=q.id,
-            segment_a=SegmentRead.model_validate(segments[q.segment_a_id]),
-            segment_b=SegmentRead.model_validate(segments[q.segment_b_id]),
-            sampler=q.sampler,
-            acquisition_score=q.acquisition_score,
-            priority=q.priority,
-            required_annotations=q.required_annotations,
-        )
-        for q in queries
-    ]
+    proposals = service.propose_pairs(session, project, body)
+    items = service.create_pairs(units, project, body, proposals)
     return PairsCreated(items=items, total=len(items))
 
 

@@ -5,14 +5,17 @@ from __future__ import annotations
 import random
 import re
 import uuid
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from datetime import datetime, timedelta
+from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session
 
 from server.annotation import repository as repo
-from server.annotation.samplers import SAMPLERS, Candidate
-from server.annotation.schemas import AnnotationCreate, PairsCreate
+from server.annotation.samplers import SAMPLERS, Candidate, PairProposal, SegmentRef
+from server.annotation.schemas import AnnotationCreate, PairsCreate, QueryRead, SegmentRead
 from server.db.models import (
     Annotation,
     Annotator,
@@ -25,34 +28,83 @@ from server.errors import Conflict, InvalidInput, NotFound
 from server.trajectories.repository import renderable_lengths
 
 LOCK_BATCH = 5
+PAIR_CHUNK = 500  # pairs per write transaction of a large pair creation
+UnitsOfWork = Callable[[], AbstractContextManager[Session]]
 
 
-def make_pairs(session: Session, project: Project, body: PairsCreate) -> list[Query]:
-    """Create up to ``n_pairs`` queries from the project's renderable trajectories."""
+def propose_pairs(session: Session, project: Project, body: PairsCreate) -> list[PairProposal]:
+    """Up to ``n_pairs`` pairs from the project's renderable trajectories (reads only)."""
     lengths = renderable_lengths(session, project.id)
     candidates = [Candidate(traj_id, length) for traj_id, length in lengths]
     if not candidates:
         raise InvalidInput("project_id", "the project has no trajectories with video to pair")
-    sampler = SAMPLERS[body.sampler]
     rng = np.random.default_rng(body.seed)
-    proposals = sampler.propose(candidates, body.n_pairs, project.segment_length, rng)
-    queries = []
-    for p in proposals:
-        seg_a = repo.get_or_create_segment(session, p.a.trajectory_id, p.a.start, p.a.end)
-        seg_b = repo.get_or_create_segment(session, p.b.trajectory_id, p.b.start, p.b.end)
-        query = Query(
-            project_id=project.id,
-            segment_a_id=seg_a.id,
-            segment_b_id=seg_b.id,
-            sampler=sampler.name,
-            acquisition_score=p.score,
-            priority=body.priority,
-            required_annotations=body.required_annotations,
+    return SAMPLERS[body.sampler].propose(candidates, body.n_pairs, project.segment_length, rng)
+
+
+def store_pairs(
+    session: Session, project_id: uuid.UUID, body: PairsCreate, proposals: Sequence[PairProposal]
+) -> list[QueryRead]:
+    """Insert the proposals' new segments and their queries, a statement each."""
+    keys = {_key(ref) for p in proposals for ref in (p.a, p.b)}
+    ids = repo.ensure_segments(session, keys)
+    rows: list[dict[str, object]] = [
+        {
+            "id": uuid.uuid4(),
+            "project_id": project_id,
+            "segment_a_id": ids[_key(p.a)],
+            "segment_b_id": ids[_key(p.b)],
+            "sampler": SAMPLERS[body.sampler].name,
+            "acquisition_score": p.score,
+            "priority": body.priority,
+            "required_annotations": body.required_annotations,
+        }
+        for p in proposals
+    ]
+    repo.insert_queries(session, rows)
+    return [_read(row, p, ids) for row, p in zip(rows, proposals, strict=True)]
+
+
+def create_pairs(
+    units: UnitsOfWork, project: Project, body: PairsCreate, proposals: Sequence[PairProposal]
+) -> list[QueryRead]:
+    """Store the proposals in transactions of ``PAIR_CHUNK`` pairs each.
+
+    Between chunks SQLite's write lock is free, so annotators wait for one chunk (tens of ms),
+    never for the whole batch. A failure keeps the chunks committed before it: whole pairs,
+    each servable on its own.
+    """
+    created: list[QueryRead] = []
+    for start in range(0, len(proposals), PAIR_CHUNK):
+        with units() as session:
+            created += store_pairs(session, project.id, body, proposals[start : start + PAIR_CHUNK])
+    return created
+
+
+def make_pairs(session: Session, project: Project, body: PairsCreate) -> list[QueryRead]:
+    """Propose and store pairs in the caller's transaction (seeding, demos, benchmarks)."""
+    return store_pairs(session, project.id, body, propose_pairs(session, project, body))
+
+
+def _key(ref: SegmentRef) -> repo.SegmentKey:
+    return (ref.trajectory_id, ref.start, ref.end)
+
+
+def _read(row: dict[str, Any], p: PairProposal, ids: dict[repo.SegmentKey, uuid.UUID]) -> QueryRead:
+    def segment(ref: SegmentRef) -> SegmentRead:
+        return SegmentRead(
+            id=ids[_key(ref)], trajectory_id=ref.trajectory_id, start=ref.start, end=ref.end
         )
-        session.add(query)
-        queries.append(query)
-    session.flush()
-    return queries
+
+    return QueryRead(
+        id=row["id"],
+        segment_a=segment(p.a),
+        segment_b=segment(p.b),
+        sampler=row["sampler"],
+        acquisition_score=p.score,
+        priority=row["priority"],
+        required_annotations=row["required_annotations"],
+    )
 
 
 def next_query(

@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import threading
 import uuid
-from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request
-from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from server.db.session import unit_of_work
-from server.deps import AdminDep, SessionDep, SettingsDep, bearer_token
+from server.deps import AdminDep, ReadSessionDep, SessionDep, SettingsDep, bearer_token
 from server.projects.service import get_project
 from server.scoring import decoding, service
 from server.scoring.cache import ScorerCache
@@ -44,15 +41,7 @@ def get_scorer_cache(request: Request, settings: SettingsDep) -> ScorerCache:
     return cache
 
 
-def get_read_session(request: Request) -> Iterator[Session]:
-    """A read-only unit of work: scoring never takes SQLite's write lock."""
-    state = request.app.state
-    with unit_of_work(state.sessionmaker, state.dispatcher, read_only=True) as session:
-        yield session
-
-
 CacheDep = Annotated[ScorerCache, Depends(get_scorer_cache)]
-ReadSessionDep = Annotated[Session, Depends(get_read_session, scope="function")]
 
 
 @router.post("/projects/{project_id}/score", response_model=ScoreResponse, openapi_extra=SCORE_DOC)

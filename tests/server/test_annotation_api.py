@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import uuid
 from typing import Any
 
 import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
+from sqlalchemy.orm import Session
 
-from server.db.models import Annotation, PresentedOrder
-from tests.server.factories import auth, create_annotator_token, labelling_setup, next_query
+from server.annotation.service import PAIR_CHUNK
+from server.db.base import Base
+from server.db.models import Annotation, PresentedOrder, Query, Segment
+from server.db.session import READ_ONLY
+from tests.server.factories import (
+    auth,
+    create_annotator_token,
+    labelling_setup,
+    make_pairs,
+    next_query,
+)
 
 
 def _submit(
@@ -173,3 +184,34 @@ def test_annotators_only_reach_their_own_project(client: TestClient, app: FastAP
     query_id = next_query(client, other, other_project)["query"]["query_id"]
     status, _ = _submit(client, token, query_id)
     assert status == 404
+
+
+def test_many_pairs_are_written_in_chunks_that_leave_the_lock_between(
+    client: TestClient, app: FastAPI
+) -> None:
+    admin, project_id, token = labelling_setup(client, app, n_traj=10, n_pairs=1)  # 2415 pairs
+    commits: list[sa.Connection] = []
+
+    def count(connection: sa.Connection) -> None:
+        if not connection.get_execution_options().get(READ_ONLY):
+            commits.append(connection)  # a write transaction
+
+    sa.event.listen(app.state.engine, "commit", count)
+    try:
+        pairs = make_pairs(client, admin, project_id, 2 * PAIR_CHUNK + 1, seed=1)
+    finally:
+        sa.event.remove(app.state.engine, "commit", count)
+    assert len(pairs) == 2 * PAIR_CHUNK + 1 and len(commits) == 3
+    ids = {uuid.UUID(p[side]["id"]) for p in pairs for side in ("segment_a", "segment_b")}
+    with app.state.sessionmaker() as session:
+        assert _count(session, Query) == 2 * PAIR_CHUNK + 2  # with the setup's pair
+        segments = _count(session, Segment)
+        assert _count(session, Segment, Segment.id.in_(ids)) == len(ids)
+    make_pairs(client, admin, project_id, 2 * PAIR_CHUNK + 1, seed=1)  # the same segments
+    with app.state.sessionmaker() as session:
+        assert _count(session, Segment) == segments
+    assert next_query(client, token, project_id)["query"] is not None
+
+
+def _count(session: Session, model: type[Base], *where: sa.ColumnElement[bool]) -> int:
+    return session.execute(sa.select(sa.func.count()).select_from(model).where(*where)).scalar_one()
