@@ -5,13 +5,21 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
 from server.annotation import repository as repo
-from server.annotation.samplers import Candidate, PairProposal, PoolScorer, propose_pairs
+from server.annotation.samplers import (
+    SAMPLERS,
+    Candidate,
+    PairProposal,
+    PoolScorer,
+    SegmentRef,
+    propose_pairs,
+)
 from server.db.models import Project, Query
 from server.trajectories.repository import renderable_lengths
 
@@ -38,33 +46,44 @@ def propose(
     return propose_pairs(sampler, candidates, n_pairs, project.segment_length, rng, scorer)
 
 
+def segment_key(ref: SegmentRef) -> repo.SegmentKey:
+    """The segment's (trajectory id, start, end)."""
+    return (ref.trajectory_id, ref.start, ref.end)
+
+
 def insert_queries(
     session: Session,
-    project: Project,
+    project_id: uuid.UUID,
     proposals: Sequence[PairProposal],
     *,
     sampler: str,
     priority: int,
     required_annotations: int,
-) -> list[Query]:
-    """One query per proposal (segments reused where they exist), flushed."""
-    queries = []
-    for p in proposals:
-        seg_a = repo.get_or_create_segment(session, p.a.trajectory_id, p.a.start, p.a.end)
-        seg_b = repo.get_or_create_segment(session, p.b.trajectory_id, p.b.start, p.b.end)
-        query = Query(
-            project_id=project.id,
-            segment_a_id=seg_a.id,
-            segment_b_id=seg_b.id,
-            sampler=sampler,
-            acquisition_score=p.score,
-            priority=priority,
-            required_annotations=required_annotations,
-        )
-        session.add(query)
-        queries.append(query)
-    session.flush()
-    return queries
+) -> tuple[list[dict[str, Any]], dict[repo.SegmentKey, uuid.UUID]]:
+    """One query per proposal, the new segments and the queries a statement each.
+
+    A proposal without a score from an active sampler was drawn uniformly (no model yet), and
+    its query says ``uniform``.
+
+    Returns:
+        The inserted query rows and the segment ids by key.
+    """
+    ids = repo.ensure_segments(session, {segment_key(ref) for p in proposals for ref in (p.a, p.b)})
+    rows: list[dict[str, Any]] = [
+        {
+            "id": uuid.uuid4(),
+            "project_id": project_id,
+            "segment_a_id": ids[segment_key(p.a)],
+            "segment_b_id": ids[segment_key(p.b)],
+            "sampler": sampler if p.score is not None or sampler in SAMPLERS else "uniform",
+            "acquisition_score": p.score,
+            "priority": priority,
+            "required_annotations": required_annotations,
+        }
+        for p in proposals
+    ]
+    repo.insert_queries(session, rows)
+    return rows, ids
 
 
 def top_priority(session: Session, project_id: uuid.UUID) -> int:

@@ -20,16 +20,22 @@ from server.annotation.schemas import (
     PairsCreate,
     PairsCreated,
     Progress,
-    QueryRead,
     RationaleList,
     RationaleSuggestion,
-    SegmentRead,
     ServedQuery,
     ShownSide,
 )
 from server.db.base import utcnow
 from server.db.models import Segment
-from server.deps import AdminDep, CurrentAnnotator, RngDep, SessionDep, SettingsDep
+from server.deps import (
+    CurrentAnnotator,
+    ReadingAdminDep,
+    ReadSessionDep,
+    RngDep,
+    SessionDep,
+    SettingsDep,
+    UnitsOfWorkDep,
+)
 from server.projects.service import get_project
 
 router = APIRouter(tags=["annotation"])
@@ -39,31 +45,19 @@ router = APIRouter(tags=["annotation"])
 def create_pairs(
     project_id: uuid.UUID,
     body: PairsCreate,
-    session: SessionDep,
-    admin: AdminDep,
+    session: ReadSessionDep,
+    units: UnitsOfWorkDep,
+    admin: ReadingAdminDep,
     settings: SettingsDep,
 ) -> PairsCreated:
-    """Make new pairs to label with a sampler (admin); active ones use the active model."""
+    """Make new pairs to label with a sampler (admin), written in chunks of 500 pairs; active
+    samplers score by the active model's ensemble."""
     project = get_project(session, project_id, admin)
     scorer = None
     if body.sampler in ACTIVE_SAMPLERS:
         scorer = active_scorer(session, project, settings.data_dir, load_language_encoder)
-    queries = service.make_pairs(session, project, body, scorer)
-    segments = repo.segments_by_id(
-        session, [s for q in queries for s in (q.segment_a_id, q.segment_b_id)]
-    )
-    items = [
-        QueryRead(
-            id=q.id,
-            segment_a=SegmentRead.model_validate(segments[q.segment_a_id]),
-            segment_b=SegmentRead.model_validate(segments[q.segment_b_id]),
-            sampler=q.sampler,
-            acquisition_score=q.acquisition_score,
-            priority=q.priority,
-            required_annotations=q.required_annotations,
-        )
-        for q in queries
-    ]
+    proposals = service.propose_pairs(session, project, body, scorer)
+    items = service.create_pairs(units, project, body, proposals)
     return PairsCreated(items=items, total=len(items))
 
 

@@ -5,15 +5,18 @@ from __future__ import annotations
 import random
 import re
 import uuid
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from datetime import datetime, timedelta
+from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session
 
 from server.annotation import queries
 from server.annotation import repository as repo
-from server.annotation.samplers import ACTIVE_SAMPLERS, PoolScorer
-from server.annotation.schemas import AnnotationCreate, PairsCreate
+from server.annotation.samplers import PairProposal, PoolScorer, SegmentRef
+from server.annotation.schemas import AnnotationCreate, PairsCreate, QueryRead, SegmentRead
 from server.db.models import (
     Annotation,
     Annotator,
@@ -25,12 +28,14 @@ from server.db.models import (
 from server.errors import Conflict, InvalidInput, NotFound
 
 LOCK_BATCH = 5
+PAIR_CHUNK = 500  # pairs per write transaction of a large pair creation
+UnitsOfWork = Callable[[], AbstractContextManager[Session]]
 
 
-def make_pairs(
+def propose_pairs(
     session: Session, project: Project, body: PairsCreate, scorer: PoolScorer | None = None
-) -> list[Query]:
-    """Create up to ``n_pairs`` queries from the project's renderable trajectories.
+) -> list[PairProposal]:
+    """Up to ``n_pairs`` pairs from the project's renderable trajectories (reads only).
 
     ``scorer`` scores pools for an active sampler (the active model's ensemble); without one
     an active sampler draws uniformly.
@@ -42,15 +47,62 @@ def make_pairs(
         raise InvalidInput("sampler", str(exc).removeprefix("sampler: ")) from exc
     if not proposals and not queries.candidates_of(session, project.id):
         raise InvalidInput("project_id", "the project has no trajectories with video to pair")
-    # An active sampler without a model to score by draws uniformly, and its pairs say so.
-    uniform = scorer is None and body.sampler in ACTIVE_SAMPLERS
-    return queries.insert_queries(
+    return proposals
+
+
+def store_pairs(
+    session: Session, project_id: uuid.UUID, body: PairsCreate, proposals: Sequence[PairProposal]
+) -> list[QueryRead]:
+    """Insert the proposals' new segments and their queries, a statement each."""
+    rows, ids = queries.insert_queries(
         session,
-        project,
+        project_id,
         proposals,
-        sampler="uniform" if uniform else body.sampler,
+        sampler=body.sampler,
         priority=body.priority,
         required_annotations=body.required_annotations,
+    )
+    return [_read(row, p, ids) for row, p in zip(rows, proposals, strict=True)]
+
+
+def create_pairs(
+    units: UnitsOfWork, project: Project, body: PairsCreate, proposals: Sequence[PairProposal]
+) -> list[QueryRead]:
+    """Store the proposals in transactions of ``PAIR_CHUNK`` pairs each.
+
+    Between chunks SQLite's write lock is free, so annotators wait for one chunk (tens of ms),
+    never for the whole batch. A failure keeps the chunks committed before it: whole pairs,
+    each servable on its own.
+    """
+    created: list[QueryRead] = []
+    for start in range(0, len(proposals), PAIR_CHUNK):
+        with units() as session:
+            created += store_pairs(session, project.id, body, proposals[start : start + PAIR_CHUNK])
+    return created
+
+
+def make_pairs(session: Session, project: Project, body: PairsCreate) -> list[QueryRead]:
+    """Propose and store pairs in the caller's transaction (seeding, demos, benchmarks)."""
+    return store_pairs(session, project.id, body, propose_pairs(session, project, body))
+
+
+def _read(row: dict[str, Any], p: PairProposal, ids: dict[repo.SegmentKey, uuid.UUID]) -> QueryRead:
+    def segment(ref: SegmentRef) -> SegmentRead:
+        return SegmentRead(
+            id=ids[queries.segment_key(ref)],
+            trajectory_id=ref.trajectory_id,
+            start=ref.start,
+            end=ref.end,
+        )
+
+    return QueryRead(
+        id=row["id"],
+        segment_a=segment(p.a),
+        segment_b=segment(p.b),
+        sampler=row["sampler"],
+        acquisition_score=p.score,
+        priority=row["priority"],
+        required_annotations=row["required_annotations"],
     )
 
 

@@ -17,6 +17,7 @@ from server.db.training_models import (
     TrainingRunStatus,
     TrainingTrigger,
 )
+from server.fields import MAX_INT32, Integer, Number
 
 
 class TrainingRunCreate(BaseModel):
@@ -33,15 +34,15 @@ class TrainingRunCreate(BaseModel):
         default_factory=dict, description="TrainConfig fields: max_updates, lr, seed, hidden, ..."
     )
     encoder: str = Field(default=DEFAULT_ENCODER, min_length=1, max_length=500)
-    ensemble_size: int = Field(
+    ensemble_size: Integer = Field(
         default=1,
         ge=1,
         le=16,
         description="K > 1 also trains K bootstrap members, stored with the version: active "
         "samplers score pairs by their disagreement",
     )
-    holdout_fraction: float = Field(default=DEFAULT_HOLDOUT_FRACTION, ge=0.0, le=0.9)
-    max_attempts: int = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=10)
+    holdout_fraction: Number = Field(default=DEFAULT_HOLDOUT_FRACTION, ge=0.0, le=0.9)
+    max_attempts: Integer = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=10)
 
 
 class LabelSnapshotRead(BaseModel):
@@ -92,8 +93,11 @@ class TrainingSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", from_attributes=True)
 
-    train_every: int | None = Field(
-        default=None, ge=1, description="start a run every N new labels (null: on demand only)"
+    train_every: Integer | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_INT32,
+        description="start a run every N new labels (null: on demand only)",
     )
     auto_promote: bool = True
     defaults: TrainingRunCreate = Field(
@@ -104,7 +108,7 @@ class TrainingSettings(BaseModel):
         pattern=SAMPLER_PATTERN,
         description="how the refill after each run chooses pairs: " + ", ".join(SAMPLER_NAMES),
     )
-    refill_pairs: int = Field(
+    refill_pairs: Integer = Field(
         default=0,
         ge=0,
         le=10_000,

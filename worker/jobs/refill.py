@@ -41,10 +41,15 @@ def refill_after(run_id: uuid.UUID, data_dir: Path, load_encoder: EncoderLoader)
         models = (data_dir, load_encoder)
         sampler, proposals = _propose(session, project, settings, active, rng, models)
         priority = queries.top_priority(session, project.id) + 1
-        added = queries.insert_queries(
-            session, project, proposals, sampler=sampler, priority=priority, required_annotations=1
+        rows, _ = queries.insert_queries(
+            session,
+            project.id,
+            proposals,
+            sampler=sampler,
+            priority=priority,
+            required_annotations=1,
         )
-        log.info("run %s: %d new %s pairs at priority %d", run_id, len(added), sampler, priority)
+        log.info("run %s: %d new %s pairs at priority %d", run_id, len(rows), sampler, priority)
 
     return refill
 
