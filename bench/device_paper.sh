@@ -8,7 +8,7 @@
 # Then one call of the device tool:
 #   run(command="bash bench/device_paper.sh", carry=[".device"], timeout_s=600)
 # It trains the kit's jobs at the paper's budgets with WORKERS processes sharing the GPU until
-# DEADLINE_MIN minutes (experiments/device_kit.py plans what fits, claims first) and
+# DEADLINE_MIN minutes (experiments/device_kit/plan.py plans what fits, claims first) and
 # returns $OUT/summary.md and $OUT/device-run.tar.gz (every table's results.md/.csv/.png,
 # plan.csv, jobs.csv, rows.csv, the log). Needs only PyTorch, numpy, tqdm and matplotlib there.
 # Device time: the machine's start (1-2 min), the device checks and probes (under 1 min), then
