@@ -1,0 +1,134 @@
+"""Implicit Q-learning (IQL) as the authors' release configures it (METHOD.md §7).
+
+Per update, in the order of Kostrikov et al.'s reference code:
+
+1. V(s) by expectile regression (τ = 0.7) toward min_k Q̄_k(s, a) of the two target heads;
+2. the actor by advantage-weighted regression: mean of w·‖π(s) − a‖² over the batch, with
+   w = min(exp(β·(min_k Q̄_k(s, a) − V(s))), 100), β = 3;
+3. both Q heads by squared error to r + γ·V(s'), with no terminal mask;
+4. the target heads by Polyak averaging, Q̄ ← (1 − 0.005)·Q̄ + 0.005·Q.
+
+Adam 3e-4 for every network, the actor's learning rate on a cosine schedule over the run.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+
+from recouple_core.offline.transitions import TransitionData
+from recouple_core.policy.config import IQLConfig
+from recouple_core.policy.losses import awr_weights, expectile_loss, q_target
+from recouple_core.policy.networks import DeterministicActor, TwinQ, ValueNet
+from recouple_core.policy.training import Batch, TransitionTensors, run_updates
+
+
+class IQL:
+    """The IQL networks, their optimisers and one update.
+
+    Args:
+        obs_dim: O.
+        act_dim: A.
+        config: Hyper-parameters.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, config: IQLConfig) -> None:
+        device = torch.device(config.device)
+        self.config = config
+        self.q = TwinQ(obs_dim, act_dim, config.hidden).to(device)
+        self.q_target = copy.deepcopy(self.q).requires_grad_(False)
+        self.value = ValueNet(obs_dim, config.hidden).to(device)
+        self.actor = DeterministicActor(obs_dim, act_dim, config.hidden, config.dropout).to(device)
+        self.q_opt = torch.optim.Adam(self.q.parameters(), lr=config.lr)
+        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=config.lr)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
+        self.actor_schedule = (
+            torch.optim.lr_scheduler.CosineAnnealingLR(self.actor_opt, T_max=config.steps)
+            if config.cosine_actor_lr
+            else None
+        )
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One update of V, the actor, Q and the target heads on ``batch``; returns losses."""
+        metrics = {"value_loss": self._update_value(batch)}
+        metrics.update(self._update_actor(batch))
+        metrics["q_loss"] = self._update_q(batch)
+        self._update_target()
+        return metrics
+
+    def _target_q(self, batch: Batch) -> torch.Tensor:
+        with torch.no_grad():
+            return self.q_target(batch.obs, batch.actions).min(0).values  # (B,)
+
+    def _update_value(self, batch: Batch) -> float:
+        diff = self._target_q(batch) - self.value(batch.obs)
+        loss = expectile_loss(diff, self.config.expectile)
+        _step(self.value_opt, loss)
+        return float(loss.detach())
+
+    def _update_actor(self, batch: Batch) -> dict[str, float]:
+        with torch.no_grad():
+            advantage = self._target_q(batch) - self.value(batch.obs)
+            weight = awr_weights(advantage, self.config.beta, self.config.max_weight)
+        error = (self.actor(batch.obs) - batch.actions).square().sum(-1)  # (B,)
+        loss = (weight * error).mean()
+        _step(self.actor_opt, loss)
+        if self.actor_schedule is not None:
+            self.actor_schedule.step()
+        return {"actor_loss": float(loss.detach()), "mean_weight": float(weight.mean())}
+
+    def _update_q(self, batch: Batch) -> float:
+        with torch.no_grad():
+            target = q_target(batch.rewards, self.value(batch.next_obs), self.config.discount)
+        loss = (self.q(batch.obs, batch.actions) - target).square().sum(0).mean()
+        _step(self.q_opt, loss)
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def _update_target(self) -> None:
+        for target, online in zip(self.q_target.parameters(), self.q.parameters(), strict=True):
+            target.lerp_(online, self.config.polyak)
+
+
+def _step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+
+
+def train_iql(
+    data: TransitionData,
+    config: IQLConfig,
+    rng: np.random.Generator,
+    *,
+    progress: bool = True,
+) -> tuple[IQL, list[dict[str, float]]]:
+    """Train IQL on ``data``'s reward column for ``config.steps`` updates.
+
+    Network initialisation and the actor's dropout draw from torch's global generator (seed it
+    at the entry point, :func:`recouple_core.seeding.seed_everything`); minibatches from ``rng``.
+
+    Args:
+        data: Transitions; actions should lie in [-1, 1] (the actor's tanh range).
+        config: Hyper-parameters.
+        rng: Minibatch sampling.
+        progress: Show a progress bar.
+
+    Returns:
+        The trained learner (its ``actor`` is the policy) and the logged metrics.
+    """
+    learner = IQL(data.obs_dim, data.act_dim, config)
+    tensors = TransitionTensors(data, config.device)
+    history = run_updates(
+        learner.update,
+        tensors,
+        steps=config.steps,
+        batch_size=config.batch_size,
+        rng=rng,
+        progress=progress,
+        desc="IQL",
+    )
+    learner.actor.eval()
+    return learner, history

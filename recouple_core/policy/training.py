@@ -1,0 +1,83 @@
+"""What IQL and BC share: the dataset as tensors, minibatch sampling and the update loop."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from recouple_core.offline.transitions import TransitionData
+
+LOG_POINTS = 100  # metrics are recorded at about this many updates of a run
+
+
+class Batch(NamedTuple):
+    """A minibatch of B transitions.
+
+    Attributes:
+        obs: (B, O) states.
+        actions: (B, A) actions.
+        rewards: (B,) rewards.
+        next_obs: (B, O) next states.
+    """
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    next_obs: torch.Tensor
+
+
+class TransitionTensors:
+    """A :class:`TransitionData` moved to ``device`` once, sampled uniformly with replacement.
+
+    Args:
+        data: The transitions.
+        device: Torch device.
+    """
+
+    def __init__(self, data: TransitionData, device: str | torch.device = "cpu") -> None:
+        def tensor(a: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(a, dtype=torch.float32, device=device)
+
+        self.all = Batch(
+            tensor(data.obs), tensor(data.actions), tensor(data.rewards), tensor(data.next_obs)
+        )
+        self.device = torch.device(device)
+
+    def __len__(self) -> int:
+        return int(self.all.rewards.shape[0])
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> Batch:
+        """``batch_size`` transitions drawn uniformly with replacement by ``rng``."""
+        index = torch.as_tensor(rng.integers(len(self), size=batch_size), device=self.device)
+        return Batch(*(t[index] for t in self.all))
+
+
+def run_updates(
+    update: Callable[[Batch], dict[str, float]],
+    data: TransitionTensors,
+    *,
+    steps: int,
+    batch_size: int,
+    rng: np.random.Generator,
+    progress: bool,
+    desc: str,
+) -> list[dict[str, float]]:
+    """Call ``update`` on ``steps`` sampled minibatches, with a progress bar.
+
+    Returns:
+        The metrics of every ``steps // LOG_POINTS``-th update (and the last), each with its
+        ``step`` (1-based).
+    """
+    every = max(1, steps // LOG_POINTS)
+    history: list[dict[str, float]] = []
+    with tqdm(range(1, steps + 1), desc=desc, disable=not progress, mininterval=1.0) as bar:
+        for step in bar:
+            metrics = update(data.sample(rng, batch_size))
+            if step % every == 0 or step == steps:
+                history.append({"step": float(step), **metrics})
+                bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items()}, refresh=False)
+    return history

@@ -1,0 +1,166 @@
+"""IQL and BC: the objectives against hand-computed values, and a chain MDP they must solve."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from recouple_core.offline.transitions import TransitionData
+from recouple_core.policy.bc import train_bc
+from recouple_core.policy.checkpoint import load_policy, save_policy
+from recouple_core.policy.config import BCConfig, IQLConfig
+from recouple_core.policy.iql import IQL, train_iql
+from recouple_core.policy.losses import awr_weights, expectile_loss, q_target
+from recouple_core.policy.training import Batch
+from recouple_core.seeding import seed_everything
+
+CHAIN = 4  # states 0..3; the goal is the last
+
+
+def test_expectile_loss_by_hand() -> None:
+    diff = torch.tensor([2.0, -1.0, 0.5])
+    # τ = 0.7 on positive differences, 1 − τ = 0.3 on negative ones.
+    expected = (0.7 * 4.0 + 0.3 * 1.0 + 0.7 * 0.25) / 3
+    assert float(expectile_loss(diff, 0.7)) == pytest.approx(expected)
+    assert float(expectile_loss(diff, 0.5)) == pytest.approx(0.5 * float(diff.square().mean()))
+
+
+def test_awr_weights_by_hand_and_clipped() -> None:
+    adv = torch.tensor([0.0, 1.0, -1.0, 2.0])
+    weights = awr_weights(adv, beta=3.0, max_weight=100.0).tolist()
+    # exp(6) ≈ 403 is clipped at 100.
+    assert weights == pytest.approx([1.0, math.exp(3.0), math.exp(-3.0), 100.0])
+
+
+def test_q_target_has_no_terminal_mask() -> None:
+    target = q_target(torch.tensor([1.0, 0.0]), torch.tensor([2.0, -4.0]), 0.99)
+    assert target.tolist() == pytest.approx([1.0 + 0.99 * 2.0, -0.99 * 4.0])
+
+
+def _constant_head(net: torch.nn.Sequential, value: float) -> None:
+    last = net[-1]
+    assert isinstance(last, torch.nn.Linear)
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.fill_(value)
+
+
+def _learner(q: float, v: float, **overrides: float) -> IQL:
+    learner = IQL(3, 2, IQLConfig(steps=10, hidden=(8,), **overrides))  # type: ignore[arg-type]
+    for head in (*learner.q.heads, *learner.q_target.heads):
+        _constant_head(head, q)
+    _constant_head(learner.value.net, v)
+    return learner
+
+
+def _batch(rng: np.random.Generator, n: int = 5) -> Batch:
+    def t(*shape: int) -> torch.Tensor:
+        return torch.as_tensor(rng.normal(size=shape), dtype=torch.float32)
+
+    return Batch(t(n, 3), t(n, 2).clamp(-1, 1), t(n), t(n, 3))
+
+
+def test_iql_q_update_bootstraps_every_transition(rng: np.random.Generator) -> None:
+    learner, batch = _learner(q=0.0, v=2.0, discount=0.9), _batch(rng)
+    # Q ≡ 0 and V ≡ 2 before the step: each head's error is r + 0.9·2, summed over the heads.
+    expected = 2 * float((batch.rewards + 0.9 * 2.0).square().mean())
+    assert learner._update_q(batch) == pytest.approx(expected, rel=1e-5)
+
+
+def test_iql_value_update_is_an_expectile_of_the_target_heads(rng: np.random.Generator) -> None:
+    learner, batch = _learner(q=1.0, v=3.0), _batch(rng)
+    with torch.no_grad():
+        learner.q_target.heads[1][-1].bias.fill_(-1.0)  # min(1, -1) = -1
+    assert learner._update_value(batch) == pytest.approx(0.3 * 16.0, rel=1e-5)
+
+
+@pytest.mark.parametrize(("q", "weight"), [(10.0, 100.0), (0.5, math.exp(1.5))])
+def test_iql_actor_weights_are_clipped(rng: np.random.Generator, q: float, weight: float) -> None:
+    learner, batch = _learner(q=q, v=0.0, dropout=0.0), _batch(rng)
+    with torch.no_grad():
+        error = (learner.actor(batch.obs) - batch.actions).square().sum(-1)
+    metrics = learner._update_actor(batch)
+    assert metrics["mean_weight"] == pytest.approx(weight, rel=1e-5)
+    assert metrics["actor_loss"] == pytest.approx(weight * float(error.mean()), rel=1e-5)
+
+
+def test_iql_polyak_and_cosine_schedule(rng: np.random.Generator) -> None:
+    seed_everything(0)
+    learner = IQL(3, 2, IQLConfig(steps=4, hidden=(8,)))
+    before = [p.detach().clone() for p in learner.q_target.parameters()]
+    learner.update(_batch(rng))
+    for old, target, online in zip(
+        before, learner.q_target.parameters(), learner.q.parameters(), strict=True
+    ):
+        torch.testing.assert_close(target, 0.995 * old + 0.005 * online)
+    for _ in range(3):
+        learner.update(_batch(rng))
+    assert learner.actor_opt.param_groups[0]["lr"] == pytest.approx(0.0, abs=1e-12)
+    assert learner.q_opt.param_groups[0]["lr"] == 3e-4
+
+
+def test_configs_validate_and_round_trip() -> None:
+    config = IQLConfig(steps=5, hidden=[16, 16])  # type: ignore[arg-type]
+    assert config.hidden == (16, 16)
+    assert IQLConfig.from_dict(config.to_dict()) == config
+    assert BCConfig.from_dict(BCConfig().to_dict()).batch_size == 1024
+    for bad in ({"expectile": 1.0}, {"polyak": 0.0}, {"steps": 0}, {"dropout": 1.0}):
+        with pytest.raises(ValueError):
+            IQLConfig(**bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="unknown field"):
+        BCConfig.from_dict({"expectile": 0.7})
+
+
+def chain_data(rng: np.random.Generator, n: int = 2000, p_right: float = 0.4) -> TransitionData:
+    """A chain of one-hot states; action > 0 moves right; reward 1 on arriving at the goal.
+
+    The behaviour moves right (+0.8) with probability 0.4 and left (−0.8) otherwise, so the
+    data's mean action is −0.16: cloning it goes the wrong way in every state.
+    """
+    state = rng.integers(CHAIN, size=n)
+    right = rng.random(n) < p_right
+    nxt = np.clip(state + np.where(right, 1, -1), 0, CHAIN - 1)
+    eye = np.eye(CHAIN, dtype=np.float32)
+    reward = (nxt == CHAIN - 1).astype(np.float32)
+    return TransitionData(
+        eye[state], np.where(right, 0.8, -0.8)[:, None], reward, eye[nxt], np.arange(n)
+    )
+
+
+def test_iql_finds_the_optimal_action_where_bc_does_not(rng: np.random.Generator) -> None:
+    seed_everything(0)
+    data = chain_data(rng)
+    # Smaller, faster settings than the release's, so that the test takes seconds.
+    fast = {"hidden": (32, 32), "batch_size": 128, "lr": 3e-3}
+    iql, _ = train_iql(
+        data, IQLConfig(steps=400, discount=0.7, polyak=0.1, **fast), rng, progress=False
+    )
+    bc, _ = train_bc(data, BCConfig(steps=300, **fast), rng, progress=False)
+    states = torch.eye(CHAIN)
+    with torch.no_grad():
+        iql_actions, bc_actions = iql.actor(states)[:, 0], bc.actor(states)[:, 0]
+    assert (iql_actions > 0.05).all(), iql_actions
+    assert (bc_actions < 0).all(), bc_actions
+    assert bc_actions.mean().item() == pytest.approx(-0.16, abs=0.05)
+
+
+def test_policy_checkpoint_round_trip(tmp_path: Path, rng: np.random.Generator) -> None:
+    seed_everything(0)
+    data = chain_data(rng, n=64)
+    learner, history = train_bc(data, BCConfig(steps=3, hidden=(8,)), rng, progress=False)
+    path = save_policy(tmp_path / "p", learner.actor, algorithm="bc", extra={"history": history})
+    policy = load_policy(path)
+    obs = np.eye(CHAIN, dtype=np.float32)
+    with torch.no_grad():
+        expected = learner.actor(torch.as_tensor(obs)).numpy()
+    np.testing.assert_array_equal(policy.act(obs), expected)
+    assert policy.act(obs[0]).shape == (1,)
+    assert policy.config["algorithm"] == "bc" and len(policy.config["history"]) == 3
+    with pytest.raises(ValueError, match="expected"):
+        policy.act(np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="not a policy checkpoint"):
+        load_policy(tmp_path)
