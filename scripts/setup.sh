@@ -41,7 +41,7 @@ $PIP install --upgrade pip wheel setuptools
 # The CPU wheel first: a bare "torch" requirement would fetch a multi-GB CUDA build.
 $PIP install torch==2.13.0
 log "installing the project and its extras"
-$PIP install -e ".[server,worker,sim,dev]"
+$PIP install -e ".[server,worker,sim,offline,dev]"
 # mani-skill depends on opencv-python, which shares the cv2 folder with the headless build we
 # want: keep only opencv-python-headless.
 if .venv/bin/pip show opencv-python >/dev/null 2>&1; then
