@@ -14,7 +14,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 # Modules that add sub-commands. The library's own (train, eval, score, bench) come first.
-COMMAND_MODULES = ("recouple_core.cli", "server.cli", "worker.cli", "worker.simulate")
+COMMAND_MODULES = (
+    "recouple_core.cli",
+    "recouple_core.policy.cli",
+    "server.cli",
+    "worker.cli",
+    "worker.simulate",
+)
 OPTIONAL = {"fastapi", "sqlalchemy", "uvicorn", "alembic", "pydantic_settings", "celery"}
 
 

@@ -1,0 +1,187 @@
+"""The offline RL sub-commands of ``recouple``: ``relabel`` and ``policy train|eval``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recouple_core.offline.relabel import load_scorer, relabel
+from recouple_core.offline.transitions import TransitionData, load_transitions
+from recouple_core.policy.bc import train_bc
+from recouple_core.policy.checkpoint import Policy, load_policy, save_policy
+from recouple_core.policy.config import BCConfig, IQLConfig
+from recouple_core.policy.iql import train_iql
+from recouple_core.seeding import seed_everything
+
+
+def register(subparsers: Any) -> None:
+    """Add ``relabel`` and ``policy`` (``train``, ``eval``) to the ``recouple`` parser."""
+    _add_relabel(subparsers)
+    policy = subparsers.add_parser("policy", help="offline RL on (relabelled) play data")
+    commands = policy.add_subparsers(dest="policy", required=True, metavar="ACTION")
+    _add_train(commands)
+    _add_eval(commands)
+
+
+def _add_relabel(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "relabel",
+        help="replace a transition file's rewards by a reward model's",
+        description="Each transition's reward becomes the checkpoint's per-step total reward "
+        "for the task text, min-max normalised to [0, 1] over the file (docs/offline_rl.md).",
+    )
+    p.add_argument("checkpoint", type=Path, help="reward model checkpoint (recouple train)")
+    p.add_argument("data", type=Path, help="transition .npz file")
+    p.add_argument("--out", type=Path, required=True, help="relabelled transition .npz file")
+    p.add_argument("--task", default="", help="task text (default: the file's own)")
+    p.add_argument("--minari-id", help="also export as this local Minari dataset")
+    p.add_argument("--cache-dir", type=Path, help="on-disk embedding cache directory")
+    p.set_defaults(handler=run_relabel)
+
+
+def _add_train(commands: Any) -> None:
+    p = commands.add_parser(
+        "train",
+        help="train IQL or BC on a transition file",
+        description="Writes the policy checkpoint to OUT (policy.safetensors, config.json with "
+        "the configuration, data summary and logged losses). Defaults: the release's settings.",
+    )
+    p.add_argument("data", type=Path, help="transition .npz file")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--algo", choices=["iql", "bc"], default="iql")
+    p.add_argument("--steps", type=int, help="gradient updates (default 150000)")
+    p.add_argument("--batch-size", type=int, help="default: IQL 256, BC 1024")
+    p.add_argument("--hidden", default="512,512", help="hidden widths, comma-separated")
+    p.add_argument("--lr", type=float, default=3e-4)
+    iql = IQLConfig()
+    p.add_argument("--discount", type=float, default=iql.discount, help="IQL only")
+    p.add_argument("--expectile", type=float, default=iql.expectile, help="IQL only")
+    p.add_argument("--beta", type=float, default=iql.beta, help="IQL only: weights exp(β·adv)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=run_train)
+
+
+def _add_eval(commands: Any) -> None:
+    p = commands.add_parser(
+        "eval",
+        help="compare a policy's actions with a transition file's",
+        description="Offline check: the policy's mean squared action error to the data's "
+        "actions, overall and on the transitions of the highest reward decile.",
+    )
+    p.add_argument("policy", type=Path, help="policy checkpoint (recouple policy train)")
+    p.add_argument("data", type=Path, help="transition .npz file")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(handler=run_eval)
+
+
+def _fail(message: str) -> int:
+    print(f"recouple: error: {message}", file=sys.stderr)
+    return 2
+
+
+def run_relabel(args: argparse.Namespace) -> int:
+    """``recouple relabel``."""
+    try:
+        data = load_transitions(args.data)
+        text = args.task or data.task_text
+        scorer = load_scorer(args.checkpoint, text, cache_dir=args.cache_dir)
+        out = relabel(scorer, data, task_text=text, source=str(args.checkpoint))
+    except ValueError as exc:
+        return _fail(str(exc))
+    out.save(args.out)
+    info = out.meta["relabelled"]
+    print(f"relabelled {out.n_transitions} transitions for {text!r}: raw reward range ", end="")
+    print(f"[{info['raw_min']:.4g}, {info['raw_max']:.4g}] -> [0, 1]; saved to {args.out}")
+    if args.minari_id:
+        from recouple_core.offline.minari_format import export_minari
+
+        print(f"Minari dataset {args.minari_id}: {export_minari(out, args.minari_id)}")
+    return 0
+
+
+def _configs(args: argparse.Namespace) -> IQLConfig | BCConfig:
+    common: dict[str, Any] = {
+        "hidden": tuple(int(h) for h in args.hidden.split(",")),
+        "lr": args.lr,
+        "device": args.device,
+    }
+    for key in ("steps", "batch_size"):
+        if getattr(args, key) is not None:
+            common[key] = getattr(args, key)
+    if args.algo == "bc":
+        return BCConfig(**common)
+    return IQLConfig(**common, discount=args.discount, expectile=args.expectile, beta=args.beta)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """``recouple policy train``."""
+    try:
+        config = _configs(args)
+        data = load_transitions(args.data)
+    except ValueError as exc:
+        return _fail(str(exc))
+    rng = seed_everything(args.seed)
+    if isinstance(config, IQLConfig):
+        iql, history = train_iql(data, config, rng, progress=not args.quiet)
+        actor = iql.actor
+    else:
+        bc, history = train_bc(data, config, rng, progress=not args.quiet)
+        actor = bc.actor
+    extra = {
+        "train": config.to_dict(),
+        "seed": args.seed,
+        "data": _data_summary(args.data, data),
+        "history": history,
+    }
+    save_policy(args.out, actor, algorithm=args.algo, extra=extra)
+    final = {k: round(v, 5) for k, v in history[-1].items()}
+    print(f"{args.algo}: {json.dumps(final)}\nsaved to {args.out}")
+    return 0
+
+
+def _data_summary(path: Path, data: TransitionData) -> dict[str, Any]:
+    return {
+        "path": str(path),
+        "n_transitions": data.n_transitions,
+        "n_episodes": len(data.episode_bounds()),
+        "task_text": data.task_text,
+        "relabelled": data.meta.get("relabelled"),
+    }
+
+
+def offline_metrics(policy: Policy, data: TransitionData) -> dict[str, float]:
+    """Mean squared action error ‖π(s) − a‖² of ``policy`` on ``data``.
+
+    Returns:
+        ``action_mse`` over all transitions and ``action_mse_top_decile`` over those whose
+        reward is at least the 90th percentile, with ``n_transitions``.
+    """
+    error = np.square(policy.act(data.obs) - data.actions).sum(-1)  # (M,)
+    top = data.rewards >= np.quantile(data.rewards, 0.9)
+    return {
+        "n_transitions": float(data.n_transitions),
+        "action_mse": float(error.mean()),
+        "action_mse_top_decile": float(error[top].mean()),
+    }
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    """``recouple policy eval``."""
+    try:
+        metrics = offline_metrics(load_policy(args.policy), load_transitions(args.data))
+    except ValueError as exc:
+        return _fail(str(exc))
+    if args.json:
+        print(json.dumps(metrics))
+        return 0
+    print("| metric | value |\n|---|---|")
+    for key, value in metrics.items():
+        print(f"| {key} | {value:.4g} |")
+    return 0
