@@ -13,13 +13,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-# Modules that add sub-commands. The library's own (train, eval, score, bench) come first.
+# Modules that add sub-commands. The library's own (train, eval, score, relabel, policy) come
+# first, then the experiments' (bench, simulate).
 COMMAND_MODULES = (
     "recouple_core.cli",
     "recouple_core.policy.cli",
+    "experiments.cli",
     "server.cli",
     "worker.cli",
-    "worker.simulate",
 )
 OPTIONAL = {"fastapi", "sqlalchemy", "uvicorn", "alembic", "pydantic_settings", "celery"}
 
