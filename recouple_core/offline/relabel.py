@@ -1,4 +1,4 @@
-"""Relabelling play data with a reward model (METHOD.md §7).
+"""Relabelling play data with a reward model (docs/method.md §7).
 
 Each transition's reward becomes the model's total per-step reward r = e(s, a)·θ for the
 dataset's task text θ = LM(text), then min-max normalised to [0, 1] over the dataset. The

@@ -4,7 +4,7 @@ Play data comes as segments or episodes; each is an "episode" here, its transiti
 and in time order. The reward column is what the learner sees (environment reward, or a reward
 model's after :func:`recouple_core.offline.relabel.relabel`); ``env_rewards`` keeps the
 environment's reward for reference. There are no terminal flags: the learners bootstrap every
-step (METHOD.md §7), and every episode ends by truncation.
+step (docs/method.md §7), and every episode ends by truncation.
 
 File format (``numpy.savez_compressed``, loaded with ``allow_pickle=False``):
 

@@ -1,4 +1,4 @@
-"""Offline policy learning from (relabelled) play data: IQL and behaviour cloning (METHOD.md §7).
+"""Offline policy learning from play data: IQL and behaviour cloning (docs/method.md §7).
 
 Small torch implementations written here: d3rlpy 2.8.1 cannot be installed beside our torch
 2.13 and gymnasium ≥ 1.1, and TorchRL's IQL actor is not the release's (docs/offline_rl.md).

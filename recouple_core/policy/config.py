@@ -1,4 +1,4 @@
-"""Frozen, validated hyper-parameters of the offline RL learners (METHOD.md §7 defaults)."""
+"""Frozen, validated hyper-parameters of the offline RL learners (docs/method.md §7 defaults)."""
 
 from __future__ import annotations
 

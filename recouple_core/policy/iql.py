@@ -1,4 +1,4 @@
-"""Implicit Q-learning (IQL) as the authors' release configures it (METHOD.md §7).
+"""Implicit Q-learning (IQL) as the authors' release configures it (docs/method.md §7).
 
 Per update, in the order of Kostrikov et al.'s reference code:
 
