@@ -71,12 +71,18 @@ def _add_train(commands: Any) -> None:
 def _add_eval(commands: Any) -> None:
     p = commands.add_parser(
         "eval",
-        help="compare a policy's actions with a transition file's",
-        description="Offline check: the policy's mean squared action error to the data's "
-        "actions, overall and on the transitions of the highest reward decile.",
+        help="a policy's success rate in Meta-World, or its actions against a transition file",
+        description="With --metaworld TASK: seeded rollouts of 500 steps (success: any success "
+        "within the episode; the goal is hidden from the policy, as in the play data). With "
+        "DATA: the mean squared action error to the data's actions, overall and on the "
+        "transitions of the highest reward decile.",
     )
     p.add_argument("policy", type=Path, help="policy checkpoint (recouple policy train)")
-    p.add_argument("data", type=Path, help="transition .npz file")
+    p.add_argument("data", type=Path, nargs="?", help="transition .npz file")
+    p.add_argument("--metaworld", metavar="TASK", help="e.g. pick-place (needs the [sim] extra)")
+    p.add_argument("--episodes", type=int, default=20, help="evaluation episodes")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed")
+    p.add_argument("--workers", type=int, default=2, help="rollout processes")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(handler=run_eval)
 
@@ -172,10 +178,29 @@ def offline_metrics(policy: Policy, data: TransitionData) -> dict[str, float]:
     }
 
 
+def _rollout_metrics(args: argparse.Namespace) -> dict[str, float]:
+    from recouple_core.simulators.metaworld.policy_rollout import evaluate_policy
+
+    result = evaluate_policy(
+        args.policy, args.metaworld, episodes=args.episodes, seed=args.seed, workers=args.workers
+    )
+    return {
+        "episodes": float(args.episodes),
+        "success_rate": result.success_rate,
+        "mean_return": float(result.returns.mean()),
+    }
+
+
 def run_eval(args: argparse.Namespace) -> int:
     """``recouple policy eval``."""
+    if args.data is None and args.metaworld is None:
+        return _fail("give a transition file DATA or --metaworld TASK")
     try:
-        metrics = offline_metrics(load_policy(args.policy), load_transitions(args.data))
+        metrics: dict[str, float] = {}
+        if args.data is not None:
+            metrics.update(offline_metrics(load_policy(args.policy), load_transitions(args.data)))
+        if args.metaworld is not None:
+            metrics.update(_rollout_metrics(args))
     except ValueError as exc:
         return _fail(str(exc))
     if args.json:

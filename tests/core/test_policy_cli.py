@@ -20,7 +20,8 @@ from recouple_core.encoders.trajectory import StateEncoder
 from recouple_core.inference import RewardScorer
 from recouple_core.offline.relabel import minmax_normalise
 from recouple_core.offline.transitions import TransitionData, load_transitions
-from recouple_core.policy.checkpoint import load_policy
+from recouple_core.policy.checkpoint import load_policy, save_policy
+from recouple_core.policy.networks import DeterministicActor
 from recouple_core.reward.model import RewardModel
 from recouple_core.seeding import seed_everything
 
@@ -114,5 +115,13 @@ def test_bad_input_gives_a_clear_error(
         capsys, "policy", "train", files["data"], "--out", files["dir"], "--algo", "sac"
     )
     assert status == 2 and "invalid choice" in err
+    status, _, err = run(capsys, "policy", "eval", files["dir"] / "bc")
+    assert status == 2 and "give a transition file DATA or --metaworld TASK" in err
+    policy = files["dir"] / "p"
+    save_policy(policy, DeterministicActor(4, 2, (8,)), algorithm="bc", extra={})
+    status, _, err = run(capsys, "policy", "eval", policy, "--metaworld", "pick-place")
+    assert status == 2 and "Meta-World needs 39 → 4" in err
+    status, _, err = run(capsys, "policy", "eval", policy, "--metaworld", "open-door")
+    assert status == 2 and "unknown Meta-World task 'open-door'" in err
     status, helped, _ = run(capsys, "--help")
     assert status == 0 and "policy" in helped and "relabel" in helped

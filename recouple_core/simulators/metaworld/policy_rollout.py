@@ -1,0 +1,156 @@
+"""Seeded evaluation rollouts of a trained policy in Meta-World (docs/offline_rl.md).
+
+The policy sees what the play data holds: the observation with the goal slots (36:39) zeroed.
+An episode runs up to 500 steps and counts as a success if ``info["success"]`` is reached at
+any step (it then stops). Episode ``i`` of an evaluation with seed ``s`` is initialised from a
+seed derived from (s, i), so the result does not depend on the number of worker processes.
+Workers are spawned (torch is loaded in the parent) and each loads the policy once.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from recouple_core.policy.checkpoint import Policy, load_policy
+from recouple_core.simulators.metaworld.episode import (
+    ACT_DIM,
+    GOAL_SLICE,
+    MAX_STEPS,
+    _quiet,
+    make_env,
+)
+from recouple_core.simulators.metaworld.tasks import task_spec
+
+EVAL_STREAM = 7  # keeps evaluation seeds apart from the collection's
+OBS_DIM = 39
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Outcome of E evaluation episodes.
+
+    Attributes:
+        successes: (E,) bool, success reached within the episode.
+        returns: (E,) environment return of each episode.
+        seeds: (E,) the episodes' initialisation seeds.
+        wall_s: Wall-clock seconds of the evaluation.
+    """
+
+    successes: np.ndarray
+    returns: np.ndarray
+    seeds: np.ndarray
+    wall_s: float
+
+    @property
+    def success_rate(self) -> float:
+        """Share of successful episodes."""
+        return float(self.successes.mean())
+
+
+def episode_seeds(seed: int, episodes: int) -> np.ndarray:
+    """(E,) initialisation seeds of an evaluation's episodes."""
+    return np.array(
+        [
+            np.random.SeedSequence([seed, EVAL_STREAM, i]).generate_state(1)[0] >> 1
+            for i in range(episodes)
+        ],
+        dtype=np.int64,
+    )
+
+
+def rollout(
+    act: Callable[[np.ndarray], np.ndarray], task: str, seed: int, max_steps: int = MAX_STEPS
+) -> tuple[bool, float]:
+    """One episode in ``task`` initialised by ``seed``: (success, return).
+
+    Args:
+        act: Maps a (39,) float32 observation, goal slots zeroed, to a (4,) action.
+        task: Short task name.
+        seed: Initialisation seed.
+        max_steps: Step limit.
+    """
+    env = make_env(task, seed)
+    try:
+        obs, _ = env.reset()
+        total = 0.0
+        with _quiet():
+            for _ in range(max_steps):
+                seen = np.asarray(obs, dtype=np.float32).copy()
+                seen[GOAL_SLICE] = 0.0
+                obs, reward, _, _, info = env.step(np.clip(act(seen), -1.0, 1.0))
+                total += float(reward)
+                if info["success"]:
+                    return True, total
+        return False, total
+    finally:
+        env.close()
+
+
+_POLICY: Policy | None = None
+
+
+def _init_worker(path: str) -> None:
+    import torch
+
+    global _POLICY
+    torch.set_num_threads(1)
+    _POLICY = load_policy(path)
+
+
+def _run(job: tuple[str, int, int]) -> tuple[bool, float]:
+    assert _POLICY is not None, "worker not initialised"
+    task, seed, max_steps = job
+    return rollout(_POLICY.act, task, seed, max_steps)
+
+
+def evaluate_policy(
+    path: str | Path,
+    task: str,
+    *,
+    episodes: int = 20,
+    seed: int = 0,
+    workers: int = 2,
+    max_steps: int = MAX_STEPS,
+) -> EvalResult:
+    """Success rate of the policy checkpoint at ``path`` over ``episodes`` seeded episodes.
+
+    Args:
+        path: A directory written by :func:`recouple_core.policy.save_policy`.
+        task: Short Meta-World task name ("pick-place", ...).
+        episodes: Number of episodes E.
+        seed: Evaluation seed (episode seeds derive from it).
+        workers: Processes rolling out episodes (1: in this process).
+        max_steps: Step limit per episode.
+
+    Raises:
+        ValueError: For an unknown task, or a policy not of Meta-World's widths (39 → 4).
+    """
+    task_spec(task)
+    actor = load_policy(path).actor
+    if (actor.obs_dim, actor.act_dim) != (OBS_DIM, ACT_DIM):
+        raise ValueError(
+            f"{path}: the policy maps {actor.obs_dim} → {actor.act_dim}, Meta-World needs "
+            f"{OBS_DIM} → {ACT_DIM}"
+        )
+    start = time.time()
+    seeds = episode_seeds(seed, episodes)
+    jobs = [(task, int(s), max_steps) for s in seeds]
+    if workers <= 1:
+        _init_worker(str(path))
+        outcomes = list(map(_run, jobs))
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(str(path),)) as pool:
+            outcomes = pool.map(_run, jobs)
+    return EvalResult(
+        successes=np.array([ok for ok, _ in outcomes]),
+        returns=np.array([ret for _, ret in outcomes]),
+        seeds=seeds,
+        wall_s=time.time() - start,
+    )
