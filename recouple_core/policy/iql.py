@@ -52,25 +52,27 @@ class IQL:
 
     def update(self, batch: Batch) -> dict[str, float]:
         """One update of V, the actor, Q and the target heads on ``batch``; returns losses."""
-        metrics = {"value_loss": self._update_value(batch)}
-        metrics.update(self._update_actor(batch))
+        target_q = self.target_q(batch)  # the target heads do not change until the last step
+        metrics = {"value_loss": self._update_value(batch, target_q)}
+        metrics.update(self._update_actor(batch, target_q))
         metrics["q_loss"] = self._update_q(batch)
         self._update_target()
         return metrics
 
-    def _target_q(self, batch: Batch) -> torch.Tensor:
-        with torch.no_grad():
-            return self.q_target(batch.obs, batch.actions).min(0).values  # (B,)
+    @torch.no_grad()
+    def target_q(self, batch: Batch) -> torch.Tensor:
+        """min_k Q̄_k(s, a) of the target heads, (B,), without gradient."""
+        return self.q_target(batch.obs, batch.actions).min(0).values
 
-    def _update_value(self, batch: Batch) -> float:
-        diff = self._target_q(batch) - self.value(batch.obs)
+    def _update_value(self, batch: Batch, target_q: torch.Tensor) -> float:
+        diff = target_q - self.value(batch.obs)
         loss = expectile_loss(diff, self.config.expectile)
         _step(self.value_opt, loss)
         return float(loss.detach())
 
-    def _update_actor(self, batch: Batch) -> dict[str, float]:
+    def _update_actor(self, batch: Batch, target_q: torch.Tensor) -> dict[str, float]:
         with torch.no_grad():
-            advantage = self._target_q(batch) - self.value(batch.obs)
+            advantage = target_q - self.value(batch.obs)
             weight = awr_weights(advantage, self.config.beta, self.config.max_weight)
         error = (self.actor(batch.obs) - batch.actions).square().sum(-1)  # (B,)
         loss = (weight * error).mean()

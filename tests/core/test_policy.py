@@ -75,7 +75,9 @@ def test_iql_value_update_is_an_expectile_of_the_target_heads(rng: np.random.Gen
     learner, batch = _learner(q=1.0, v=3.0), _batch(rng)
     with torch.no_grad():
         learner.q_target.heads[1][-1].bias.fill_(-1.0)  # min(1, -1) = -1
-    assert learner._update_value(batch) == pytest.approx(0.3 * 16.0, rel=1e-5)
+    assert learner._update_value(batch, learner.target_q(batch)) == pytest.approx(
+        0.3 * 16.0, rel=1e-5
+    )
 
 
 @pytest.mark.parametrize(("q", "weight"), [(10.0, 100.0), (0.5, math.exp(1.5))])
@@ -83,7 +85,7 @@ def test_iql_actor_weights_are_clipped(rng: np.random.Generator, q: float, weigh
     learner, batch = _learner(q=q, v=0.0, dropout=0.0), _batch(rng)
     with torch.no_grad():
         error = (learner.actor(batch.obs) - batch.actions).square().sum(-1)
-    metrics = learner._update_actor(batch)
+    metrics = learner._update_actor(batch, learner.target_q(batch))
     assert metrics["mean_weight"] == pytest.approx(weight, rel=1e-5)
     assert metrics["actor_loss"] == pytest.approx(weight * float(error.mean()), rel=1e-5)
 
