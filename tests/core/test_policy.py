@@ -105,6 +105,28 @@ def test_iql_polyak_and_cosine_schedule(rng: np.random.Generator) -> None:
     assert learner.q_opt.param_groups[0]["lr"] == 3e-4
 
 
+def test_networks_are_orthogonal_relu_mlps_and_the_actor_drops_out() -> None:
+    seed_everything(0)
+    learner = IQL(6, 3, IQLConfig(steps=1, hidden=(32, 32)))
+    for net in (*learner.q.heads, learner.value.net, learner.actor.net):
+        linears = [m for m in net if isinstance(m, torch.nn.Linear)]
+        assert [m.out_features for m in linears[:-1]] == [32, 32]
+        assert sum(isinstance(m, torch.nn.ReLU) for m in net) == 2
+        for layer in linears:
+            w = layer.weight.detach()
+            small = w @ w.T if w.shape[0] <= w.shape[1] else w.T @ w
+            torch.testing.assert_close(small, torch.eye(min(w.shape)), atol=1e-5, rtol=0)
+            assert not layer.bias.any()
+    drops = [m.p for m in learner.actor.net if isinstance(m, torch.nn.Dropout)]
+    assert drops == [0.1, 0.1]
+    obs = torch.ones(4, 6)
+    learner.actor.train()
+    assert not torch.equal(learner.actor(obs), learner.actor(obs))
+    learner.actor.eval()
+    actions = learner.actor(obs)
+    assert torch.equal(actions, learner.actor(obs)) and actions.abs().max() < 1
+
+
 def test_configs_validate_and_round_trip() -> None:
     config = IQLConfig(steps=5, hidden=[16, 16])  # type: ignore[arg-type]
     assert config.hidden == (16, 16)
