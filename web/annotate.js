@@ -1,63 +1,107 @@
 // The annotator's page: sign in, watch two segments in sync, choose, give a reason, next.
+// Keyboard first: shortcuts act only when no control has the focus (a focused button, slider,
+// checkbox or text box gets its own keys); Esc hands the focus back to the page.
 
 import * as api from "./api.js";
+import { renderMarkdown } from "./markdown.js";
+import { Outbox, drafts } from "./outbox.js";
 import { SyncedPlayer, preload } from "./player.js";
 import { RationaleBox } from "./rationale.js";
 
 const $ = (id) => document.getElementById(id);
-const KEY_CHOICES = { ArrowLeft: "left", ArrowRight: "right", ArrowDown: "equal", b: "both_bad" };
-const state = { user: null, project: null, current: null, pending: null, choice: null };
+const CHOICE_KEYS = {
+  ArrowLeft: "left",
+  ArrowRight: "right",
+  ArrowDown: "equal",
+  b: "both_bad",
+  s: "skip",
+};
+const NAMES = { left: "Left", right: "Right", equal: "Equal", both_bad: "Both bad", skip: "Skip" };
+const CONTROLS = "input, select, textarea, button, a[href], [contenteditable], dialog";
+const RETRY = { first: 1000, max: 30000 };
+const POLL_MS = 5000;
+const state = { chips: [], last: null, editing: null, clock: {} };
 let player;
 let box;
+let outbox;
 
 async function main() {
   // A link may carry the token in its fragment (#token=...), which never reaches the server.
   const token = new URLSearchParams(location.hash.slice(1)).get("token");
-  if (token) {
-    history.replaceState(null, "", location.pathname + location.search);
-    try {
-      await api.signIn(token);
-    } catch (e) {
-      return showSignIn(e.detail);
-    }
-  }
+  if (token) history.replaceState(null, "", location.pathname + location.search);
+  let user;
   try {
-    state.user = await api.me();
+    user = token ? await retrying(() => api.signIn(token)) : await retrying(api.me);
   } catch (e) {
-    return showSignIn(e.status === 401 ? "" : e.message);
+    return showSignIn(e.status === 401 && !token ? "" : e.detail);
   }
-  await start();
+  await start(user);
 }
 
-function showSignIn(message = "") {
+// fn() until it answers: a transient failure (server down, 5xx) is retried with backoff and
+// shown as such; any other error is thrown.
+async function retrying(fn, what = "Can't reach the server") {
+  for (let delay = RETRY.first; ; delay = Math.min(RETRY.max, delay * 2)) {
+    try {
+      const result = await fn();
+      setStatus("");
+      return result;
+    } catch (e) {
+      if (!e.transient) throw e;
+      setStatus(`${what}; retrying in ${Math.round(delay / 1000)} s.`);
+      await new Promise((resolve) => setTimeout(resolve, delay));
+    }
+  }
+}
+
+function setStatus(text) {
+  $("status").textContent = text;
+  $("status").classList.toggle("error", Boolean(text));
+}
+
+function showSignIn(message) {
   $("app").hidden = true;
   $("signin").hidden = false;
   $("signin-error").textContent = message;
   $("signin-form").onsubmit = async (e) => {
     e.preventDefault();
     try {
-      state.user = await api.signIn($("token").value.trim());
+      const user = await api.signIn($("token").value.trim());
       $("signin").hidden = true;
-      await start();
+      await start(user);
     } catch (err) {
-      $("signin-error").textContent = err.detail || err.message;
+      const text = err.transient ? "Can't reach the server; try again." : err.detail;
+      $("signin-error").textContent = text;
     }
   };
 }
 
-async function start() {
+async function start(user) {
+  state.user = user;
   $("app").hidden = false;
-  $("who").textContent = state.user.name;
+  $("who").textContent = user.name;
   $("sign-out").onclick = async () => (await api.signOut(), location.reload());
-  if (!state.user.project_id) {
+  if (!user.project_id) {
     return showEmpty("This token is an admin token: sign in with an annotator's token to label.");
   }
-  state.project = await api.project(state.user.project_id);
+  state.project = await retrying(() => api.project(user.project_id));
   $("task-text").textContent = state.project.task_text;
   player = new SyncedPlayer($("video-left"), $("video-right"), renderControls);
-  box = new RationaleBox($("rationale"), $("suggestions"), state.project.id, submit);
+  box = new RationaleBox($("rationale"), $("suggestions"), state.project.id, {
+    onSubmit: submit,
+    onInput: saveDraft,
+    chip: (n) => state.chips[n - 1],
+  });
+  outbox = new Outbox({
+    key: `recouple.outbox.${user.id}`,
+    onChange: renderOutbox,
+    onAck: saved,
+    onReject: refused,
+  });
   bindControls();
-  await show(await api.nextQuery(state.project.id, []));
+  showGuidelinesOnFirstVisit();
+  outbox.flush();
+  await advance(null);
 }
 
 function showEmpty(text) {
@@ -66,85 +110,233 @@ function showEmpty(text) {
   $("empty").textContent = text;
 }
 
-async function show(result) {
+// Show `next` (a prefetched reply) or, when there is none, ask for the next pair.
+async function advance(next) {
+  const result = next || (await retrying(() => api.nextQuery(state.project.id, outbox.queryIds)));
+  await show(result);
+}
+
+async function show(result, edit = null) {
+  state.result = result;
   state.current = result.query;
-  renderProgress(result.progress);
-  if (!result.query) {
-    showEmpty(`Nothing to label right now: ${result.reason}.`);
-    setTimeout(async () => show(await api.nextQuery(state.project.id, [])), 5000);
-    return;
-  }
+  if (result.progress) renderProgress(result.progress);
+  if (!result.query) return showNothing(result.reason);
   const q = result.query;
   $("empty").hidden = true;
   $("pair").hidden = false;
   $("task-text").textContent = q.task_text;
-  box.reset(q.rationale_prompt);
-  choose(null);
-  state.key = crypto.randomUUID();
+  const draft = edit || drafts.get(q.query_id) || {};
+  box.reset(q.rationale_prompt, draft.rationale || "");
+  choose(draft.choice || null);
+  state.nudged = false;
+  state.key = draft.key || crypto.randomUUID();
+  say(edit ? "Changing your last answer: Enter saves it, Esc goes back." : "");
   await player.load([q.left, q.right], q.fps);
   $("pair").dataset.queryId = q.query_id;
-  state.shownAt = performance.now();
+  startClock();
   player.play().catch(() => renderControls(player));
-  state.pending = prefetch(q.query_id);
+  refreshChips();
+  if (!edit) state.pending = prefetch(q.query_id);
+}
+
+function showNothing(reason) {
+  const done = reason === "no open queries";
+  const text = done
+    ? `All done: you have labelled ${state.answered} pairs. New pairs will appear here by themselves.`
+    : `Nothing to label right now: ${reason}. Checking again every few seconds.`;
+  showEmpty(text);
+  setTimeout(() => advance(null), POLL_MS);
 }
 
 async function prefetch(currentId) {
   try {
-    const next = await api.nextQuery(state.project.id, [currentId]);
+    const next = await api.nextQuery(state.project.id, [currentId, ...outbox.queryIds]);
     if (next.query) state.warm = preload([next.query.left, next.query.right]);
-    return next;
+    // Its progress counted the pair on screen as open; the count is refreshed after the submit.
+    return { ...next, progress: null };
   } catch {
     return null;
   }
 }
 
-function renderProgress(progress) {
-  state.answered = progress.answered;
-  $("progress").textContent = `${progress.answered} labelled · ${progress.open} open`;
+async function refreshProgress() {
+  try {
+    renderProgress(await api.progress(state.project.id));
+  } catch {
+    // the count catches up on the next pair
+  }
+}
+
+function renderProgress({ answered, open }) {
+  state.answered = answered;
+  const total = answered + open;
+  $("progress").textContent = `${answered} / ${total} labelled · ${open} open`;
+  $("progress-bar").max = Math.max(1, total);
+  $("progress-bar").value = answered;
+}
+
+async function refreshChips() {
+  try {
+    const data = await api.rationales(state.project.id, "", 9);
+    state.chips = data.items.map((i) => i.text);
+  } catch {
+    return; // keep the chips we have
+  }
+  $("chips").replaceChildren(
+    ...state.chips.map((text, i) => {
+      const b = document.createElement("button");
+      b.type = "button";
+      b.className = "chip";
+      b.dataset.chip = String(i + 1);
+      const kbd = Object.assign(document.createElement("kbd"), { textContent: String(i + 1) });
+      b.append(kbd, ` ${text}`);
+      b.onmousedown = (e) => e.preventDefault();
+      b.onclick = () => takeChip(i + 1);
+      return b;
+    }),
+  );
+}
+
+function takeChip(n) {
+  if (!state.chips[n - 1]) return;
+  box.value = state.chips[n - 1];
+  saveDraft();
+  if (state.choice) $("rationale").focus({ preventScroll: true });
 }
 
 function choose(choice) {
   state.choice = choice;
   document.querySelectorAll("[data-choice]").forEach((b) => {
-    b.classList.toggle("selected", b.dataset.choice === choice);
+    const on = b.dataset.choice === choice;
+    b.classList.toggle("selected", on);
+    b.setAttribute("aria-pressed", String(on));
   });
   $("submit").disabled = !choice;
-  if (choice) $("message").textContent = "";
+  if (choice) say("");
+}
+
+function saveDraft() {
+  if (!state.current || state.editing) return;
+  const draft = { choice: state.choice, rationale: $("rationale").value, key: state.key };
+  drafts.set(state.current.query_id, draft);
+}
+
+function say(text) {
+  $("message").textContent = text;
 }
 
 async function submit() {
   if (!state.current || state.busy) return;
-  if (!state.choice) {
-    $("message").textContent = "Choose first: ← left, → right, ↓ equal, or S to skip.";
-    return;
+  if (!state.choice) return say("Choose first: ← left, → right, ↓ equal, B both bad, or S to skip.");
+  if (!box.value && state.choice !== "skip" && !state.nudged) {
+    state.nudged = true;
+    return say("No reason given: a few words (or a chip, 1–9) help. Enter again submits without.");
   }
   state.busy = true;
-  const body = {
-    choice: state.choice,
-    rationale: box.value,
-    replays: player.replays,
-    idempotency_key: state.key,
-    seconds_on_screen: (performance.now() - state.shownAt) / 1000,
-  };
   try {
-    await sendWithRetry(state.current.query_id, body);
-    const next = (await state.pending) || (await api.nextQuery(state.project.id, []));
-    next.progress.answered = Math.max(next.progress.answered, state.answered + 1);
-    await show(next);
-  } catch (e) {
-    $("message").textContent = e.detail || e.message;
+    focusPage();
+    await (state.editing ? saveEdit() : saveNew());
   } finally {
     state.busy = false;
   }
 }
 
-async function sendWithRetry(queryId, body) {
-  try {
-    return await api.submitAnnotation(queryId, body);
-  } catch (e) {
-    if (e instanceof api.ApiError) throw e;
-    return api.submitAnnotation(queryId, body); // network hiccup: same key, so no duplicate
+async function saveNew() {
+  const q = state.current;
+  const body = {
+    choice: state.choice,
+    rationale: box.value,
+    replays: player.replays,
+    idempotency_key: state.key,
+    seconds_on_screen: visibleSeconds(),
+  };
+  outbox.add({ queryId: q.query_id, body, revise: false, label: describe(body) });
+  drafts.clear(q.query_id);
+  state.last = { result: state.result, choice: body.choice, rationale: body.rationale };
+  await advance(await state.pending);
+}
+
+async function saveEdit() {
+  const body = { choice: state.choice, rationale: box.value };
+  outbox.add({ queryId: state.current.query_id, body, revise: true, label: describe(body) });
+  const back = state.editing;
+  state.editing = null;
+  await show(back);
+}
+
+function describe({ choice, rationale }) {
+  return rationale ? `${NAMES[choice]}, '${rationale}'` : NAMES[choice];
+}
+
+// U: bring the last answered pair back with its answer, to change it.
+async function undo() {
+  if (!state.last || state.editing || state.busy) return;
+  const { result, choice, rationale } = state.last;
+  state.last = null;
+  saveDraft();
+  state.editing = state.result;
+  await show({ ...result, progress: null }, { choice, rationale });
+}
+
+async function cancelEdit() {
+  const back = state.editing;
+  state.editing = null;
+  await show(back);
+}
+
+function saved(entry) {
+  toast(entry.revise ? `Changed: ${entry.label}` : `Saved: ${entry.label} (U to undo)`);
+  refreshProgress();
+}
+
+function refused(entry, error) {
+  const text =
+    error.status === 409
+      ? "Not saved: that pair had already been answered (in another tab?). Moving on."
+      : `Not saved: ${error.detail}`;
+  say(text);
+  if (state.last && state.last.result.query?.query_id === entry.queryId) state.last = null;
+  refreshProgress();
+}
+
+function renderOutbox({ waiting, retryIn }) {
+  if (!waiting) return setStatus("");
+  const answers = waiting === 1 ? "1 answer" : `${waiting} answers`;
+  const seconds = Math.round(retryIn / 1000);
+  setStatus(`Not saved yet (${answers} waiting), retrying in ${seconds} s: can't reach the server.`);
+}
+
+function toast(text) {
+  const el = $("toast");
+  el.textContent = text;
+  el.hidden = false;
+  clearTimeout(state.toastTimer);
+  state.toastTimer = setTimeout(() => (el.hidden = true), 6000);
+}
+
+function startClock() {
+  const now = performance.now();
+  state.clock = { shownAt: now, hiddenMs: 0, hiddenAt: document.hidden ? now : null };
+}
+
+// Seconds the pair was on screen, leaving out time with the tab hidden.
+function visibleSeconds() {
+  const { shownAt, hiddenMs, hiddenAt } = state.clock;
+  const now = performance.now();
+  return Math.max(0, now - shownAt - hiddenMs - (hiddenAt === null ? 0 : now - hiddenAt)) / 1000;
+}
+
+function onVisibility() {
+  const c = state.clock;
+  if (document.hidden) c.hiddenAt = performance.now();
+  else if (c.hiddenAt != null) {
+    c.hiddenMs += performance.now() - c.hiddenAt;
+    c.hiddenAt = null;
   }
+}
+
+function focusPage() {
+  $("app").focus({ preventScroll: true });
 }
 
 function bindControls() {
@@ -152,39 +344,80 @@ function bindControls() {
   $("restart").onclick = () => player.restart();
   $("back").onclick = () => player.step(-1);
   $("forward").onclick = () => player.step(1);
-  $("scrubber").oninput = (e) => (player.pause(), player.seekFrame(Number(e.target.value)));
+  $("scrubber").oninput = (e) => player.scrub(Number(e.target.value));
+  $("scrubber").onchange = () => player.countSeek();
   $("speed").onchange = (e) => player.setRate(Number(e.target.value));
   $("loop").onchange = (e) => (player.loop = e.target.checked);
   $("submit").onclick = submit;
-  document.querySelectorAll("[data-choice]").forEach((b) => {
-    b.onclick = () => pick(b.dataset.choice);
-  });
+  $("help-open").onclick = openHelp;
+  $("help").addEventListener("close", focusPage);
+  const all = (selector, f) => document.querySelectorAll(selector).forEach(f);
+  all("[data-choice]", (b) => (b.onclick = () => pick(b.dataset.choice)));
+  all("[data-zoom]", (b) => (b.onclick = () => zoom(b.dataset.zoom)));
+  all("video", (v) => (v.onclick = () => zoom(v.id.replace("video-", ""))));
+  // A mouse click on a button must not keep the focus, or the keys would stop working.
+  all(".controls button, .choices button, .zoom", (b) => (b.onmousedown = (e) => e.preventDefault()));
   document.addEventListener("keydown", onKey);
+  document.addEventListener("visibilitychange", onVisibility);
+}
+
+function zoom(side) {
+  const videos = $("videos");
+  const on = videos.dataset.zoom !== side;
+  if (on) videos.dataset.zoom = side;
+  else delete videos.dataset.zoom;
+  document.querySelectorAll("[data-zoom]").forEach((b) => {
+    b.setAttribute("aria-pressed", String(on && b.dataset.zoom === side));
+  });
 }
 
 function pick(choice) {
   choose(choice);
+  saveDraft();
   if (choice === "skip") return submit();
-  $("rationale").focus();
+  $("rationale").focus({ preventScroll: true });
 }
 
 function onKey(e) {
-  const t = e.target;
-  const typing = t instanceof HTMLInputElement && t.type === "text";
-  if (typing || t instanceof HTMLSelectElement || e.ctrlKey || e.metaKey || e.altKey) return;
-  const key = e.key.length === 1 ? e.key.toLowerCase() : e.key;
+  if (e.ctrlKey || e.metaKey || e.altKey || e.defaultPrevented) return;
+  if (e.target instanceof Element && e.target.closest(CONTROLS)) {
+    if (e.key === "Escape" && !$("help").open) (e.preventDefault(), focusPage());
+    return;
+  }
+  const action = shortcut(e.key.length === 1 ? e.key.toLowerCase() : e.key);
+  if (!action) return;
+  e.preventDefault();
+  action();
+}
+
+function shortcut(key) {
+  if (key === "?") return openHelp;
+  if (key === "u") return undo;
+  if (key === "Escape" && state.editing) return cancelEdit;
+  if (!state.current) return null;
+  if (CHOICE_KEYS[key]) return () => pick(CHOICE_KEYS[key]);
+  if (/^[1-9]$/.test(key)) return () => takeChip(Number(key));
   const actions = {
     " ": () => player.toggle(),
     ",": () => player.step(-1),
     ".": () => player.step(1),
     r: () => player.restart(),
-    s: () => pick("skip"),
-    Enter: () => submit(),
+    Enter: submit,
   };
-  const action = KEY_CHOICES[key] ? () => pick(KEY_CHOICES[key]) : actions[key];
-  if (!action || !state.current) return;
-  e.preventDefault();
-  action();
+  return actions[key] || null;
+}
+
+function openHelp() {
+  const text = state.project?.guidelines || "";
+  $("guidelines").replaceChildren(renderMarkdown(text));
+  if (!$("help").open) $("help").showModal();
+}
+
+function showGuidelinesOnFirstVisit() {
+  const key = `recouple.guidelines-seen.${state.project.id}`;
+  if (!state.project.guidelines || localStorage.getItem(key) === state.project.guidelines) return;
+  localStorage.setItem(key, state.project.guidelines);
+  openHelp();
 }
 
 function renderControls(p) {
@@ -194,8 +427,7 @@ function renderControls(p) {
   scrubber.value = String(p.frame);
   $("frame-label").textContent = `${p.frame + 1} / ${p.steps}`;
   $("play").textContent = p.playing ? "❚❚" : "▶︎";
+  $("play").setAttribute("aria-label", p.playing ? "Pause (Space)" : "Play (Space)");
 }
 
-main().catch((e) => {
-  $("message").textContent = e.detail || e.message;
-});
+main().catch((e) => say(e.detail || e.message));

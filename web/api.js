@@ -1,4 +1,5 @@
-// The one wrapper around fetch: JSON in and out, errors as ApiError{error, detail}.
+// The one wrapper around fetch: JSON in and out, errors as ApiError{status, error, detail}.
+// A request that never got an answer (server down, network gone) is an ApiError with status 0.
 
 export class ApiError extends Error {
   constructor(status, error, detail) {
@@ -6,6 +7,11 @@ export class ApiError extends Error {
     this.status = status;
     this.error = error;
     this.detail = detail;
+  }
+
+  // Worth retrying: no answer at all, or the server failing (not a verdict on the request).
+  get transient() {
+    return this.status === 0 || this.status >= 500 || this.status === 429;
   }
 }
 
@@ -17,7 +23,12 @@ export async function api(path, { method = "GET", body } = {}) {
     init.headers["content-type"] = "application/json";
     init.body = JSON.stringify(body);
   }
-  const resp = await fetch(BASE + path, init);
+  let resp;
+  try {
+    resp = await fetch(BASE + path, init);
+  } catch (e) {
+    throw new ApiError(0, "network", e.message);
+  }
   if (resp.status === 204) return null;
   const data = await resp.json().catch(() => ({}));
   if (!resp.ok) {
@@ -32,7 +43,10 @@ export const signOut = () => api("/auth/sign-out", { method: "POST" });
 export const project = (id) => api(`/projects/${id}`);
 export const nextQuery = (projectId, exclude) =>
   api(`/projects/${projectId}/queries/next`, { method: "POST", body: { exclude } });
+export const progress = (projectId) => api(`/projects/${projectId}/progress`);
 export const submitAnnotation = (queryId, body) =>
   api(`/queries/${queryId}/annotation`, { method: "POST", body });
-export const rationales = (projectId, prefix) =>
-  api(`/projects/${projectId}/rationales?prefix=${encodeURIComponent(prefix)}&limit=6`);
+export const reviseAnnotation = (queryId, body) =>
+  api(`/queries/${queryId}/annotation`, { method: "PUT", body });
+export const rationales = (projectId, prefix, limit = 6) =>
+  api(`/projects/${projectId}/rationales?prefix=${encodeURIComponent(prefix)}&limit=${limit}`);

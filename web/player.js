@@ -1,5 +1,7 @@
 // Two <video> elements on one clock: the left one leads, the right one follows it.
-// Each side plays its own window [start, end) of its trajectory's video.
+// Each side plays its own window [start, end) of its trajectory's video. `replays` counts what
+// the annotator did to see a pair again (from the start, play after the end, a scrubber seek),
+// never the automatic loop.
 
 const DRIFT = 0.04; // seconds of disagreement tolerated before the follower is re-seeked
 
@@ -40,7 +42,7 @@ export class SyncedPlayer {
   }
 
   async play() {
-    if (this.time >= this.duration - 0.5 / this.fps) await this.restart(false);
+    if (this.time >= this.duration - 0.5 / this.fps) await this.restart();
     this.videos.forEach((v) => (v.playbackRate = this.rate));
     await Promise.all(this.videos.map((v) => v.play()));
     this.tick();
@@ -74,9 +76,24 @@ export class SyncedPlayer {
     await this.seekFrame(this.frame + delta);
   }
 
-  async restart(count = true) {
-    if (count) this.replays += 1;
+  async restart() {
+    this.replays += 1;
     await this.seekFrame(0);
+  }
+
+  // The scrubber is at frame i: pause without redrawing the controls (that would move the
+  // scrubber back before its value is read), then show the frame.
+  async scrub(i) {
+    if (this.playing) {
+      cancelAnimationFrame(this.raf);
+      this.videos.forEach((v) => v.pause());
+    }
+    await this.seekFrame(i);
+  }
+
+  // A scrubber move ended: one seek of the annotator's own.
+  countSeek() {
+    this.replays += 1;
   }
 
   tick() {
@@ -84,7 +101,6 @@ export class SyncedPlayer {
     const t = lead.currentTime - this.sides[0].start_time;
     if (t >= this.duration) {
       if (this.loop) {
-        this.replays += 1;
         this.videos.forEach((v, k) => (v.currentTime = this.sides[k].start_time));
       } else {
         this.pause();

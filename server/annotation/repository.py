@@ -5,6 +5,7 @@ from __future__ import annotations
 import uuid
 from collections.abc import Sequence
 from datetime import datetime
+from typing import Any
 
 import sqlalchemy as sa
 from sqlalchemy import func, select
@@ -137,6 +138,21 @@ def complete_assignment(
     return bool(getattr(result, "rowcount", 0))
 
 
+def last_answer_id(
+    session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID
+) -> uuid.UUID | None:
+    """The annotator's most recently answered assignment in the project."""
+    stmt = (
+        select(Annotation.id)
+        .join(Query, Query.id == Annotation.query_id)
+        .where(Query.project_id == project_id, Annotation.annotator_id == annotator_id)
+        .where(Annotation.answered_at.is_not(None))
+        .order_by(Annotation.answered_at.desc(), Annotation.id.desc())
+        .limit(1)
+    )
+    return session.scalar(stmt)
+
+
 def upsert_rationale(session: Session, project_id: uuid.UUID, text: str, now: datetime) -> None:
     """Count one more use of ``text`` in the project's vocabulary (insert or increment)."""
     dialect = session.get_bind().dialect.name
@@ -154,12 +170,20 @@ def upsert_rationale(session: Session, project_id: uuid.UUID, text: str, now: da
 def rationale_suggestions(
     session: Session, project_id: uuid.UUID, prefix: str, limit: int
 ) -> list[RationaleTerm]:
-    """The project's most used rationales containing ``prefix`` (case-insensitive)."""
+    """The project's rationales containing ``prefix`` (case-insensitive), most used first.
+
+    Those that start with ``prefix`` come before those that only contain it.
+    """
     stmt = select(RationaleTerm).where(RationaleTerm.project_id == project_id)
+    order: list[sa.ColumnElement[Any]] = []
     if prefix:
-        stmt = stmt.where(func.lower(RationaleTerm.text).contains(prefix.lower(), autoescape=True))
-    stmt = stmt.order_by(RationaleTerm.uses.desc(), RationaleTerm.last_used_at.desc())
-    return list(session.scalars(stmt.limit(limit)))
+        text = func.lower(RationaleTerm.text)
+        stmt = stmt.where(text.contains(prefix.lower(), autoescape=True))
+        starts = text.startswith(prefix.lower(), autoescape=True)
+        order.append(sa.case((starts, 0), else_=1))
+    order += [RationaleTerm.uses.desc(), RationaleTerm.last_used_at.desc()]
+    order.append(RationaleTerm.text.asc())
+    return list(session.scalars(stmt.order_by(*order).limit(limit)))
 
 
 def segments_by_id(session: Session, ids: Sequence[uuid.UUID]) -> dict[uuid.UUID, Segment]:

@@ -1,4 +1,4 @@
-"""Routes: make pairs, serve the next query, submit an answer, rationale autocomplete."""
+"""Routes: make pairs, serve the next query, submit or revise an answer, progress, autocomplete."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from server.annotation import service
 from server.annotation.schemas import (
     AnnotationCreate,
     AnnotationRead,
+    AnnotationUpdate,
     NextQuery,
     NextQueryRequest,
     PairsCreate,
@@ -98,6 +99,14 @@ def _side(segment: Segment, fps: int) -> ShownSide:
     )
 
 
+@router.get("/projects/{project_id}/progress", response_model=Progress)
+def read_progress(project_id: uuid.UUID, session: SessionDep, caller: CurrentAnnotator) -> Progress:
+    """How many queries the caller answered and how many are open to it (leases nothing)."""
+    project = get_project(session, project_id, caller)
+    answered, open_ = repo.annotator_progress(session, project.id, caller.id, utcnow())
+    return Progress(answered=answered, open=open_)
+
+
 @router.post(
     "/queries/{query_id}/annotation",
     response_model=AnnotationRead,
@@ -118,6 +127,15 @@ def create_annotation(
     return AnnotationRead.model_validate(assignment)
 
 
+@router.put("/queries/{query_id}/annotation", response_model=AnnotationRead)
+def revise_annotation(
+    query_id: uuid.UUID, body: AnnotationUpdate, session: SessionDep, caller: CurrentAnnotator
+) -> AnnotationRead:
+    """Change the caller's answer (while its lease lasts, or the last one); history is kept."""
+    assignment = service.revise_annotation(session, caller, query_id, body, utcnow())
+    return AnnotationRead.model_validate(assignment)
+
+
 @router.get("/projects/{project_id}/rationales", response_model=RationaleList)
 def list_rationales(
     project_id: uuid.UUID,
@@ -126,7 +144,7 @@ def list_rationales(
     prefix: str = Query(default="", max_length=200),
     limit: int = Query(default=8, ge=1, le=50),
 ) -> RationaleList:
-    """Earlier rationales of the project containing ``prefix``, most used first."""
+    """Earlier rationales containing ``prefix``: those starting with it first, then by use."""
     project = get_project(session, project_id, caller)
     terms = repo.rationale_suggestions(session, project.id, prefix.strip(), limit)
     return RationaleList(items=[RationaleSuggestion(text=t.text, uses=t.uses) for t in terms])

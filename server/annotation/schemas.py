@@ -113,6 +113,15 @@ class AnnotationCreate(BaseModel):
     )
 
 
+class AnnotationUpdate(BaseModel):
+    """A changed answer to a query the caller already answered."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    choice: Choice
+    rationale: str = Field(default="", max_length=2000)
+
+
 class AnnotationRead(BaseModel):
     """A recorded answer."""
 

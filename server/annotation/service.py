@@ -1,4 +1,4 @@
-"""Making pairs, serving the next query, recording answers (the unit of work commits)."""
+"""Making pairs, serving the next query, recording and revising answers (the caller commits)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ from sqlalchemy.orm import Session
 
 from server.annotation import repository as repo
 from server.annotation.samplers import SAMPLERS, Candidate
-from server.annotation.schemas import AnnotationCreate, PairsCreate
+from server.annotation.schemas import AnnotationCreate, AnnotationUpdate, PairsCreate
 from server.db.models import (
     Annotation,
+    AnnotationRevision,
     Annotator,
     PresentedOrder,
     Project,
@@ -165,6 +166,45 @@ def submit_annotation(
     if key is not None and assignment.idempotency_key == key and same:
         return assignment, False
     raise Conflict(f"query_id: you already answered query {query_id}")
+
+
+def revise_annotation(
+    session: Session,
+    annotator: Annotator,
+    query_id: uuid.UUID,
+    body: AnnotationUpdate,
+    now: datetime,
+) -> Annotation:
+    """Change an answer, keeping the one it replaces as a revision (a no-op when unchanged).
+
+    Allowed while the query's lease lasts, and always for the annotator's last answer.
+    """
+    assignment = repo.assignment(session, query_id, annotator.id)
+    if assignment is None:
+        raise NotFound(f"query_id: query {query_id} was not served to you")
+    if assignment.choice is None or assignment.answered_at is None:
+        raise Conflict(f"query_id: query {query_id} is not answered yet (POST the answer first)")
+    rationale = normalise_rationale(body.rationale)
+    if assignment.choice == body.choice and assignment.rationale == rationale:
+        return assignment
+    project_id = session.get_one(Query, query_id).project_id
+    last = repo.last_answer_id(session, project_id, annotator.id)
+    if assignment.lease_until <= now and last != assignment.id:
+        raise Conflict("query_id: its lease has ended and it is not your last answer")
+    session.add(
+        AnnotationRevision(
+            annotation_id=assignment.id,
+            choice=assignment.choice,
+            rationale=assignment.rationale,
+            answered_at=assignment.answered_at,
+            revised_at=now,
+        )
+    )
+    assignment.choice, assignment.rationale, assignment.answered_at = body.choice, rationale, now
+    if rationale:
+        repo.upsert_rationale(session, project_id, rationale[:500], now)
+    session.flush()
+    return assignment
 
 
 _SPACES = re.compile(r"\s+")

@@ -1,4 +1,4 @@
-"""ORM models: projects, annotators, trajectories, segments, queries, annotations, vocabulary."""
+"""ORM models: projects, annotators, trajectories, segments, queries, answers and revisions."""
 
 from __future__ import annotations
 
@@ -73,6 +73,8 @@ class Project(IDMixin, TimestampMixin, Base):
     action_dim: Mapped[int] = mapped_column(sa.Integer, nullable=False)
     segment_length: Mapped[int] = mapped_column(sa.Integer, nullable=False)
     simulator: Mapped[str | None] = mapped_column(sa.String(200), nullable=True)
+    # Markdown shown to annotators on their first visit and behind "?" (set by an admin).
+    guidelines: Mapped[str] = mapped_column(sa.Text, nullable=False, server_default="")
 
 
 class Annotator(IDMixin, TimestampMixin, Base):
@@ -194,3 +196,17 @@ class RationaleTerm(IDMixin, Base):
     text: Mapped[str] = mapped_column(sa.String(500), nullable=False)
     uses: Mapped[int] = mapped_column(sa.Integer, nullable=False)
     last_used_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+
+
+class AnnotationRevision(IDMixin, Base):
+    """An answer as it was before its annotator changed it (the annotation holds the latest)."""
+
+    __tablename__ = "annotation_revisions"
+
+    annotation_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("annotations.id", ondelete="CASCADE"), nullable=False, index=True
+    )
+    choice: Mapped[Choice] = mapped_column(_enum(Choice, "annotation_choice"), nullable=False)
+    rationale: Mapped[str] = mapped_column(sa.Text, nullable=False)
+    answered_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+    revised_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)

@@ -9,7 +9,15 @@ from datetime import datetime
 from sqlalchemy import Row, select
 from sqlalchemy.orm import Session, aliased
 
-from server.db.models import Annotation, Annotator, Choice, Query, Segment, Trajectory
+from server.db.models import (
+    Annotation,
+    AnnotationRevision,
+    Annotator,
+    Choice,
+    Query,
+    Segment,
+    Trajectory,
+)
 
 
 @dataclass(frozen=True)
@@ -49,6 +57,23 @@ def answered_rows(session: Session, project_id: uuid.UUID) -> list[LabelRow]:
         .order_by(Annotation.answered_at, Annotation.id)
     )
     return [LabelRow(*row) for row in session.execute(stmt).all()]
+
+
+def revisions_by_annotation(
+    session: Session, rows: list[LabelRow]
+) -> dict[uuid.UUID, list[AnnotationRevision]]:
+    """The earlier answers of these rows' annotations, oldest first."""
+    ids = [r.annotation.id for r in rows]
+    out: dict[uuid.UUID, list[AnnotationRevision]] = {}
+    for start in range(0, len(ids), 500):  # stay under the bound-parameter limits
+        stmt = (
+            select(AnnotationRevision)
+            .where(AnnotationRevision.annotation_id.in_(ids[start : start + 500]))
+            .order_by(AnnotationRevision.revised_at, AnnotationRevision.id)
+        )
+        for rev in session.scalars(stmt):
+            out.setdefault(rev.annotation_id, []).append(rev)
+    return out
 
 
 def assignment_rows(

@@ -12,7 +12,7 @@ from fastapi.responses import Response, StreamingResponse
 from server.db.base import utcnow
 from server.deps import AdminDep, SessionDep, SettingsDep
 from server.export import service
-from server.export.repository import answered_rows
+from server.export.repository import answered_rows, revisions_by_annotation
 from server.export.stats import ProjectStats, project_stats
 from server.projects.service import get_project
 
@@ -38,7 +38,7 @@ def export_labels(
     rows = answered_rows(session, project.id)
     stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", project.name) + "-labels"
     if format == "jsonl":
-        lines = list(service.jsonl_lines(rows))
+        lines = list(service.jsonl_lines(rows, revisions_by_annotation(session, rows)))
         headers = {"Content-Disposition": f'attachment; filename="{stem}.jsonl"'}
         return StreamingResponse(iter(lines), media_type="application/x-ndjson", headers=headers)
     data = service.build_dataset(session, project, rows)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import tempfile
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 
 from recouple_core.dataset import PreferenceData
 from server.db.models import (
+    AnnotationRevision,
     Choice,
     PresentedOrder,
     Project,
@@ -36,8 +37,13 @@ def label_for(choice: Choice, order: PresentedOrder) -> float | None:
     return 1.0 if (choice is Choice.LEFT) == left_is_a else 0.0
 
 
-def jsonl_lines(rows: Sequence[LabelRow]) -> Iterator[str]:
-    """One JSON object per answer, skips and "both bad" included."""
+def jsonl_lines(
+    rows: Sequence[LabelRow], revisions: Mapping[uuid.UUID, Sequence[AnnotationRevision]]
+) -> Iterator[str]:
+    """One JSON object per answer (the latest), skips and "both bad" included.
+
+    ``revisions`` lists, per annotation, the answers it replaced (oldest first).
+    """
     for r in rows:
         a = r.annotation
         assert a.choice is not None
@@ -56,8 +62,19 @@ def jsonl_lines(rows: Sequence[LabelRow]) -> Iterator[str]:
             "shown_at": _iso(a.shown_at),
             "answered_at": _iso(a.answered_at),
             "replays": a.replays,
+            "revisions": [_revision_json(v, a.presented_order) for v in revisions.get(a.id, [])],
         }
         yield json.dumps(record) + "\n"
+
+
+def _revision_json(rev: AnnotationRevision, order: PresentedOrder) -> dict[str, Any]:
+    return {
+        "choice": rev.choice.value,
+        "label": label_for(rev.choice, order),
+        "rationale": rev.rationale,
+        "answered_at": _iso(rev.answered_at),
+        "revised_at": _iso(rev.revised_at),
+    }
 
 
 def _segment_json(segment: Segment, content_hash: str) -> dict[str, Any]:

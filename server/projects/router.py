@@ -17,6 +17,7 @@ from server.projects.schemas import (
     ProjectCreate,
     ProjectList,
     ProjectRead,
+    ProjectUpdate,
     SignIn,
 )
 
@@ -66,6 +67,15 @@ def read_project(
 ) -> ProjectRead:
     """One project."""
     return ProjectRead.model_validate(service.get_project(session, project_id, caller))
+
+
+@router.patch("/projects/{project_id}", response_model=ProjectRead, tags=["projects"])
+def update_project(
+    project_id: uuid.UUID, body: ProjectUpdate, session: SessionDep, admin: AdminDep
+) -> ProjectRead:
+    """Change a project's guidelines (admin)."""
+    project = service.get_project(session, project_id, admin)
+    return ProjectRead.model_validate(service.update_project(session, project, body))
 
 
 @router.post(

@@ -10,6 +10,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from server.db.models import ObservationKind, Role
 
 DEFAULT_PROMPT = "Why is the one you chose better?"
+GUIDELINES_MAX = 20_000
+GUIDELINES_HELP = "Markdown shown to annotators on their first visit and behind the ? key"
 
 
 class ProjectCreate(BaseModel):
@@ -32,6 +34,8 @@ class ProjectCreate(BaseModel):
             " maniskill:<env id> (MS-Pick-Larger-v1, ...)"
         ),
     )
+
+    guidelines: str = Field(default="", max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
 
     @model_validator(mode="after")
     def _check_shape(self) -> ProjectCreate:
@@ -62,6 +66,14 @@ def _check_simulator(simulator: str) -> None:
         raise ValueError(f"simulator: unknown Meta-World task {task!r} (known: {', '.join(TASKS)})")
 
 
+class ProjectUpdate(BaseModel):
+    """Changes to a project (admin): its guidelines."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    guidelines: str = Field(max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
+
+
 class ProjectRead(BaseModel):
     """A project as stored."""
 
@@ -76,6 +88,7 @@ class ProjectRead(BaseModel):
     action_dim: int
     segment_length: int
     simulator: str | None
+    guidelines: str
     created_at: datetime
 
 

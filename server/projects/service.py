@@ -9,7 +9,7 @@ from sqlalchemy.orm import Session
 from server.db.models import Annotator, Project, Role
 from server.errors import Conflict, NotFound, Unauthorized
 from server.projects import repository as repo
-from server.projects.schemas import ProjectCreate
+from server.projects.schemas import ProjectCreate, ProjectUpdate
 from server.security import hash_token, new_token
 
 
@@ -19,6 +19,13 @@ def create_project(session: Session, data: ProjectCreate) -> Project:
         raise Conflict(f"name: a project named {data.name!r} already exists")
     project = Project(**data.model_dump())
     session.add(project)
+    session.flush()
+    return project
+
+
+def update_project(session: Session, project: Project, data: ProjectUpdate) -> Project:
+    """Apply the changes (the guidelines)."""
+    project.guidelines = data.guidelines
     session.flush()
     return project
 

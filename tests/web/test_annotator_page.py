@@ -129,7 +129,7 @@ def test_label_a_pair_in_chromium(page_app: tuple[FastAPI, TestClient], tmp_path
             f"() => document.getElementById('pair').dataset.queryId !== '{first}'", timeout=15_000
         )
         _wait_playing(page)
-        assert "1 labelled" in page.inner_text("#progress")
+        assert "1 / 4 labelled · 3 open" in page.inner_text("#progress")
         _check_token_link(browser.new_context().new_page(), base, token)
         browser.close()
     assert errors == []

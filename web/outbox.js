@@ -1,0 +1,105 @@
+// Answers on their way to the server. Each one is written to localStorage before it is sent and
+// removed only once the server has answered, so an outage or a reload never loses a label.
+// Sends are one at a time, in order (a revision never overtakes the answer it revises); a
+// transient failure is retried with exponential backoff, a refusal (4xx) is reported and dropped.
+
+import { submitAnnotation, reviseAnnotation } from "./api.js";
+
+const BACKOFF = { first: 1000, max: 30000 };
+
+export class Outbox {
+  // key: the localStorage key (one outbox per annotator); onChange({waiting, retryIn, error})
+  // after every change; onAck(entry) / onReject(entry, error) once the server has answered.
+  constructor({ key, onChange, onAck, onReject }) {
+    this.key = key;
+    this.onChange = onChange;
+    this.onAck = onAck;
+    this.onReject = onReject;
+    this.entries = load(key);
+    this.delay = BACKOFF.first;
+    this.timer = 0;
+    this.sending = false;
+  }
+
+  get queryIds() {
+    return this.entries.map((e) => e.queryId);
+  }
+
+  // Queue an answer ({queryId, body, revise}) and start sending.
+  add(entry) {
+    this.entries.push(entry);
+    save(this.key, this.entries);
+    this.flush();
+  }
+
+  async flush() {
+    if (this.sending) return;
+    clearTimeout(this.timer);
+    this.sending = true;
+    try {
+      while (this.entries.length) {
+        if (!(await this.sendFirst())) return;
+      }
+      this.delay = BACKOFF.first;
+      this.onChange({ waiting: 0 });
+    } finally {
+      this.sending = false;
+    }
+  }
+
+  // True when the first entry is done with (acknowledged or refused); false after scheduling a retry.
+  async sendFirst() {
+    const entry = this.entries[0];
+    const send = entry.revise ? reviseAnnotation : submitAnnotation;
+    try {
+      await send(entry.queryId, entry.body);
+      this.drop(entry);
+      this.onAck(entry);
+    } catch (e) {
+      if (!e.transient) {
+        this.drop(entry);
+        this.onReject(entry, e);
+        return true;
+      }
+      this.onChange({ waiting: this.entries.length, retryIn: this.delay, error: e });
+      this.timer = setTimeout(() => this.flush(), this.delay);
+      this.delay = Math.min(BACKOFF.max, this.delay * 2);
+      return false;
+    }
+    return true;
+  }
+
+  drop(entry) {
+    this.entries = this.entries.filter((e) => e !== entry);
+    save(this.key, this.entries);
+  }
+}
+
+function load(key) {
+  try {
+    return JSON.parse(localStorage.getItem(key) || "[]");
+  } catch {
+    return [];
+  }
+}
+
+function save(key, entries) {
+  localStorage.setItem(key, JSON.stringify(entries));
+}
+
+// What the annotator has chosen and typed for a pair not yet submitted (survives a reload).
+export const drafts = {
+  get(queryId) {
+    try {
+      return JSON.parse(localStorage.getItem(`recouple.draft.${queryId}`) || "null");
+    } catch {
+      return null;
+    }
+  },
+  set(queryId, draft) {
+    localStorage.setItem(`recouple.draft.${queryId}`, JSON.stringify(draft));
+  },
+  clear(queryId) {
+    localStorage.removeItem(`recouple.draft.${queryId}`);
+  },
+};
