@@ -100,6 +100,7 @@ async function start(user) {
   });
   bindControls();
   showGuidelinesOnFirstVisit();
+  refreshChips();
   outbox.flush();
   await advance(null);
 }
@@ -135,7 +136,6 @@ async function show(result, edit = null) {
   $("pair").dataset.queryId = q.query_id;
   startClock();
   player.play().catch(() => renderControls(player));
-  refreshChips();
   if (!edit) state.pending = prefetch(q.query_id);
 }
 
@@ -287,6 +287,7 @@ async function cancelEdit() {
 function saved(entry) {
   toast(entry.revise ? `Changed: ${entry.label}` : `Saved: ${entry.label} (U to undo)`);
   refreshProgress();
+  refreshChips();
 }
 
 function refused(entry, error) {
