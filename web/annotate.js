@@ -20,7 +20,7 @@ const NAMES = { left: "Left", right: "Right", equal: "Equal", both_bad: "Both ba
 const CONTROLS = "input, select, textarea, button, a[href], [contenteditable], dialog";
 const RETRY = { first: 1000, max: 30000 };
 const POLL_MS = 5000;
-const state = { chips: [], last: null, editing: null, clock: {} };
+const state = { chips: [], last: null, editing: null, clock: {}, status: {} };
 let player;
 let box;
 let outbox;
@@ -54,9 +54,12 @@ async function retrying(fn, what = "Can't reach the server") {
   }
 }
 
-function setStatus(text) {
-  $("status").textContent = text;
-  $("status").classList.toggle("error", Boolean(text));
+// The status line has two sources: requests being retried, and answers waiting to be sent.
+function setStatus(text, source = "request") {
+  state.status = { ...state.status, [source]: text };
+  const shown = Object.values(state.status).filter(Boolean).join(" ");
+  $("status").textContent = shown;
+  $("status").classList.toggle("error", Boolean(shown));
 }
 
 function showSignIn(message) {
@@ -301,10 +304,10 @@ function refused(entry, error) {
 }
 
 function renderOutbox({ waiting, retryIn }) {
-  if (!waiting) return setStatus("");
+  if (!waiting) return setStatus("", "outbox");
   const answers = waiting === 1 ? "1 answer" : `${waiting} answers`;
   const seconds = Math.round(retryIn / 1000);
-  setStatus(`Not saved yet (${answers} waiting), retrying in ${seconds} s: can't reach the server.`);
+  setStatus(`Not saved yet (${answers} waiting), retrying in ${seconds} s.`, "outbox");
 }
 
 function toast(text) {

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import sqlalchemy as sa
@@ -173,3 +174,75 @@ def test_annotators_only_reach_their_own_project(client: TestClient, app: FastAP
     query_id = next_query(client, other, other_project)["query"]["query_id"]
     status, _ = _submit(client, token, query_id)
     assert status == 404
+
+
+def _answer_all(
+    client: TestClient, token: str, project_id: str, rationales: list[str]
+) -> list[str]:
+    exclude: list[str] = []
+    for text in rationales:
+        query_id = next_query(client, token, project_id, exclude)["query"]["query_id"]
+        exclude.append(query_id)
+        assert _submit(client, token, query_id, rationale=text)[0] == 201
+    return exclude
+
+
+def test_suggestions_that_start_with_the_prefix_come_first(
+    client: TestClient, app: FastAPI
+) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=4)
+    _answer_all(client, token, project_id, ["slow but avoids it", "slow but avoids it", "avoids"])
+    resp = client.get(
+        f"/api/v1/projects/{project_id}/rationales", params={"prefix": "avo"}, headers=auth(token)
+    )
+    assert [i["text"] for i in resp.json()["items"]] == ["avoids", "slow but avoids it"]
+
+
+def test_progress_counts_without_leasing(client: TestClient, app: FastAPI) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=3)
+    _answer_all(client, token, project_id, ["one"])
+    next_query(client, token, project_id)  # held, not answered: still open
+    for _ in range(2):
+        resp = client.get(f"/api/v1/projects/{project_id}/progress", headers=auth(token))
+        assert resp.status_code == 200 and resp.json() == {"answered": 1, "open": 2}
+
+
+def _revise(client: TestClient, token: str, query_id: str, **body: object) -> Any:
+    return client.put(
+        f"/api/v1/queries/{query_id}/annotation",
+        json={"choice": "left", **body},
+        headers=auth(token),
+    )
+
+
+def test_an_answer_is_revised_with_its_history_kept(client: TestClient, app: FastAPI) -> None:
+    admin, project_id, token = labelling_setup(client, app, n_pairs=3)
+    [query_id] = _answer_all(client, token, project_id, ["faster"])
+    resp = _revise(client, token, query_id, choice="right", rationale=" smoother ")
+    assert resp.status_code == 200 and resp.json()["choice"] == "right"
+    assert resp.json()["rationale"] == "smoother"
+    assert _revise(client, token, query_id, choice="right", rationale="smoother").status_code == 200
+    rows = client.get(
+        f"/api/v1/projects/{project_id}/export", params={"format": "jsonl"}, headers=auth(admin)
+    ).text.splitlines()
+    [row] = [json.loads(line) for line in rows]
+    assert row["choice"] == "right" and row["rationale"] == "smoother"
+    assert [(r["choice"], r["rationale"]) for r in row["revisions"]] == [("left", "faster")]
+
+
+def test_revising_needs_an_answer_a_lease_or_the_last_answer(
+    client: TestClient, app: FastAPI
+) -> None:
+    admin, project_id, token = labelling_setup(client, app, n_pairs=3)
+    held = next_query(client, token, project_id)["query"]["query_id"]
+    resp = _revise(client, token, held)
+    assert resp.status_code == 409 and "not answered yet" in resp.json()["detail"]
+    other = create_annotator_token(client, admin, project_id, name="other")
+    assert _revise(client, other, held).status_code == 404
+    assert _revise(client, token, held, choice="up").json()["detail"].startswith("choice")
+    first, second = _answer_all(client, token, project_id, ["a", "b"])
+    with app.state.sessionmaker.begin() as session:
+        session.execute(sa.update(Annotation).values(lease_until=sa.func.now()))
+    resp = _revise(client, token, first, choice="right")
+    assert resp.status_code == 409 and "lease has ended" in resp.json()["detail"]
+    assert _revise(client, token, second, choice="right").status_code == 200

@@ -123,3 +123,22 @@ def test_only_renderable_simulators_are_accepted(client: TestClient, app: FastAP
         )
         assert resp.status_code == 422 and "simulator" in resp.json()["detail"], resp.json()
         assert message in resp.json()["detail"]
+
+
+def test_guidelines_are_set_by_an_admin_and_read_by_annotators(
+    client: TestClient, app: FastAPI
+) -> None:
+    admin = admin_token(app)
+    project = create_project(client, admin)
+    assert project["guidelines"] == ""
+    token = create_annotator_token(client, admin, project["id"])
+    url = f"/api/v1/projects/{project['id']}"
+    text = "# Push\nPrefer the arm that **reaches** the goal."
+    resp = client.patch(url, json={"guidelines": text}, headers=auth(admin))
+    assert resp.status_code == 200 and resp.json()["guidelines"] == text
+    assert client.get(url, headers=auth(token)).json()["guidelines"] == text
+    assert client.patch(url, json={"guidelines": "x"}, headers=auth(token)).status_code == 403
+    resp = client.patch(url, json={"guidelines": "x" * 20_001}, headers=auth(admin))
+    assert resp.status_code == 422 and resp.json()["detail"].startswith("guidelines")
+    resp = client.patch(url, json={"name": "renamed"}, headers=auth(admin))
+    assert resp.status_code == 422

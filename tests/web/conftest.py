@@ -141,13 +141,16 @@ def open_page(browser: Browser, studio: Studio) -> Iterator[OpenPage]:
     contexts: list[BrowserContext] = []
     errors: list[str] = []
 
-    def opener(lab: Labelling, width: int = 1280, height: int = 720) -> Page:
+    def opener(lab: Labelling, width: int = 1280, height: int = 720, pair: bool = True) -> Page:
         context = browser.new_context(viewport={"width": width, "height": height})
         contexts.append(context)
         page = context.new_page()
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.goto(f"{studio.base}/web/#token={lab.token}")
-        wait_pair(page)
+        if pair:
+            wait_pair(page)
+        else:
+            page.wait_for_selector("#empty:not([hidden])", timeout=15_000)
         return page
 
     yield opener
