@@ -24,6 +24,7 @@ from tests.server.factories import (
     create_annotator_token,
     create_project,
     make_pairs,
+    next_query,
     upload,
 )
 from tests.server.live import serve
@@ -102,6 +103,18 @@ class Studio:
             headers=auth(token),
         )
         assert resp.status_code == 201, resp.text
+
+    def seed_reasons(self, project_id: str, reasons: list[str]) -> None:
+        """Another annotator answers one pair per reason (the project's vocabulary grows)."""
+        other = create_annotator_token(self.client, self.admin, project_id, name="seeder")
+        for reason in reasons:
+            query = next_query(self.client, other, project_id)["query"]
+            resp = self.client.post(
+                f"/api/v1/queries/{query['query_id']}/annotation",
+                json={"choice": "left", "rationale": reason},
+                headers=auth(other),
+            )
+            assert resp.status_code == 201, resp.text
 
     def export(self, project_id: str) -> list[dict[str, Any]]:
         """The project's JSON Lines export, parsed."""
