@@ -49,25 +49,25 @@ class RenderOutcome(enum.Enum):
 class StateRenderer(Protocol):
     """Turns simulator states back into RGB frames."""
 
-    def __call__(self, simulator: str, states: np.ndarray) -> np.ndarray:
-        """Frames (T, H, W, 3) uint8 for states (T, k) of ``simulator`` (``suite:task``)."""
+    def __call__(self, simulator: str, states: np.ndarray, size: int) -> np.ndarray:
+        """Frames (T, size, size, 3) uint8 for states (T, k) of ``simulator`` (``suite:task``)."""
         ...
 
 
-def simulator_frames(simulator: str, states: np.ndarray) -> np.ndarray:
+def simulator_frames(simulator: str, states: np.ndarray, size: int) -> np.ndarray:
     """Re-render states of ``metaworld:<task>`` or ``maniskill:<env id>`` with its benchmark."""
     suite, _, task = simulator.partition(":")
     if suite == "maniskill":
         from recouple_core.benchmarks.maniskill import render_states as render_maniskill
 
-        return np.asarray(render_maniskill(task, states), dtype=np.uint8)
+        return np.asarray(render_maniskill(task, states, size=size), dtype=np.uint8)
     if suite != "metaworld":
         raise ValueError(
             f"no renderer for simulator {simulator!r} (known: metaworld:<task>, maniskill:<env id>)"
         )
     from recouple_core.benchmarks.metaworld import render_states
 
-    return np.asarray(render_states(task, states), dtype=np.uint8)
+    return np.asarray(render_states(task, states, size=size), dtype=np.uint8)
 
 
 def frames_path(settings: Settings, frames_hash: str) -> Path:
@@ -80,9 +80,10 @@ def video_path(settings: Settings, video_hash: str) -> Path:
     return settings.video_dir / f"{video_hash}.mp4"
 
 
-def video_hash_for(trajectory: Trajectory, simulator: str | None, fps: int) -> str:
-    """Hash of everything the video depends on: its frames (or states), fps and encoder."""
-    source = trajectory.frames_hash or f"{trajectory.content_hash}:{simulator}"
+def video_hash_for(trajectory: Trajectory, project: Project, fps: int) -> str:
+    """Hash of everything the video depends on: its frames (or states and size), fps, encoder."""
+    rendered = f"{trajectory.content_hash}:{project.simulator}:{project.render_size}"
+    source = trajectory.frames_hash or rendered
     return hashlib.sha256(f"{source}:{fps}:{RENDER_VERSION}".encode()).hexdigest()
 
 
@@ -92,6 +93,7 @@ class _RenderInput:
     length: int
     frames_hash: str | None
     simulator: str | None
+    size: int
     arrays: bytes
 
 
@@ -143,11 +145,18 @@ def _load(
         if traj is None or traj.render_status is RenderStatus.NONE:
             return RenderOutcome.SKIPPED
         project = session.get_one(Project, traj.project_id)
-        target = video_hash_for(traj, project.simulator, settings.video_fps)
+        target = video_hash_for(traj, project, settings.video_fps)
         done = traj.render_status is RenderStatus.READY and traj.video_hash == target
         if done and video_path(settings, target).is_file():
             return RenderOutcome.UP_TO_DATE
-        return _RenderInput(target, traj.length, traj.frames_hash, project.simulator, traj.arrays)
+        return _RenderInput(
+            target,
+            traj.length,
+            traj.frames_hash,
+            project.simulator,
+            project.render_size,
+            traj.arrays,
+        )
 
 
 def _frames_of(job: _RenderInput, settings: Settings, renderer: StateRenderer) -> np.ndarray:
@@ -156,7 +165,7 @@ def _frames_of(job: _RenderInput, settings: Settings, renderer: StateRenderer) -
     states = unpack(job.arrays).get("states")
     if job.simulator is None or states is None:
         raise ValueError("trajectory has neither frames nor simulator states")
-    frames = np.asarray(renderer(job.simulator, states), dtype=np.uint8)
+    frames = np.asarray(renderer(job.simulator, states, job.size), dtype=np.uint8)
     if frames.shape[0] != job.length:
         raise ValueError(f"renderer returned {frames.shape[0]} frames for {job.length} steps")
     return frames

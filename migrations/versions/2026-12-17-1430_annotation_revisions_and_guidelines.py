@@ -1,4 +1,4 @@
-"""Annotation revisions (an answer changed by its annotator keeps its history); guidelines.
+"""Annotation revisions (a changed answer keeps its history); project guidelines, render size.
 
 Revision ID: 0004
 Revises: 0003
@@ -47,11 +47,15 @@ def upgrade() -> None:
         )
     with op.batch_alter_table("projects", schema=None) as batch_op:
         batch_op.add_column(sa.Column("guidelines", sa.Text(), server_default="", nullable=False))
+        batch_op.add_column(
+            sa.Column("render_size", sa.Integer(), server_default="256", nullable=False)
+        )
 
 
 def downgrade() -> None:
     """Downgrade schema."""
     with op.batch_alter_table("projects", schema=None) as batch_op:
+        batch_op.drop_column("render_size")
         batch_op.drop_column("guidelines")
     with op.batch_alter_table("annotation_revisions", schema=None) as batch_op:
         batch_op.drop_index(batch_op.f("ix_annotation_revisions_annotation_id"))

@@ -75,6 +75,8 @@ class Project(IDMixin, TimestampMixin, Base):
     simulator: Mapped[str | None] = mapped_column(sa.String(200), nullable=True)
     # Markdown shown to annotators on their first visit and behind "?" (set by an admin).
     guidelines: Mapped[str] = mapped_column(sa.Text, nullable=False, server_default="")
+    # Side in pixels of simulator re-renders (uploaded frames are shown as uploaded).
+    render_size: Mapped[int] = mapped_column(sa.Integer, nullable=False, server_default="256")
 
 
 class Annotator(IDMixin, TimestampMixin, Base):

@@ -36,6 +36,9 @@ class ProjectCreate(BaseModel):
     )
 
     guidelines: str = Field(default="", max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
+    render_size: int = Field(
+        default=256, ge=64, le=1024, description="side in pixels of simulator re-renders"
+    )
 
     @model_validator(mode="after")
     def _check_shape(self) -> ProjectCreate:
@@ -89,6 +92,7 @@ class ProjectRead(BaseModel):
     segment_length: int
     simulator: str | None
     guidelines: str
+    render_size: int
     created_at: datetime
 
 

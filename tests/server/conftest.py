@@ -101,10 +101,10 @@ class InlineDispatcher:
         self.jobs[name](**kwargs)
 
 
-def fake_renderer(simulator: str, states: np.ndarray) -> np.ndarray:
+def fake_renderer(simulator: str, states: np.ndarray, size: int) -> np.ndarray:
     """Frames whose brightness follows the first state coordinate (no simulator needed)."""
     level = np.clip(np.abs(states[:, 0]) * 40, 0, 255).astype(np.uint8)
-    return np.broadcast_to(level[:, None, None, None], (len(states), 32, 32, 3)).copy()
+    return np.broadcast_to(level[:, None, None, None], (len(states), size, size, 3)).copy()
 
 
 @pytest.fixture

@@ -37,9 +37,9 @@ def test_maniskill_states_are_rendered_once_per_content(settings: Settings) -> N
     }
     calls: list[int] = []
 
-    def renderer(simulator: str, states: np.ndarray) -> np.ndarray:
+    def renderer(simulator: str, states: np.ndarray, size: int) -> np.ndarray:
         calls.append(len(states))
-        return simulator_frames(simulator, states)
+        return simulator_frames(simulator, states, size)
 
     app = build_app(settings, renderer)
     with TestClient(app) as client:

@@ -6,6 +6,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+import av
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -41,8 +42,8 @@ def _upload(
 def test_states_are_rendered_once_per_content(settings: Settings) -> None:
     calls: list[int] = []
 
-    def renderer(simulator: str, states: np.ndarray) -> np.ndarray:
-        assert simulator == "metaworld:push"
+    def renderer(simulator: str, states: np.ndarray, size: int) -> np.ndarray:
+        assert simulator == "metaworld:push" and size == 256
         calls.append(len(states))
         return np.zeros((len(states), 16, 16, 3), dtype=np.uint8)
 
@@ -62,8 +63,39 @@ def test_states_are_rendered_once_per_content(settings: Settings) -> None:
         assert count_frames(video_path(settings, ta.video_hash or "")) == 10
 
 
+def test_each_project_renders_at_its_own_size(settings: Settings) -> None:
+    app = build_app(settings)  # the fake renderer draws frames of the size asked for
+    with TestClient(app) as client:
+        admin = admin_token(app)
+        traj = _states_traj(np.random.default_rng(0))
+        default = create_project(client, admin, simulator="metaworld:push")
+        large = create_project(client, admin, simulator="metaworld:push", render_size=320)
+        assert default["render_size"] == 256
+        ids = [_upload(client, admin, p["id"], [traj])[0] for p in (default, large)]
+        with app.state.sessionmaker() as session:
+            hashes = [session.get_one(Trajectory, uuid.UUID(i)).video_hash or "" for i in ids]
+        assert hashes[0] != hashes[1]  # same states, another size: another video
+        for video_hash, size in zip(hashes, (256, 320), strict=True):
+            with av.open(str(video_path(settings, video_hash))) as container:
+                stream = container.streams.video[0]
+                assert (stream.width, stream.height) == (size, size)
+        resp = client.post(
+            "/api/v1/projects",
+            json={
+                "name": "tiny",
+                "task_text": "push",
+                "observation_shape": [4],
+                "action_dim": 2,
+                "segment_length": 6,
+                "render_size": 16,
+            },
+            headers=auth(admin),
+        )
+        assert resp.status_code == 422 and resp.json()["detail"].startswith("render_size")
+
+
 def test_a_failed_render_is_recorded_and_its_pairs_are_not_served(settings: Settings) -> None:
-    def broken(simulator: str, states: np.ndarray) -> np.ndarray:
+    def broken(simulator: str, states: np.ndarray, size: int) -> np.ndarray:
         raise RuntimeError("no GL context")
 
     app = build_app(settings, broken)
