@@ -3,7 +3,9 @@
 // checkbox or text box gets its own keys); Esc hands the focus back to the page.
 
 import * as api from "./api.js";
-import { renderMarkdown } from "./markdown.js";
+import { renderChips } from "./chips.js";
+import { VisibleClock } from "./clock.js";
+import { openHelp, openHelpOnFirstVisit } from "./help.js";
 import { Outbox, drafts } from "./outbox.js";
 import { SyncedPlayer, preload } from "./player.js";
 import { RationaleBox } from "./rationale.js";
@@ -20,7 +22,8 @@ const NAMES = { left: "Left", right: "Right", equal: "Equal", both_bad: "Both ba
 const CONTROLS = "input, select, textarea, button, a[href], [contenteditable], dialog";
 const RETRY = { first: 1000, max: 30000 };
 const POLL_MS = 5000;
-const state = { chips: [], last: null, editing: null, clock: {}, status: {} };
+const state = { chips: [], last: null, editing: null, status: {} };
+const clock = new VisibleClock();
 let player;
 let box;
 let outbox;
@@ -102,7 +105,7 @@ async function start(user) {
     onReject: refused,
   });
   bindControls();
-  showGuidelinesOnFirstVisit();
+  openHelpOnFirstVisit($("help"), $("guidelines"), state.project);
   refreshChips();
   outbox.flush();
   await advance(null);
@@ -137,7 +140,7 @@ async function show(result, edit = null) {
   say(edit ? "Changing your last answer: Enter saves it, Esc goes back." : "");
   await player.load([q.left, q.right], q.fps);
   $("pair").dataset.queryId = q.query_id;
-  startClock();
+  clock.start();
   player.play().catch(() => renderControls(player));
   if (!edit) state.pending = prefetch(q.query_id);
 }
@@ -145,7 +148,7 @@ async function show(result, edit = null) {
 function showNothing(reason) {
   const done = reason === "no open queries";
   const text = done
-    ? `All done: you have labelled ${state.answered} pairs. New pairs will appear here by themselves.`
+    ? `All done: you have labelled ${state.answered} pairs. New ones will show up here.`
     : `Nothing to label right now: ${reason}. Checking again every few seconds.`;
   showEmpty(text);
   setTimeout(() => advance(null), POLL_MS);
@@ -185,19 +188,7 @@ async function refreshChips() {
   } catch {
     return; // keep the chips we have
   }
-  $("chips").replaceChildren(
-    ...state.chips.map((text, i) => {
-      const b = document.createElement("button");
-      b.type = "button";
-      b.className = "chip";
-      b.dataset.chip = String(i + 1);
-      const kbd = Object.assign(document.createElement("kbd"), { textContent: String(i + 1) });
-      b.append(kbd, ` ${text}`);
-      b.onmousedown = (e) => e.preventDefault();
-      b.onclick = () => takeChip(i + 1);
-      return b;
-    }),
-  );
+  renderChips($("chips"), state.chips, takeChip);
 }
 
 function takeChip(n) {
@@ -230,7 +221,7 @@ function say(text) {
 
 async function submit() {
   if (!state.current || state.busy) return;
-  if (!state.choice) return say("Choose first: ← left, → right, ↓ equal, B both bad, or S to skip.");
+  if (!state.choice) return say("Choose first: ← left, → right, ↓ equal, B both bad, S skip.");
   if (!box.value && state.choice !== "skip" && !state.nudged) {
     state.nudged = true;
     return say("No reason given: a few words (or a chip, 1–9) help. Enter again submits without.");
@@ -251,7 +242,7 @@ async function saveNew() {
     rationale: box.value,
     replays: player.replays,
     idempotency_key: state.key,
-    seconds_on_screen: visibleSeconds(),
+    seconds_on_screen: clock.seconds,
   };
   outbox.add({ queryId: q.query_id, body, revise: false, label: describe(body) });
   drafts.clear(q.query_id);
@@ -318,27 +309,6 @@ function toast(text) {
   state.toastTimer = setTimeout(() => (el.hidden = true), 6000);
 }
 
-function startClock() {
-  const now = performance.now();
-  state.clock = { shownAt: now, hiddenMs: 0, hiddenAt: document.hidden ? now : null };
-}
-
-// Seconds the pair was on screen, leaving out time with the tab hidden.
-function visibleSeconds() {
-  const { shownAt, hiddenMs, hiddenAt } = state.clock;
-  const now = performance.now();
-  return Math.max(0, now - shownAt - hiddenMs - (hiddenAt === null ? 0 : now - hiddenAt)) / 1000;
-}
-
-function onVisibility() {
-  const c = state.clock;
-  if (document.hidden) c.hiddenAt = performance.now();
-  else if (c.hiddenAt != null) {
-    c.hiddenMs += performance.now() - c.hiddenAt;
-    c.hiddenAt = null;
-  }
-}
-
 function focusPage() {
   $("app").focus({ preventScroll: true });
 }
@@ -353,16 +323,16 @@ function bindControls() {
   $("speed").onchange = (e) => player.setRate(Number(e.target.value));
   $("loop").onchange = (e) => (player.loop = e.target.checked);
   $("submit").onclick = submit;
-  $("help-open").onclick = openHelp;
+  $("help-open").onclick = showHelp;
   $("help").addEventListener("close", focusPage);
   const all = (selector, f) => document.querySelectorAll(selector).forEach(f);
   all("[data-choice]", (b) => (b.onclick = () => pick(b.dataset.choice)));
   all("[data-zoom]", (b) => (b.onclick = () => zoom(b.dataset.zoom)));
   all("video", (v) => (v.onclick = () => zoom(v.id.replace("video-", ""))));
   // A mouse click on a button must not keep the focus, or the keys would stop working.
-  all(".controls button, .choices button, .zoom", (b) => (b.onmousedown = (e) => e.preventDefault()));
+  const keepFocus = (e) => e.preventDefault();
+  all(".controls button, .choices button, .zoom", (b) => (b.onmousedown = keepFocus));
   document.addEventListener("keydown", onKey);
-  document.addEventListener("visibilitychange", onVisibility);
 }
 
 function zoom(side) {
@@ -395,8 +365,9 @@ function onKey(e) {
 }
 
 function shortcut(key) {
-  if (key === "?") return openHelp;
+  if (key === "?") return showHelp;
   if (key === "u") return undo;
+  if (key === "Escape" && $("videos").dataset.zoom) return () => zoom($("videos").dataset.zoom);
   if (key === "Escape" && state.editing) return cancelEdit;
   if (!state.current) return null;
   if (CHOICE_KEYS[key]) return () => pick(CHOICE_KEYS[key]);
@@ -411,17 +382,8 @@ function shortcut(key) {
   return actions[key] || null;
 }
 
-function openHelp() {
-  const text = state.project?.guidelines || "";
-  $("guidelines").replaceChildren(renderMarkdown(text));
-  if (!$("help").open) $("help").showModal();
-}
-
-function showGuidelinesOnFirstVisit() {
-  const key = `recouple.guidelines-seen.${state.project.id}`;
-  if (!state.project.guidelines || localStorage.getItem(key) === state.project.guidelines) return;
-  localStorage.setItem(key, state.project.guidelines);
-  openHelp();
+function showHelp() {
+  openHelp($("help"), $("guidelines"), state.project?.guidelines);
 }
 
 function renderControls(p) {

@@ -20,7 +20,10 @@ export function renderMarkdown(text) {
     if (heading) root.append(element(`h${heading[1].length + 2}`, heading[2]));
     else if (item) {
       const tag = item[1].endsWith(".") ? "ol" : "ul";
-      if (!list || list.tagName.toLowerCase() !== tag) root.append((list = document.createElement(tag)));
+      if (!list || list.tagName.toLowerCase() !== tag) {
+        list = document.createElement(tag);
+        root.append(list);
+      }
       list.append(element("li", item[2]));
     } else if (line) para.push(line);
   }

@@ -47,7 +47,7 @@ export class Outbox {
     }
   }
 
-  // True when the first entry is done with (acknowledged or refused); false after scheduling a retry.
+  // True when the first entry is done with (acknowledged or refused); false when a retry waits.
   async sendFirst() {
     const entry = this.entries[0];
     const send = entry.revise ? reviseAnnotation : submitAnnotation;

@@ -85,7 +85,8 @@ export class RationaleBox {
     const open = this.items.length > 0 && document.activeElement === this.input;
     this.list.hidden = !open;
     this.input.setAttribute("aria-expanded", String(open));
-    if (this.active >= 0) this.input.setAttribute("aria-activedescendant", `suggestion-${this.active}`);
+    const active = `suggestion-${this.active}`;
+    if (this.active >= 0) this.input.setAttribute("aria-activedescendant", active);
     else this.input.removeAttribute("aria-activedescendant");
   }
 

@@ -202,6 +202,11 @@ def label(page: Page, key: str, reason: str) -> str:
     return wait_pair(page, after=first)
 
 
+def wait_saved(page: Page, answered: int) -> None:
+    """Wait until the server has acknowledged ``answered`` answers (the progress says so)."""
+    wait_text(page, "progress", f"{answered} / ")
+
+
 def wait_text(page: Page, element_id: str, text: str) -> None:
     """Wait until the element's text contains ``text``."""
     page.wait_for_function(

@@ -63,11 +63,13 @@ def test_focused_buttons_and_controls_get_their_own_keys(
     page.keyboard.press("Enter")  # presses the focused button: chooses, does not submit
     assert _pressed(page) == ["equal"] and query_id(page) == shown
     page.keyboard.press("Escape")
-    playing = page.evaluate("() => !document.getElementById('video-left').paused")
+    page.keyboard.press(" ")  # on the page: pause
+    page.wait_for_function("() => document.getElementById('video-left').paused")
     page.focus("#loop")
-    page.keyboard.press(" ")
+    page.keyboard.press(" ")  # on the checkbox: unticks it, and does not play
     assert page.is_checked("#loop") is False
-    assert page.evaluate("() => !document.getElementById('video-left').paused") == playing
+    page.wait_for_timeout(300)
+    assert page.evaluate("() => document.getElementById('video-left').paused")
     page.focus("#sign-out")
     page.keyboard.press("Enter")
     page.wait_for_selector("#signin:not([hidden])", timeout=15_000)
@@ -119,6 +121,7 @@ def test_ten_pairs_by_keyboard_with_chips_undo_skip_and_both_bad(
     ids.append(label(page, "b", "both hit the wall"))
     for reason in ("close call", "smoother", "straighter path", "slower"):
         ids.append(label(page, "ArrowRight", reason))
+    wait_text(page, "progress", "10 / 12 labelled · 2 open")  # all ten acknowledged
     rows = _by_query(studio, lab.project_id)
     assert len(rows) == 10
     assert rows[ids[3]]["choice"] == "equal" and rows[ids[3]]["rationale"] == "the same to me"
@@ -131,6 +134,3 @@ def test_ten_pairs_by_keyboard_with_chips_undo_skip_and_both_bad(
         "straighter path",
         "slower",
     ]
-    page.wait_for_function(
-        "() => document.getElementById('progress').textContent === '10 / 12 labelled · 2 open'"
-    )

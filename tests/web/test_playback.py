@@ -7,7 +7,7 @@ from datetime import datetime
 import pytest
 from playwright.sync_api import Page
 
-from tests.web.conftest import SEGMENT, OpenPage, Studio, label, query_id
+from tests.web.conftest import SEGMENT, OpenPage, Studio, label, query_id, wait_saved
 
 pytestmark = pytest.mark.browser
 HIDE = """(hidden) => {
@@ -56,6 +56,7 @@ def test_replays_count_the_annotators_own_and_not_the_loop(
     _click_scrubber_at(page, 0.5)
     page.keyboard.press("Escape")
     label(page, "ArrowLeft", "replayed")
+    wait_saved(page, 2)
     rows = _rows(studio, lab.project_id)
     assert rows[first]["replays"] == 0
     assert rows[second]["replays"] == 3
@@ -69,6 +70,7 @@ def test_time_with_the_tab_hidden_is_left_out(studio: Studio, open_page: OpenPag
     page.wait_for_timeout(3_000)
     page.evaluate(HIDE, False)
     label(page, "ArrowLeft", "after a break")
+    wait_saved(page, 1)
     row = _rows(studio, lab.project_id)[first]
     shown = datetime.fromisoformat(str(row["shown_at"]))
     answered = datetime.fromisoformat(str(row["answered_at"]))
