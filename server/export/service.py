@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 import tempfile
-from collections.abc import Iterator, Sequence
+import uuid
+from collections.abc import Iterator, Mapping, Sequence
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -12,14 +13,19 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from recouple_core.dataset import PreferenceData
-from server.db.models import Choice, Project, Segment
+from server.db.models import AnnotationRevision, Choice, PresentedOrder, Project, Segment
 from server.errors import InvalidInput
 from server.export.repository import LabelRow
 from server.labels import label_for, labelled_dataset, trajectory_arrays
 
 
-def jsonl_lines(rows: Sequence[LabelRow]) -> Iterator[str]:
-    """One JSON object per answer, skips and "both bad" included."""
+def jsonl_lines(
+    rows: Sequence[LabelRow], revisions: Mapping[uuid.UUID, Sequence[AnnotationRevision]]
+) -> Iterator[str]:
+    """One JSON object per answer (the latest), skips and "both bad" included.
+
+    ``revisions`` lists, per annotation, the answers it replaced (oldest first).
+    """
     for r in rows:
         a = r.annotation
         assert a.choice is not None
@@ -38,8 +44,19 @@ def jsonl_lines(rows: Sequence[LabelRow]) -> Iterator[str]:
             "shown_at": _iso(a.shown_at),
             "answered_at": _iso(a.answered_at),
             "replays": a.replays,
+            "revisions": [_revision_json(v, a.presented_order) for v in revisions.get(a.id, [])],
         }
         yield json.dumps(record) + "\n"
+
+
+def _revision_json(rev: AnnotationRevision, order: PresentedOrder) -> dict[str, Any]:
+    return {
+        "choice": rev.choice.value,
+        "label": label_for(rev.choice, order),
+        "rationale": rev.rationale,
+        "answered_at": _iso(rev.answered_at),
+        "revised_at": _iso(rev.revised_at),
+    }
 
 
 def _segment_json(segment: Segment, content_hash: str) -> dict[str, Any]:

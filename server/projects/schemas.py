@@ -11,6 +11,8 @@ from server.db.models import ObservationKind, Role
 from server.fields import Integer
 
 DEFAULT_PROMPT = "Why is the one you chose better?"
+GUIDELINES_MAX = 20_000
+GUIDELINES_HELP = "Markdown shown to annotators on their first visit and behind the ? key"
 
 
 class ProjectCreate(BaseModel):
@@ -32,6 +34,11 @@ class ProjectCreate(BaseModel):
             "re-renders uploaded states: metaworld:<task> (push, push-wall, ...) or"
             " maniskill:<env id> (MS-Pick-Larger-v1, ...)"
         ),
+    )
+
+    guidelines: str = Field(default="", max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
+    render_size: int = Field(
+        default=256, ge=64, le=1024, description="side in pixels of simulator re-renders"
     )
 
     @model_validator(mode="after")
@@ -56,6 +63,14 @@ def _check_simulator(simulator: str) -> None:
         raise ValueError(f"simulator: {exc}") from None
 
 
+class ProjectUpdate(BaseModel):
+    """Changes to a project (admin): its guidelines."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    guidelines: str = Field(max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
+
+
 class ProjectRead(BaseModel):
     """A project as stored."""
 
@@ -70,6 +85,8 @@ class ProjectRead(BaseModel):
     action_dim: int
     segment_length: int
     simulator: str | None
+    guidelines: str
+    render_size: int
     created_at: datetime
 
 

@@ -123,7 +123,6 @@ def test_transitions_are_validated(data: TransitionData) -> None:
 def test_minari_round_trip(
     tmp_path: Path, data: TransitionData, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    pytest.importorskip("minari")
     from recouple_core.offline.minari_format import export_minari, import_minari
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
