@@ -8,6 +8,7 @@ from alembic import context
 from alembic.autogenerate.api import AutogenContext
 from sqlalchemy import engine_from_config, pool
 
+import server.db.quality_models
 import server.db.training_models  # noqa: F401  (training runs, model versions)
 from server.config import get_settings
 from server.db import models  # noqa: F401  (registers the tables on Base.metadata)

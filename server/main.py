@@ -17,6 +17,7 @@ from server.errors import register_exception_handlers
 from server.export.router import router as export_router
 from server.jobs import RENDER_TRAJECTORY, JobDispatcher, ThreadDispatcher
 from server.projects.router import router as projects_router
+from server.quality.router import router as quality_router
 from server.registry.router import router as registry_router
 from server.rendering import make_render_job
 from server.scoring.router import router as scoring_router
@@ -74,4 +75,5 @@ def _api_router() -> APIRouter:
     api.include_router(training_router)
     api.include_router(registry_router)
     api.include_router(scoring_router)
+    api.include_router(quality_router)
     return api

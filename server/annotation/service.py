@@ -22,6 +22,7 @@ from server.db.models import (
     Segment,
 )
 from server.errors import Conflict, InvalidInput, NotFound
+from server.quality.checks import serve_check
 from server.trajectories.repository import renderable_lengths
 
 LOCK_BATCH = 5
@@ -64,7 +65,7 @@ def next_query(
     lease: timedelta,
     rng: random.Random,
 ) -> Annotation | None:
-    """The annotator's next assignment: an outstanding one, else a newly leased query.
+    """The annotator's next assignment: an outstanding one, a quality check, or a new lease.
 
     A new lease randomises which segment is shown on the left and records it. The quota is
     re-counted after the row lock is taken, because the candidate scan may have read before a
@@ -73,6 +74,9 @@ def next_query(
     held = repo.outstanding_assignment(session, annotator.id, now, exclude)
     if held is not None:
         return held
+    check = serve_check(session, project, annotator, now, lease, rng)
+    if check is not None:
+        return check
     tried: list[uuid.UUID] = list(exclude)
     while True:
         args = (session, project.id, annotator.id, now, tried)

@@ -1,0 +1,1 @@
+"""Annotator quality: gold pairs, repeats, agreement, side bias, speed, and the report."""

@@ -1,0 +1,154 @@
+"""Quality checks in the queue: settings, gold pairs, and serving gold pairs and repeats.
+
+Before a new lease, the annotator gets a gold pair with probability ``gold_rate`` and a repeat
+of an earlier answer with probability ``repeat_rate`` (when one is available); the coin is
+only drawn when a check is available, so a project without checks serves exactly as before.
+A check is an ordinary assignment of an ordinary query: the served body cannot tell it apart.
+"""
+
+from __future__ import annotations
+
+import random
+import uuid
+from datetime import datetime, timedelta
+
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from server.db.models import Annotation, Annotator, PresentedOrder, Project, Query
+from server.db.quality_models import GoldPair, GoldSource, ProjectQuality, RepeatCheck
+from server.errors import InvalidInput
+from server.quality import repository as repo
+from server.quality.schemas import (
+    GOLD_ANSWERS,
+    GOLD_LABELS,
+    GoldPairCreate,
+    GoldPairRead,
+    QualitySettings,
+)
+
+REPEAT_GAP = 5
+"""A repeat serves one of the annotator's answers older than its last ``REPEAT_GAP``."""
+
+
+def read_settings(session: Session, project_id: uuid.UUID) -> QualitySettings:
+    """The project's quality settings (the defaults when never set)."""
+    row = repo.quality_settings(session, project_id)
+    if row is None:
+        return QualitySettings()
+    return QualitySettings(
+        gold_rate=row.gold_rate, repeat_rate=row.repeat_rate, exclude_flagged=row.exclude_flagged
+    )
+
+
+def write_settings(session: Session, project_id: uuid.UUID, body: QualitySettings) -> None:
+    """Replace the project's quality settings."""
+    row = repo.quality_settings(session, project_id)
+    if row is None:
+        row = ProjectQuality(project_id=project_id)
+        session.add(row)
+    row.gold_rate, row.repeat_rate = body.gold_rate, body.repeat_rate
+    row.exclude_flagged = body.exclude_flagged
+    session.flush()
+
+
+def mark_gold(session: Session, project: Project, body: GoldPairCreate) -> GoldPair:
+    """Record a query's known answer; it leaves the regular queue and becomes a check."""
+    query = repo.project_query(session, project.id, body.query_id)
+    if query is None:
+        raise InvalidInput("query_id", f"no query {body.query_id} in this project")
+    gold = session.get(GoldPair, query.id)
+    if gold is None:
+        gold = GoldPair(query_id=query.id, source=GoldSource.ADMIN)
+        session.add(gold)
+    gold.label = GOLD_LABELS[body.answer]
+    query.required_annotations = 0
+    session.flush()
+    return gold
+
+
+def gold_read(gold: GoldPair) -> GoldPairRead:
+    """The API view of a gold pair."""
+    return GoldPairRead(query_id=gold.query_id, answer=GOLD_ANSWERS[gold.label], source=gold.source)
+
+
+def serve_check(
+    session: Session,
+    project: Project,
+    annotator: Annotator,
+    now: datetime,
+    lease: timedelta,
+    rng: random.Random,
+) -> Annotation | None:
+    """A gold pair or a repeat at the project's rates, or None for a regular query."""
+    config = read_settings(session, project.id)
+    gold = repo.unserved_gold(session, project.id, annotator.id) if config.gold_rate else []
+    repeatable = (
+        repo.repeatable_answers(session, project.id, annotator.id, REPEAT_GAP)
+        if config.repeat_rate
+        else []
+    )
+    if not gold and not repeatable:
+        return None
+    draw = rng.random()
+    if draw < config.gold_rate and gold:
+        query = session.get_one(Query, gold[rng.randrange(len(gold))])
+        order = PresentedOrder.AB if rng.random() < 0.5 else PresentedOrder.BA
+        return _assign(session, query, annotator, order, now, lease)
+    if config.gold_rate <= draw < config.gold_rate + config.repeat_rate and repeatable:
+        original = session.get_one(Annotation, repeatable[rng.randrange(len(repeatable))])
+        return _repeat(session, original, annotator, now, lease)
+    return None
+
+
+def _repeat(
+    session: Session, original: Annotation, annotator: Annotator, now: datetime, lease: timedelta
+) -> Annotation | None:
+    """A new query on the original's segments, served with the sides swapped."""
+    first = session.get_one(Query, original.query_id)
+    query = Query(
+        project_id=first.project_id,
+        segment_a_id=first.segment_a_id,
+        segment_b_id=first.segment_b_id,
+        sampler=first.sampler,
+        acquisition_score=first.acquisition_score,
+        priority=first.priority,
+        required_annotations=0,
+    )
+    swapped = (
+        PresentedOrder.BA if original.presented_order is PresentedOrder.AB else PresentedOrder.AB
+    )
+    try:
+        with session.begin_nested():
+            session.add(query)
+            session.flush()
+            session.add(RepeatCheck(query_id=query.id, original_id=original.id))
+            session.flush()
+    except IntegrityError:  # a concurrent request repeated the same answer first
+        return None
+    return _assign(session, query, annotator, swapped, now, lease)
+
+
+def _assign(
+    session: Session,
+    query: Query,
+    annotator: Annotator,
+    order: PresentedOrder,
+    now: datetime,
+    lease: timedelta,
+) -> Annotation | None:
+    """Lease the query to the annotator (None if a concurrent request already did)."""
+    assignment = Annotation(
+        query_id=query.id,
+        annotator_id=annotator.id,
+        presented_order=order,
+        shown_at=now,
+        lease_until=now + lease,
+    )
+    try:
+        with session.begin_nested():
+            session.add(assignment)
+            session.flush()
+    except IntegrityError:
+        return None
+    return assignment

@@ -1,0 +1,132 @@
+"""Queries behind the quality report, its settings, gold pairs and repeat checks."""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from server.db.models import Annotation, Annotator, Choice, Query, RenderStatus, Segment, Trajectory
+from server.db.quality_models import GoldPair, ProjectQuality, RepeatCheck
+
+LABELLED = (Choice.LEFT, Choice.RIGHT, Choice.EQUAL)
+
+
+@dataclass(frozen=True)
+class AnswerRow:
+    """An answered assignment with its annotator's name and its check, if it is one."""
+
+    annotation: Annotation
+    annotator_name: str
+    gold_label: float | None
+    repeat_of: uuid.UUID | None
+
+
+def answer_rows(session: Session, project_id: uuid.UUID) -> list[AnswerRow]:
+    """Every answered assignment of the project, oldest answer first."""
+    stmt = (
+        sa.select(Annotation, Annotator.name, GoldPair.label, RepeatCheck.original_id)
+        .join(Query, Query.id == Annotation.query_id)
+        .join(Annotator, Annotator.id == Annotation.annotator_id)
+        .outerjoin(GoldPair, GoldPair.query_id == Query.id)
+        .outerjoin(RepeatCheck, RepeatCheck.query_id == Query.id)
+        .where(Query.project_id == project_id, Annotation.choice.is_not(None))
+        .order_by(Annotation.answered_at, Annotation.id)
+    )
+    return [AnswerRow(*row) for row in session.execute(stmt).all()]
+
+
+def quality_settings(session: Session, project_id: uuid.UUID) -> ProjectQuality | None:
+    """The project's stored quality settings, if any were set."""
+    return session.get(ProjectQuality, project_id)
+
+
+def gold_pairs(session: Session, project_id: uuid.UUID) -> list[GoldPair]:
+    """The project's gold pairs, oldest first."""
+    stmt = (
+        sa.select(GoldPair)
+        .join(Query, Query.id == GoldPair.query_id)
+        .where(Query.project_id == project_id)
+        .order_by(GoldPair.created_at, GoldPair.query_id)
+    )
+    return list(session.scalars(stmt))
+
+
+def repeat_query_ids(session: Session, project_id: uuid.UUID) -> set[uuid.UUID]:
+    """Queries of the project that are repeat checks."""
+    stmt = (
+        sa.select(RepeatCheck.query_id)
+        .join(Query, Query.id == RepeatCheck.query_id)
+        .where(Query.project_id == project_id)
+    )
+    return set(session.scalars(stmt))
+
+
+def _ready_segments() -> sa.Select[uuid.UUID]:
+    return (
+        sa.select(Segment.id)
+        .join(Trajectory, Trajectory.id == Segment.trajectory_id)
+        .where(Trajectory.render_status == RenderStatus.READY)
+    )
+
+
+def unserved_gold(
+    session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID
+) -> list[uuid.UUID]:
+    """Gold queries never served to this annotator whose two videos are ready."""
+    served = sa.select(Annotation.id).where(
+        Annotation.query_id == Query.id, Annotation.annotator_id == annotator_id
+    )
+    stmt = (
+        sa.select(Query.id)
+        .join(GoldPair, GoldPair.query_id == Query.id)
+        .where(
+            Query.project_id == project_id,
+            ~sa.exists(served),
+            Query.segment_a_id.in_(_ready_segments()),
+            Query.segment_b_id.in_(_ready_segments()),
+        )
+        .order_by(Query.created_at, Query.id)
+    )
+    return list(session.scalars(stmt))
+
+
+def repeatable_answers(
+    session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID, gap: int
+) -> list[uuid.UUID]:
+    """The annotator's labels on regular pairs that may be repeated, oldest first.
+
+    Left out: the ``gap`` most recent answers (a repeat comes later), answers already
+    repeated, and answers to check queries (gold pairs, repeats).
+    """
+    recent = (
+        sa.select(Annotation.id)
+        .where(Annotation.annotator_id == annotator_id, Annotation.answered_at.is_not(None))
+        .order_by(Annotation.answered_at.desc(), Annotation.id.desc())
+        .limit(gap)
+    )
+    stmt = (
+        sa.select(Annotation.id)
+        .join(Query, Query.id == Annotation.query_id)
+        .where(
+            Query.project_id == project_id,
+            Annotation.annotator_id == annotator_id,
+            Annotation.choice.in_(LABELLED),
+            Annotation.id.not_in(recent.scalar_subquery()),
+            ~sa.exists(
+                sa.select(RepeatCheck.query_id).where(RepeatCheck.original_id == Annotation.id)
+            ),
+            ~sa.exists(sa.select(RepeatCheck.query_id).where(RepeatCheck.query_id == Query.id)),
+            ~sa.exists(sa.select(GoldPair.query_id).where(GoldPair.query_id == Query.id)),
+        )
+        .order_by(Annotation.answered_at, Annotation.id)
+    )
+    return list(session.scalars(stmt))
+
+
+def project_query(session: Session, project_id: uuid.UUID, query_id: uuid.UUID) -> Query | None:
+    """The query, if it belongs to the project."""
+    query = session.get(Query, query_id)
+    return query if query is not None and query.project_id == project_id else None
