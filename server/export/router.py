@@ -12,18 +12,27 @@ from fastapi.responses import Response, StreamingResponse
 from server.db.base import utcnow
 from server.deps import AdminDep, SessionDep, SettingsDep
 from server.export import service
+from server.export.formats import parquet_bytes
 from server.export.repository import answered_rows
 from server.export.stats import ProjectStats, project_stats
 from server.projects.service import get_project
+from server.quality.exclusion import label_filter
 
 router = APIRouter(tags=["export"])
+
+
+MEDIA_TYPES = {
+    "npz": ("application/octet-stream", "npz"),
+    "parquet": ("application/vnd.apache.parquet", "parquet"),
+}
+MEDIA_TYPES_LISTED = sorted({media for media, _ in MEDIA_TYPES.values()})
 
 
 @router.get(
     "/projects/{project_id}/export",
     response_class=Response,
     responses={
-        200: {"content": {"application/octet-stream": {}, "application/x-ndjson": {}}},
+        200: {"content": {media: {} for media in (*MEDIA_TYPES_LISTED, "application/x-ndjson")}},
     },
 )
 def export_labels(
@@ -31,20 +40,25 @@ def export_labels(
     session: SessionDep,
     settings: SettingsDep,
     admin: AdminDep,
-    format: Literal["npz", "jsonl"] = Query(default="npz"),
+    format: Literal["npz", "jsonl", "parquet"] = Query(default="npz"),
 ) -> Response:
-    """Labels as a recouple_core dataset (.npz; skips and both-bad dropped) or JSON Lines."""
+    """Labels as a recouple_core dataset (.npz), JSON Lines, or Hugging Face Parquet."""
     project = get_project(session, project_id, admin)
-    rows = answered_rows(session, project.id)
+    keep = label_filter(session, project, settings.video_fps)
+    rows = [r for r in answered_rows(session, project.id) if keep.keeps(r.annotation)]
     stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", project.name) + "-labels"
     if format == "jsonl":
         lines = list(service.jsonl_lines(rows))
         headers = {"Content-Disposition": f'attachment; filename="{stem}.jsonl"'}
         return StreamingResponse(iter(lines), media_type="application/x-ndjson", headers=headers)
-    data = service.build_dataset(session, project, rows)
-    content = service.dataset_bytes(data, settings.export_dir)
-    headers = {"Content-Disposition": f'attachment; filename="{stem}.npz"'}
-    return Response(content, media_type="application/octet-stream", headers=headers)
+    data = service.build_dataset(session, project, rows, keep.excluded_annotators)
+    if format == "parquet":
+        content = parquet_bytes(data)
+    else:
+        content = service.dataset_bytes(data, settings.export_dir)
+    media_type, suffix = MEDIA_TYPES[format]
+    headers = {"Content-Disposition": f'attachment; filename="{stem}.{suffix}"'}
+    return Response(content, media_type=media_type, headers=headers)
 
 
 @router.get("/projects/{project_id}/stats", response_model=ProjectStats)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 import tempfile
-from collections.abc import Iterator, Sequence
+import uuid
+from collections.abc import Iterable, Iterator, Sequence
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -55,8 +56,16 @@ def _iso(value: datetime | None) -> str | None:
     return value.isoformat() if value is not None else None
 
 
-def build_dataset(session: Session, project: Project, rows: Sequence[LabelRow]) -> PreferenceData:
-    """The labelled pairs (left/right/equal) as a validated ``PreferenceData``."""
+def build_dataset(
+    session: Session,
+    project: Project,
+    rows: Sequence[LabelRow],
+    excluded_annotators: Iterable[uuid.UUID] = (),
+) -> PreferenceData:
+    """The labelled pairs (left/right/equal) as a validated ``PreferenceData``.
+
+    ``excluded_annotators`` (whose rows the caller left out) is recorded in the metadata.
+    """
     kept = [r for r in rows if r.annotation.choice is not None and _label(r) is not None]
     if not kept:
         raise InvalidInput("project_id", "no left/right/equal answers to export yet")
@@ -70,6 +79,7 @@ def build_dataset(session: Session, project: Project, rows: Sequence[LabelRow]) 
         "annotation_ids": [str(r.annotation.id) for r in kept],
         "annotator_ids": [str(r.annotation.annotator_id) for r in kept],
         "dropped": dropped,
+        "excluded_annotators": sorted(str(a) for a in excluded_annotators),
     }
     return labelled_dataset(project, [(r.annotation, r.seg_a, r.seg_b) for r in kept], arrays, meta)
 

@@ -18,8 +18,10 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Session, aliased
 
 from recouple_core.dataset import PreferenceData
+from server.config import get_settings
 from server.db.models import Annotation, Choice, Project, Query, Segment
 from server.labels import labelled_dataset, trajectory_arrays
+from server.quality.exclusion import label_filter
 
 LABELLED = (Choice.LEFT, Choice.RIGHT, Choice.EQUAL)
 
@@ -68,13 +70,18 @@ def _label_rows(session: Session, project_id: uuid.UUID) -> list[Any]:
 
 
 def take_snapshot(
-    session: Session, project_id: uuid.UUID, holdout_fraction: float
+    session: Session, project_id: uuid.UUID, holdout_fraction: float, fps: int | None = None
 ) -> LabelSnapshot:
-    """Read every label of the project now and split it (raises :class:`SnapshotError`)."""
+    """Read the project's labels now and split them (raises :class:`SnapshotError`).
+
+    Left out, though stored: repeat checks, and flagged annotators' labels when the project
+    excludes them (flags judge clips at ``fps``, the service's video rate by default).
+    """
     project = session.get(Project, project_id)
     if project is None:
         raise SnapshotError(f"project {project_id} does not exist")
-    rows = _label_rows(session, project_id)
+    keep = label_filter(session, project, fps or get_settings().video_fps)
+    rows = [r for r in _label_rows(session, project_id) if keep.keeps(r[0])]
     held = [is_held_out(r[0].id, holdout_fraction) for r in rows]
     train_rows = [r for r, h in zip(rows, held, strict=True) if not h]
     if not train_rows:
@@ -94,6 +101,7 @@ def take_snapshot(
         "n_train": len(train_rows),
         "n_holdout": len(hold_rows),
         "holdout_fraction": holdout_fraction,
+        "excluded_annotators": sorted(str(a) for a in keep.excluded_annotators),
     }
     train = _dataset(project, train_rows, arrays)
     holdout = _dataset(project, hold_rows, arrays) if hold_rows else None
