@@ -9,10 +9,12 @@ from typing import Literal
 from fastapi import APIRouter, Query
 from fastapi.responses import Response, StreamingResponse
 
+from recouple_core.dataset import PreferenceData
 from server.db.base import utcnow
 from server.deps import AdminDep, SessionDep, SettingsDep
+from server.errors import InvalidInput
 from server.export import service
-from server.export.formats import parquet_bytes
+from server.export.formats import imitation_bytes, parquet_bytes
 from server.export.repository import answered_rows
 from server.export.stats import ProjectStats, project_stats
 from server.projects.service import get_project
@@ -24,6 +26,7 @@ router = APIRouter(tags=["export"])
 MEDIA_TYPES = {
     "npz": ("application/octet-stream", "npz"),
     "parquet": ("application/vnd.apache.parquet", "parquet"),
+    "imitation": ("application/octet-stream", "pkl"),
 }
 MEDIA_TYPES_LISTED = sorted({media for media, _ in MEDIA_TYPES.values()})
 
@@ -40,9 +43,9 @@ def export_labels(
     session: SessionDep,
     settings: SettingsDep,
     admin: AdminDep,
-    format: Literal["npz", "jsonl", "parquet"] = Query(default="npz"),
+    format: Literal["npz", "jsonl", "parquet", "imitation"] = Query(default="npz"),
 ) -> Response:
-    """Labels as a recouple_core dataset (.npz), JSON Lines, or Hugging Face Parquet."""
+    """Labels as a recouple_core dataset (.npz), JSON Lines, Hugging Face Parquet or imitation."""
     project = get_project(session, project_id, admin)
     keep = label_filter(session, project, settings.video_fps)
     rows = [r for r in answered_rows(session, project.id) if keep.keeps(r.annotation)]
@@ -54,11 +57,21 @@ def export_labels(
     data = service.build_dataset(session, project, rows, keep.excluded_annotators)
     if format == "parquet":
         content = parquet_bytes(data)
+    elif format == "imitation":
+        content = imitation_file(data)
     else:
         content = service.dataset_bytes(data, settings.export_dir)
     media_type, suffix = MEDIA_TYPES[format]
     headers = {"Content-Disposition": f'attachment; filename="{stem}.{suffix}"'}
     return Response(content, media_type=media_type, headers=headers)
+
+
+def imitation_file(data: PreferenceData) -> bytes:
+    """The imitation pickle; 422 when the project's segments are too short for it."""
+    try:
+        return imitation_bytes(data)
+    except ValueError as exc:
+        raise InvalidInput("format", str(exc)) from exc
 
 
 @router.get("/projects/{project_id}/stats", response_model=ProjectStats)

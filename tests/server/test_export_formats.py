@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import io
 import json
+import pickle
 from pathlib import Path
+from typing import Any, ClassVar
 
 import numpy as np
 import pyarrow as pa
@@ -70,3 +72,50 @@ def test_parquet_round_trip(client: TestClient, app: FastAPI, tmp_path: Path) ->
     assert table["annotator_id"].to_pylist() == data.meta["annotator_ids"]
     meta = json.loads(table.schema.metadata[b"recouple"])
     assert meta["project_id"] == project_id and meta["dropped"] == {"skip": 1, "both_bad": 0}
+
+
+class _Loaded:
+    """Stands in for an imitation class when reading its pickle: keeps the state."""
+
+
+class _ImitationReader(pickle.Unpickler):
+    """Reads imitation's pickle without imitation: its two classes become ``_Loaded``."""
+
+    seen: ClassVar[set[str]] = set()
+
+    def find_class(self, module: str, name: str) -> Any:
+        path = f"{module}.{name}"
+        if module.startswith("imitation"):
+            assert path in IMITATION_CLASSES, path
+            self.seen.add(path)
+            return type(name, (_Loaded,), {})
+        assert module.split(".")[0] in ("numpy", "copyreg", "builtins"), path
+        return super().find_class(module, name)
+
+
+IMITATION_CLASSES = {
+    "imitation.algorithms.preference_comparisons.PreferenceDataset",
+    "imitation.data.types.TrajectoryWithRew",
+}
+
+
+def test_imitation_round_trip(client: TestClient, app: FastAPI, tmp_path: Path) -> None:
+    admin, project_id = _labelled_project(client, app)
+    data = _npz(client, admin, project_id, tmp_path)
+    raw = _export(client, admin, project_id, "imitation")
+    loaded = _ImitationReader(io.BytesIO(raw)).load()
+    assert _ImitationReader.seen == IMITATION_CLASSES
+    assert type(loaded).__name__ == "PreferenceDataset" and loaded.max_size is None
+    np.testing.assert_array_equal(loaded.preferences, data.label)
+    assert loaded.preferences.dtype == np.float32
+    for fragments, obs, acts in (
+        (loaded.fragments1, data.obs_a, data.act_a),
+        (loaded.fragments2, data.obs_b, data.act_b),
+    ):
+        assert len(fragments) == data.n_pairs
+        for fragment, o, a in zip(fragments, np.asarray(obs), acts, strict=True):
+            assert type(fragment).__name__ == "TrajectoryWithRew"
+            np.testing.assert_array_equal(fragment.obs, o)
+            np.testing.assert_array_equal(fragment.acts, a[:-1])
+            assert len(fragment.obs) == len(fragment.acts) + 1  # imitation's invariant
+            assert fragment.rews.shape == (len(a) - 1,) and fragment.infos is None
