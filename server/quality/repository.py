@@ -130,3 +130,16 @@ def project_query(session: Session, project_id: uuid.UUID, query_id: uuid.UUID) 
     """The query, if it belongs to the project."""
     query = session.get(Query, query_id)
     return query if query is not None and query.project_id == project_id else None
+
+
+def trajectory_rewards(session: Session, project_id: uuid.UUID) -> dict[uuid.UUID, list[float]]:
+    """Per-step rewards (``meta["rewards"]``, one per step) of trajectories with a video."""
+    stmt = sa.select(Trajectory.id, Trajectory.length, Trajectory.meta).where(
+        Trajectory.project_id == project_id, Trajectory.render_status != RenderStatus.NONE
+    )
+    out = {}
+    for traj_id, length, meta in session.execute(stmt):
+        rewards = meta.get("rewards") if isinstance(meta, dict) else None
+        if isinstance(rewards, list) and len(rewards) == length:
+            out[traj_id] = rewards
+    return out

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import uuid
 
+import numpy as np
 from fastapi import APIRouter
 
 from server.deps import AdminDep, SessionDep, SettingsDep
 from server.projects.service import get_project
 from server.quality import checks
+from server.quality.gold import generate_gold
 from server.quality.repository import gold_pairs
 from server.quality.schemas import (
+    GoldGenerate,
     GoldPairCreate,
     GoldPairList,
     GoldPairRead,
@@ -57,6 +60,19 @@ def create_gold_pair(
     """Mark one of the project's queries with its known answer; it becomes a gold check."""
     project = get_project(session, project_id, admin)
     return checks.gold_read(checks.mark_gold(session, project, body))
+
+
+@router.post(
+    "/projects/{project_id}/gold-pairs/generate", response_model=GoldPairList, status_code=201
+)
+def generate_gold_pairs(
+    project_id: uuid.UUID, body: GoldGenerate, session: SessionDep, admin: AdminDep
+) -> GoldPairList:
+    """Make gold pairs of segments far apart in ground-truth return (``meta.rewards``)."""
+    project = get_project(session, project_id, admin)
+    made = generate_gold(session, project, body, np.random.default_rng(body.seed))
+    items = [checks.gold_read(g) for g in made]
+    return GoldPairList(items=items, total=len(items))
 
 
 @router.get("/projects/{project_id}/gold-pairs", response_model=GoldPairList)

@@ -118,6 +118,15 @@ class GoldPairCreate(BaseModel):
     answer: GoldAnswer
 
 
+class GoldGenerate(BaseModel):
+    """Generate gold pairs from the trajectories' per-step rewards (``meta.rewards``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    n_pairs: int = Field(ge=1, le=1000)
+    seed: int | None = Field(default=None, ge=0)
+
+
 class GoldPairRead(BaseModel):
     """A gold pair."""
 

@@ -5,13 +5,14 @@ from __future__ import annotations
 import uuid
 from typing import Any
 
+import numpy as np
 import pytest
 import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from scipy.stats import binom
 
-from server.db.models import Annotation, Annotator, PresentedOrder, Query
+from server.db.models import Annotation, Annotator, PresentedOrder, Query, Segment, Trajectory
 from server.db.quality_models import RepeatCheck
 from tests.server.factories import (
     admin_token,
@@ -21,6 +22,8 @@ from tests.server.factories import (
     labelling_setup,
     make_pairs,
     next_query,
+    trajectory_json,
+    upload,
 )
 
 
@@ -169,3 +172,45 @@ def test_a_gold_answer_for_another_projects_pair_is_refused(
     resp = client.post(own, json={"query_id": query_id, "answer": "b"}, headers=auth(admin))
     assert resp.status_code == 201 and resp.json()["source"] == "admin"
     assert client.get(own, headers=auth(admin)).json()["items"][0]["answer"] == "b"
+
+
+def test_generated_gold_pairs_are_far_apart_in_return_and_labelled_by_it(
+    client: TestClient, app: FastAPI
+) -> None:
+    admin = admin_token(app)
+    project = create_project(client, admin)
+    url = f"/api/v1/projects/{project['id']}/gold-pairs/generate"
+    rng = np.random.default_rng(0)
+    plain = [trajectory_json(rng) for _ in range(2)]
+    upload(client, admin, project["id"], plain)
+    resp = client.post(url, json={"n_pairs": 3, "seed": 0}, headers=auth(admin))
+    assert resp.status_code == 422 and resp.json()["detail"].startswith("project_id")
+    rewarded = []
+    for level in (-2.0, -1.0, 1.0, 2.0):
+        traj = trajectory_json(rng)
+        traj["meta"] = {"rewards": [level + 0.01 * t for t in range(12)]}
+        rewarded.append(traj)
+    upload(client, admin, project["id"], rewarded)
+    resp = client.post(url, json={"n_pairs": 6, "seed": 0}, headers=auth(admin))
+    assert resp.status_code == 201, resp.text
+    items = resp.json()["items"]
+    assert 0 < len(items) <= 6 and {i["source"] for i in items} == {"returns"}
+    with app.state.sessionmaker() as session:
+        for item in items:
+            query = session.get_one(Query, uuid.UUID(item["query_id"]))
+            ret_a, ret_b = (
+                _segment_return(session, s) for s in (query.segment_a_id, query.segment_b_id)
+            )
+            assert abs(ret_a - ret_b) > 6  # a top-quarter window against a bottom-quarter one
+            assert item["answer"] == ("a" if ret_a > ret_b else "b")
+            assert query.required_annotations == 0
+    assert {i["answer"] for i in items} == {"a", "b"}  # the better one is not always A
+    token = create_annotator_token(client, admin, project["id"])
+    _put_settings(client, admin, project["id"], gold_rate=0, repeat_rate=0)
+    assert next_query(client, token, project["id"])["query"] is None  # only served as checks
+
+
+def _segment_return(session: Any, segment_id: uuid.UUID) -> float:
+    segment = session.get_one(Segment, segment_id)
+    meta = session.get_one(Trajectory, segment.trajectory_id).meta
+    return float(sum(meta["rewards"][segment.start : segment.end]))
