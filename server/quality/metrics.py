@@ -16,6 +16,7 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from itertools import combinations
+from typing import Literal
 
 import krippendorff
 import numpy as np
@@ -99,9 +100,9 @@ def alpha(records: Iterable[AnswerRecord]) -> float | None:
     None when it is undefined: no such pair, or a single value in all of them.
     """
     table = units(records)
-    coders = sorted({a for labels in table.values() for a in labels})
     if not table:
         return None
+    coders = sorted({a for labels in table.values() for a in labels})
     data = np.full((len(coders), len(table)), np.nan)
     for j, labels in enumerate(table.values()):
         for annotator_id, label in labels.items():
@@ -159,7 +160,9 @@ def robust_z(seconds: Sequence[float]) -> list[float]:
     return [MAD_SCALE * (x - median) / mad for x in logs]
 
 
-def consistency(records: Sequence[AnswerRecord], expected: float, target: str) -> Count:
+def consistency(
+    records: Sequence[AnswerRecord], expected: float, target: Literal["gold", "repeat"]
+) -> Count:
     """Gold accuracy (``target="gold"``) or self-agreement (``"repeat"``) and its test.
 
     The p-value is that of "below ``expected``" (one-sided binomial test).
