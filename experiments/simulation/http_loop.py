@@ -168,7 +168,12 @@ def annotate(api: Api, pid: str, token: str, by_id: dict[str, Any], task: str, s
 def label(
     api: Api, pid: str, by_id: dict[str, Any], args: argparse.Namespace, pairs: int, seed: int
 ) -> int:
-    """Pairs made, then labelled by ``args.annotators`` concurrent simulated annotators."""
+    """Pairs made, then labelled by ``args.annotators`` concurrent simulated annotators.
+
+    Gold and repeat checks are off: every answer is a label, as in the batch benchmark.
+    """
+    checks_off = {"gold_rate": 0, "repeat_rate": 0}
+    api.call("PUT", f"/projects/{pid}/quality-settings", json=checks_off)
     api.call("POST", f"/projects/{pid}/queries", json={"n_pairs": pairs, "seed": seed})
     tokens = [
         api.call("POST", f"/projects/{pid}/annotators", json={"name": f"sim-{i}"})["token"]
