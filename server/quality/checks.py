@@ -59,9 +59,9 @@ def mark_gold(session: Session, project: Project, body: GoldPairCreate) -> GoldP
         raise InvalidInput("query_id", f"no query {body.query_id} in this project")
     gold = session.get(GoldPair, query.id)
     if gold is None:
-        gold = GoldPair(query_id=query.id, source=GoldSource.ADMIN)
+        gold = GoldPair(query_id=query.id)
         session.add(gold)
-    gold.label = GOLD_LABELS[body.answer]
+    gold.label, gold.source = GOLD_LABELS[body.answer], GoldSource.ADMIN
     query.required_annotations = 0
     session.flush()
     return gold

@@ -205,6 +205,11 @@ def test_generated_gold_pairs_are_far_apart_in_return_and_labelled_by_it(
             assert item["answer"] == ("a" if ret_a > ret_b else "b")
             assert query.required_annotations == 0
     assert {i["answer"] for i in items} == {"a", "b"}  # the better one is not always A
+    override = {"query_id": items[0]["query_id"], "answer": "equal"}
+    resp = client.post(
+        f"/api/v1/projects/{project['id']}/gold-pairs", json=override, headers=auth(admin)
+    )
+    assert resp.json() == {**override, "source": "admin"}  # the admin's answer replaces it
     token = create_annotator_token(client, admin, project["id"])
     _put_settings(client, admin, project["id"], gold_rate=0, repeat_rate=0)
     assert next_query(client, token, project["id"])["query"] is None  # only served as checks
