@@ -5,7 +5,7 @@ from __future__ import annotations
 import uuid
 from collections.abc import Callable, Collection, Sequence
 from datetime import datetime
-from typing import Any
+from typing import Any, cast
 
 import sqlalchemy as sa
 from sqlalchemy import func, select
@@ -25,10 +25,10 @@ def _insert(session: Session) -> Callable[..., Any]:
 def ensure_segments(session: Session, keys: Collection[SegmentKey]) -> dict[SegmentKey, uuid.UUID]:
     """The ids of the segments with these keys, inserting the missing ones in one statement."""
     rows = [{"id": uuid.uuid4(), "trajectory_id": t, "start": a, "end": b} for t, a, b in keys]
-    stmt = _insert(session)(Segment).on_conflict_do_nothing(
+    stmt = _insert(session)(cast(sa.Table, Segment.__table__)).on_conflict_do_nothing(
         index_elements=["trajectory_id", "start", "end"]
     )
-    session.execute(stmt, rows)
+    session.connection().execute(stmt, rows)
     columns = (Segment.trajectory_id, Segment.start, Segment.end)
     found = session.execute(select(Segment.id, *columns).where(sa.tuple_(*columns).in_(keys)))
     return {(t, a, b): sid for sid, t, a, b in found}
@@ -36,7 +36,8 @@ def ensure_segments(session: Session, keys: Collection[SegmentKey]) -> dict[Segm
 
 def insert_queries(session: Session, rows: Sequence[dict[str, object]]) -> None:
     """Insert query rows (with their ids) in one executemany."""
-    session.execute(sa.insert(Query), rows)
+    table = cast(sa.Table, Query.__table__)
+    session.connection().execute(sa.insert(table), rows)  # Core: no ORM bookkeeping
 
 
 def _active(now: datetime) -> sa.ColumnElement[bool]:

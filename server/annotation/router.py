@@ -45,12 +45,14 @@ def create_pairs(
     session: ReadSessionDep,
     units: UnitsOfWorkDep,
     admin: ReadingAdminDep,
-) -> PairsCreated:
+) -> Response:
     """Make new pairs to label with a sampler (admin); written in chunks of 500 pairs."""
     project = get_project(session, project_id, admin)
     proposals = service.propose_pairs(session, project, body)
     items = service.create_pairs(units, project, body, proposals)
-    return PairsCreated(items=items, total=len(items))
+    content = PairsCreated.model_construct(items=items, total=len(items)).model_dump_json()
+    # Already built from the stored values: sent as is, not validated again against the model.
+    return Response(content, status_code=201, media_type="application/json")
 
 
 @router.post("/projects/{project_id}/queries/next", response_model=NextQuery)

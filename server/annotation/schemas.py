@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import uuid
 from datetime import datetime
+from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.annotation.samplers import SAMPLERS
 from server.db.models import Choice, PresentedOrder
-from server.fields import Integer, Number
+from server.fields import JSON_INTEGER, Integer, Number, Text
 
 SAMPLER_PATTERN = "^(" + "|".join(SAMPLERS) + ")$"
 
@@ -23,7 +24,7 @@ class PairsCreate(BaseModel):
     sampler: str = Field(default="uniform", pattern=SAMPLER_PATTERN)
     required_annotations: Integer = Field(default=1, ge=1, le=100)
     priority: Integer = Field(default=0, ge=-1000, le=1000)
-    seed: Integer | None = Field(default=None, ge=0, le=2**63 - 1)
+    seed: Annotated[int, Field(ge=0, le=2**63 - 1), JSON_INTEGER] | None = None
 
 
 class SegmentRead(BaseModel):
@@ -106,9 +107,9 @@ class AnnotationCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     choice: Choice
-    rationale: str = Field(default="", max_length=2000)
+    rationale: Text = Field(default="", max_length=2000)
     replays: Integer = Field(default=0, ge=0, le=100_000)
-    idempotency_key: str | None = Field(default=None, min_length=1, max_length=100)
+    idempotency_key: Text | None = Field(default=None, min_length=1, max_length=100)
     seconds_on_screen: Number | None = Field(
         default=None, ge=0, le=86_400, description="time since the page showed the pair"
     )

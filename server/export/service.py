@@ -20,7 +20,7 @@ from server.db.models import (
     Project,
     Segment,
 )
-from server.errors import InvalidInput
+from server.errors import Conflict
 from server.export.repository import LabelRow
 from server.trajectories.blobs import unpack
 from server.trajectories.repository import arrays_of
@@ -77,7 +77,7 @@ def build_dataset(session: Session, project: Project, rows: Sequence[LabelRow]) 
     """The labelled pairs (left/right/equal) as a validated ``PreferenceData``."""
     kept = [r for r in rows if r.annotation.choice is not None and _label(r) is not None]
     if not kept:
-        raise InvalidInput("project_id", "no left/right/equal answers to export yet")
+        raise Conflict("project_id: no left/right/equal answers to export yet")
     arrays = _trajectory_arrays(
         session, {s.trajectory_id for r in kept for s in (r.seg_a, r.seg_b)}
     )

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import uuid
 from datetime import datetime
+from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.db.models import ObservationKind, Role
-from server.fields import Integer
+from server.fields import JSON_INTEGER, Integer, Text
 
 DEFAULT_PROMPT = "Why is the one you chose better?"
 
@@ -18,11 +19,13 @@ class ProjectCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(min_length=1, max_length=200)
-    task_text: str = Field(min_length=1, max_length=2000)
-    rationale_prompt: str = Field(default=DEFAULT_PROMPT, min_length=1, max_length=500)
+    name: Text = Field(min_length=1, max_length=200)
+    task_text: Text = Field(min_length=1, max_length=2000)
+    rationale_prompt: Text = Field(default=DEFAULT_PROMPT, min_length=1, max_length=500)
     observation_kind: ObservationKind = ObservationKind.STATE
-    observation_shape: list[Integer] = Field(min_length=1, max_length=3)
+    observation_shape: list[Annotated[int, Field(ge=1, le=4096), JSON_INTEGER]] = Field(
+        min_length=1, max_length=3
+    )
     action_dim: Integer = Field(ge=1, le=1024)
     segment_length: Integer = Field(ge=1, le=1000)
     simulator: str | None = Field(
@@ -92,7 +95,7 @@ class AnnotatorCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(min_length=1, max_length=200)
+    name: Text = Field(min_length=1, max_length=200)
 
 
 class AnnotatorRead(BaseModel):
@@ -125,4 +128,4 @@ class SignIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    token: str = Field(min_length=1, max_length=200)
+    token: Text = Field(min_length=1, max_length=200)

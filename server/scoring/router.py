@@ -6,10 +6,11 @@ import threading
 import uuid
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Depends, Query, Request
 from starlette.concurrency import run_in_threadpool
 
 from server.deps import AdminDep, ReadSessionDep, SessionDep, SettingsDep, bearer_token
+from server.openapi import inline_json_schema
 from server.projects.service import get_project
 from server.scoring import decoding, service
 from server.scoring.cache import ScorerCache
@@ -22,7 +23,7 @@ _CACHE_LOCK = threading.Lock()
 SCORE_DOC = {
     "requestBody": {
         "content": {
-            "application/json": {"schema": ScoreRequest.model_json_schema()},
+            "application/json": {"schema": inline_json_schema(ScoreRequest)},
             "application/x-npz": {"schema": {"type": "string", "format": "binary"}},
             decoding.FLOAT32_TYPE: {"schema": {"type": "string", "format": "binary"}},
         },
@@ -51,12 +52,14 @@ async def score_trajectories(
     session: ReadSessionDep,
     settings: SettingsDep,
     cache: CacheDep,
+    rationale: str | None = Query(
+        default=None, max_length=2000, description="decompose every return along this reason"
+    ),
 ) -> ScoreResponse:
     """Per-step rewards and returns (and, with a rationale, their parts) with the active model."""
     # The key is checked before the body is read: an unknown caller costs no memory.
     project = await run_in_threadpool(service.authorise, session, bearer_token(request), project_id)
     content = await read_limited_body(request, settings.max_upload_bytes)
-    rationale = request.query_params.get("rationale")
 
     def work() -> ScoreResponse:
         given = decoding.decode(content, request.headers, project, settings.max_decoded_bytes)

@@ -7,6 +7,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.fields import Text
+
 
 class ScoredTrajectory(BaseModel):
     """One trajectory's arrays: ``obs`` (T, *observation_shape), ``actions`` (T, A)."""
@@ -57,7 +59,7 @@ class ScoringKeyCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(min_length=1, max_length=200)
+    name: Text = Field(min_length=1, max_length=200)
 
 
 class ScoringKeyCreated(BaseModel):

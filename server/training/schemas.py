@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import uuid
 from datetime import datetime
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from server.db.training_models import (
     DEFAULT_ENCODER,
@@ -15,7 +15,7 @@ from server.db.training_models import (
     TrainingRunStatus,
     TrainingTrigger,
 )
-from server.fields import MAX_INT32, Integer, Number
+from server.fields import JSON_INTEGER, MAX_INT32, Integer, JsonObject, Number, Text
 
 
 class TrainingRunCreate(BaseModel):
@@ -23,15 +23,15 @@ class TrainingRunCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    method: str | None = Field(
+    method: Text | None = Field(
         default=None,
         description="bt-multi, recouple-ec, recouple-ic, ...; default: recouple-ec when the "
         "labels carry rationales, bt-multi otherwise",
     )
-    config: dict[str, Any] = Field(
+    config: JsonObject = Field(
         default_factory=dict, description="TrainConfig fields: max_updates, lr, seed, hidden, ..."
     )
-    encoder: str = Field(default=DEFAULT_ENCODER, min_length=1, max_length=500)
+    encoder: Text = Field(default=DEFAULT_ENCODER, min_length=1, max_length=500)
     holdout_fraction: Number = Field(default=DEFAULT_HOLDOUT_FRACTION, ge=0.0, le=0.9)
     max_attempts: Integer = Field(default=DEFAULT_MAX_ATTEMPTS, ge=1, le=10)
 
@@ -84,13 +84,11 @@ class TrainingSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", from_attributes=True)
 
-    train_every: Integer | None = Field(
+    train_every: Annotated[int, Field(ge=1, le=MAX_INT32), JSON_INTEGER] | None = Field(
         default=None,
-        ge=1,
-        le=MAX_INT32,
         description="start a run every N new labels (null: on demand only)",
     )
-    auto_promote: bool = True
+    auto_promote: StrictBool = True
     defaults: TrainingRunCreate = Field(
         default_factory=TrainingRunCreate, description="the request label-triggered runs use"
     )

@@ -6,6 +6,7 @@ import uuid
 
 from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse
+from pydantic import TypeAdapter, ValidationError
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import FormData, UploadFile
 from starlette.types import Message
@@ -13,12 +14,14 @@ from starlette.types import Message
 from server.config import Settings
 from server.db.models import Project, RenderStatus
 from server.deps import AdminDep, CurrentAnnotator, SessionDep, SettingsDep
-from server.errors import InvalidInput, NotFound, PayloadTooLarge
+from server.errors import InvalidInput, NotFound, PayloadTooLarge, describe_validation_errors
+from server.openapi import inline_json_schema
 from server.projects.service import get_project
 from server.rendering import video_path
 from server.trajectories import service
 from server.trajectories.arrays import TrajectoryArrays
 from server.trajectories.schemas import (
+    Source,
     TrajectoryList,
     TrajectoryRead,
     TrajectoryUpload,
@@ -26,11 +29,12 @@ from server.trajectories.schemas import (
 )
 
 router = APIRouter(tags=["trajectories"])
+_SOURCE = TypeAdapter(Source)
 
 UPLOAD_DOC = {
     "requestBody": {
         "content": {
-            "application/json": {"schema": TrajectoryUpload.model_json_schema()},
+            "application/json": {"schema": inline_json_schema(TrajectoryUpload)},
             "multipart/form-data": {
                 "schema": {
                     "type": "object",
@@ -91,11 +95,21 @@ async def _parse(
         ]
         source = form.get("source")
         await form.close()
-        source_text = source if isinstance(source, str) and source else "upload"
+        source_text = _form_source(source)
         return await run_in_threadpool(
             service.parse_npz_upload, files, source_text, project, max_steps, max_decoded_bytes
         )
     raise InvalidInput("content-type", "send application/json or multipart/form-data")
+
+
+def _form_source(value: object) -> str:
+    """The form's ``source`` field, held to the JSON upload's rules."""
+    if not isinstance(value, str) or not value:
+        return "upload"
+    try:
+        return _SOURCE.validate_python(value)
+    except ValidationError as exc:
+        raise InvalidInput("source", describe_validation_errors(exc.errors())) from exc
 
 
 @router.post(

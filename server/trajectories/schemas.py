@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import uuid
 from datetime import datetime
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.db.models import RenderStatus
+from server.fields import JsonObject, Text
+
+Source = Annotated[Text, Field(min_length=1, max_length=500)]
 
 
 class TrajectoryIn(BaseModel):
@@ -20,8 +23,8 @@ class TrajectoryIn(BaseModel):
     actions: list[Any] = Field(min_length=1)
     states: list[Any] | None = None
     frames: list[Any] | None = None
-    source: str = Field(default="upload", min_length=1, max_length=500)
-    meta: dict[str, Any] = Field(default_factory=dict)
+    source: Source = "upload"
+    meta: JsonObject = Field(default_factory=dict)
 
 
 class TrajectoryUpload(BaseModel):

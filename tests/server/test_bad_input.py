@@ -87,3 +87,19 @@ def test_out_of_range_version_numbers_are_a_422(
     url = f"/api/v1/projects/{project['id']}/models/{number}/{action}"
     resp = client.post(url, headers=auth(admin))
     assert resp.status_code == 422 and resp.json()["detail"].startswith("version:"), resp.text
+
+
+@pytest.mark.parametrize(
+    ("path", "body", "field"),
+    [
+        ("/api/v1/projects", '{"name": "a\\u0000b", "task_text": "t", "observation_shape": [4], '
+         '"action_dim": 2, "segment_length": 6}', "name"),
+        ("/api/v1/auth/sign-in", '{"token": "rcp_\\ud800"}', "token"),
+    ],
+)  # fmt: skip
+def test_text_a_database_cannot_store_is_a_422(
+    client: TestClient, app: FastAPI, path: str, body: str, field: str
+) -> None:
+    headers = {**auth(admin_token(app)), "content-type": "application/json"}
+    resp = client.post(path, content=body.encode(), headers=headers)
+    assert resp.status_code == 422 and resp.json()["detail"].startswith(field), resp.text

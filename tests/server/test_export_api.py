@@ -57,7 +57,7 @@ def test_dataset_export_matches_the_answers(
 ) -> None:
     admin, project_id, token = labelling_setup(client, app, n_pairs=5)
     url = f"/api/v1/projects/{project_id}/export"
-    assert client.get(url, headers=auth(admin)).status_code == 422  # nothing to export yet
+    assert client.get(url, headers=auth(admin)).status_code == 409  # nothing to export yet
     _answer_all(client, token, project_id, ["left", "right", "equal", "skip", "both_bad"])
     assert client.get(url, headers=auth(token)).status_code == 403
     resp = client.get(url, headers=auth(admin))
