@@ -30,6 +30,12 @@ def register(subparsers: Any) -> None:
         action="store_true",
         help="also run an embedded Celery worker (training, evaluation, renders)",
     )
+    serve.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="API processes (each keeps its own scorers and scoring grants)",
+    )
     serve.set_defaults(handler=run_serve)
 
     admin = subparsers.add_parser("admin", help="service administration").add_subparsers(
@@ -120,12 +126,26 @@ def run_serve(args: argparse.Namespace) -> int:
             print(f"API docs:         {base}/docs\n", flush=True)
         else:
             print(f"Annotator page: {base}/web/   API docs: {base}/docs", flush=True)
-        uvicorn.run(app, host=args.host, port=args.port, log_level="info")
+        if args.workers > 1:
+            factory = "server.cli:create_served_app"
+            uvicorn.run(factory, factory=True, host=args.host, port=args.port, workers=args.workers)
+        else:
+            uvicorn.run(app, host=args.host, port=args.port, log_level="info")
     finally:
         if worker is not None:
             worker.terminate()
             worker.wait(timeout=30)
     return 0
+
+
+def create_served_app() -> Any:
+    """The app as ``recouple serve`` runs it, built in each of ``--workers`` processes."""
+    from server.main import create_app
+
+    settings = get_settings()
+    app = create_app(settings)
+    _route_to_celery(app, settings)
+    return app
 
 
 def _route_to_celery(app: Any, settings: Settings) -> Any:

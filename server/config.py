@@ -23,6 +23,12 @@ class Settings(BaseSettings):
         default=256 * 1024 * 1024, gt=0, description="what the arrays of an .npz body may expand to"
     )
     max_trajectory_steps: int = Field(default=5000, gt=0)
+    scoring_cache_seconds: float = Field(
+        default=2.0,
+        ge=0,
+        le=60,
+        description="how long /score trusts a key's project and active model without the database",
+    )
     lease_seconds: int = Field(default=600, gt=0, description="how long a served query is held")
     video_fps: int = Field(default=20, gt=0, le=120)
     render_threads: int = Field(default=1, ge=1, le=16)

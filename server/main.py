@@ -19,6 +19,7 @@ from server.jobs import RENDER_TRAJECTORY, JobDispatcher, ThreadDispatcher
 from server.projects.router import router as projects_router
 from server.registry.router import router as registry_router
 from server.rendering import make_render_job
+from server.scoring.grants import GrantCache
 from server.scoring.router import router as scoring_router
 from server.training.router import router as training_router
 from server.trajectories.router import router as trajectories_router
@@ -49,6 +50,7 @@ def create_app(
     app.state.settings, app.state.engine, app.state.sessionmaker = settings, engine, factory
     app.state.dispatcher = dispatcher
     app.state.rng = random.Random(settings.seed)
+    app.state.scoring_grants = GrantCache(settings.scoring_cache_seconds)
     register_exception_handlers(app)
     app.include_router(_api_router(), prefix=API_PREFIX, responses=ERROR_RESPONSES)
     if settings.web_dir.is_dir():

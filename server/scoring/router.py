@@ -6,7 +6,7 @@ import threading
 import uuid
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Depends, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 
 from server.deps import AdminDep, ReadSessionDep, SessionDep, SettingsDep, bearer_token
@@ -14,7 +14,9 @@ from server.openapi import inline_json_schema
 from server.projects.service import get_project
 from server.scoring import decoding, service
 from server.scoring.cache import ScorerCache
+from server.scoring.grants import GrantCache
 from server.scoring.schemas import ScoreRequest, ScoreResponse, ScoringKeyCreate, ScoringKeyCreated
+from server.security import hash_token
 from server.trajectories.router import read_limited_body
 
 router = APIRouter(tags=["scoring"])
@@ -42,7 +44,14 @@ def get_scorer_cache(request: Request, settings: SettingsDep) -> ScorerCache:
     return cache
 
 
+def get_grants(request: Request) -> GrantCache:
+    """The app's scoring grants."""
+    grants: GrantCache = request.app.state.scoring_grants
+    return grants
+
+
 CacheDep = Annotated[ScorerCache, Depends(get_scorer_cache)]
+GrantsDep = Annotated[GrantCache, Depends(get_grants)]
 
 
 @router.post("/projects/{project_id}/score", response_model=ScoreResponse, openapi_extra=SCORE_DOC)
@@ -52,24 +61,29 @@ async def score_trajectories(
     session: ReadSessionDep,
     settings: SettingsDep,
     cache: CacheDep,
+    grants: GrantsDep,
     rationale: str | None = Query(
         default=None, max_length=2000, description="decompose every return along this reason"
     ),
-) -> ScoreResponse:
+) -> Response:
     """Per-step rewards and returns (and, with a rationale, their parts) with the active model."""
     # The key is checked before the body is read: an unknown caller costs no memory.
-    project = await run_in_threadpool(service.authorise, session, bearer_token(request), project_id)
+    token = bearer_token(request)
+    grant = grants.get(hash_token(token), project_id) if token else None
+    if grant is None:
+        grant = await run_in_threadpool(service.grant, session, token, project_id, grants)
     content = await read_limited_body(request, settings.max_upload_bytes)
+    project = grant.project
 
-    def work() -> ScoreResponse:
+    def work() -> bytes:
         given = decoding.decode(content, request.headers, project, settings.max_decoded_bytes)
         service.validate(given.items, project, settings.max_trajectory_steps)
-        version = service.active_model(session, project)
-        return service.score(
-            cache, version, project, given.items, given.rationale or rationale, given.task_text
-        )
+        reason = given.rationale or rationale
+        scores = service.score(cache, grant.version, project, given.items, reason, given.task_text)
+        return scores.model_dump_json().encode()
 
-    return await run_in_threadpool(work)
+    # Built by the service from the model's arrays: sent without a second validation pass.
+    return Response(await run_in_threadpool(work), media_type="application/json")
 
 
 @router.post(

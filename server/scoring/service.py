@@ -16,6 +16,7 @@ from server.db.training_models import ModelVersion, ScoringKey, active_version
 from server.errors import Conflict, Forbidden, InvalidInput, NotFound, Unauthorized
 from server.projects.repository import annotator_by_token_hash
 from server.scoring.cache import ScorerCache
+from server.scoring.grants import Grant, GrantCache
 from server.scoring.schemas import ScoreResponse, TrajectoryScore
 from server.security import hash_token, new_token
 
@@ -55,6 +56,14 @@ def authorise(session: Session, token: str | None, project_id: uuid.UUID) -> Pro
     if project is None:
         raise NotFound(f"project_id: no project {project_id}")
     return project
+
+
+def grant(session: Session, token: str | None, project_id: uuid.UUID, grants: GrantCache) -> Grant:
+    """Authorise ``token`` and read the project's active version; kept in ``grants``."""
+    project = authorise(session, token, project_id)
+    version = active_model(session, project)
+    assert token is not None  # authorise refuses a missing token
+    return grants.put(hash_token(token), project, version)
 
 
 def active_model(session: Session, project: Project) -> ModelVersion:

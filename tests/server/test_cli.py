@@ -8,8 +8,14 @@ from pathlib import Path
 import pytest
 import sqlalchemy as sa
 
-from server.cli import _route_to_celery, register, run_create_token, run_migrate
-from server.config import Settings
+from server.cli import (
+    _route_to_celery,
+    create_served_app,
+    register,
+    run_create_token,
+    run_migrate,
+)
+from server.config import Settings, get_settings
 from server.db.models import Annotator, Role
 from server.jobs import RENDER_TRAJECTORY, ThreadDispatcher
 from server.main import create_app
@@ -25,7 +31,22 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 def test_serve_arguments() -> None:
     args = _parse(["serve", "--host", "0.0.0.0", "--port", "9000", "--demo"])
     assert (args.host, args.port, args.demo, args.no_migrate) == ("0.0.0.0", 9000, True, False)
-    assert args.handler.__name__ == "run_serve"
+    assert args.handler.__name__ == "run_serve" and args.workers == 1
+    assert _parse(["serve", "--workers", "3"]).workers == 3
+
+
+def test_each_worker_process_builds_the_served_app(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("RECOUPLE_DATA_DIR", str(tmp_path))
+    get_settings.cache_clear()
+    try:
+        app = create_served_app()
+    finally:
+        get_settings.cache_clear()
+    assert app.state.settings.data_dir == tmp_path
+    assert "recouple.train_reward_model" in app.state.dispatcher.routed
+    app.state.dispatcher.fallback.shutdown()
 
 
 @pytest.mark.parametrize("in_api", [False, True])

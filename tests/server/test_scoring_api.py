@@ -19,7 +19,8 @@ from recouple_core.checkpoint import load_checkpoint
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.inference import RewardScorer
 from server.config import Settings
-from tests.server.factories import admin_token, auth, create_project
+from server.scoring.grants import GrantCache
+from tests.server.factories import admin_token, auth
 from tests.server.test_training_api import queue, train
 from tests.worker.factories import ACT_DIM, OBS_DIM, TINY_CONFIG, labelled_project
 
@@ -197,6 +198,8 @@ def test_promotion_swaps_the_model_without_failing_requests(
     settings: Settings,
     rng: np.random.Generator,
 ) -> None:
+    now = [0.0]
+    app.state.scoring_grants = GrantCache(ttl=2.0, clock=lambda: now[0])
     traj = trajectory(rng)
     before = post(client, trained, traj).json()["items"][0]["total"]
     settings_url = f"/api/v1/projects/{trained['pid']}/training-settings"
@@ -216,9 +219,12 @@ def test_promotion_swaps_the_model_without_failing_requests(
         assert client.post(f"{url}/2/promote", headers=auth(trained["admin"])).status_code == 200
         results = [f.result() for f in futures]
     assert all(code == 200 for code, _ in results)
+    assert post(client, trained, traj).json()["model_version"] == 1  # the grant, within 2 s
+    now[0] += 2.0
     after = post(client, trained, traj).json()
     assert after["model_version"] == 2 and after["items"][0]["total"] != before
     client.post(f"{url}/rollback", headers=auth(trained["admin"]))
+    now[0] += 2.0
     rolled = post(client, trained, traj).json()
     assert rolled["model_version"] == 1 and rolled["items"][0]["total"] == before
 
@@ -251,12 +257,10 @@ def npz_declaring(shape: tuple[int, ...]) -> bytes:
 
 
 def test_an_npz_declaring_huge_arrays_is_refused_before_loading(
-    client: TestClient, app: FastAPI
+    client: TestClient, trained: dict[str, Any]
 ) -> None:
-    admin = admin_token(app)
-    project = create_project(client, admin, observation_shape=[OBS_DIM], action_dim=ACT_DIM)
-    headers = {**auth(admin), "content-type": "application/x-npz"}
-    url = f"/api/v1/projects/{project['id']}/score"
+    headers = {**auth(trained["key"]), "content-type": "application/x-npz"}
+    url = f"/api/v1/projects/{trained['pid']}/score"
     resp = client.post(url, content=npz_declaring((10**9, OBS_DIM)), headers=headers)
     assert resp.status_code == 413 and resp.json()["detail"].startswith("body:"), resp.text
     small = client.post(url, content=npz_declaring((8, OBS_DIM)), headers=headers)
