@@ -80,28 +80,25 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def start_server(settings: Settings, port: int) -> subprocess.Popen[bytes]:
-    """uvicorn with the app factory, configured through RECOUPLE_* variables."""
-    env = {
+def start_server(
+    settings: Settings,
+    port: int,
+    *,
+    factory: str = "server.main:create_app",
+    workers: int = 1,
+    env: dict[str, str] | None = None,
+) -> subprocess.Popen[bytes]:
+    """uvicorn with an app factory, configured through RECOUPLE_* variables (and ``env``)."""
+    full_env = {
         **os.environ,
         "RECOUPLE_DATA_DIR": str(settings.data_dir),
         "RECOUPLE_DATABASE_URL": settings.database_url,
+        **(env or {}),
     }
-    cmd = [
-        sys.executable,
-        "-m",
-        "uvicorn",
-        "--factory",
-        "server.main:create_app",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--log-level",
-        "warning",
-    ]
-    proc = subprocess.Popen(cmd, env=env)
-    deadline = time.monotonic() + 30
+    cmd = [sys.executable, "-m", "uvicorn", "--factory", factory, "--host", "127.0.0.1"]
+    cmd += ["--port", str(port), "--workers", str(workers), "--log-level", "warning"]
+    proc = subprocess.Popen(cmd, env=full_env)
+    deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:
             if httpx.get(f"http://127.0.0.1:{port}/api/v1/health", timeout=1).status_code == 200:

@@ -5,31 +5,40 @@ unless --database-url is given) with one registered, active model of the product
 (state MLP 512-512, MiniLM task embedding of width 384; weights as initialised: scoring costs
 the same for any weights), then:
 
-1. N client threads (1, 8, 32) each POST one 64-step Meta-World push trajectory (JSON) in a
-   loop for ``--seconds``: requests per second and p50/p99 latency;
+1. N client threads (1, 8, 32) each POST one 64-step Meta-World push trajectory in a loop for
+   ``--seconds``: requests per second and p50/p99 latency, for our endpoint with a JSON body
+   and with a raw float32 body, and for the thinnest endpoint (``thin_app``: pydantic parses
+   the same JSON, the same scorer runs; no auth, no database), started beside it and measured
+   in alternating slices at each level (the same load drift for all); every row carries its
+   ratio to the thin endpoint's req/s. Our answers are checked equal to the thin endpoint's first;
 2. batch scoring of ``--batch`` such trajectories as one .npz request, against the same call
    to ``RewardScorer.score`` in this process: trajectories per second, and their ratio.
 
-    .venv/bin/python bench/scoring.py [--clients 1 8 32] [--seconds 5] [--batch 256]
+    .venv/bin/python bench/scoring.py [--clients 1 8 32] [--seconds 5] [--batch 256] [--workers 1]
 """
 
 from __future__ import annotations
 
 import argparse
 import io
+import json
+import os
 import tempfile
 import threading
 import time
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
 import numpy as np
 import torch
+from fastapi import FastAPI
+from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
 from bench.api_latency import free_port, start_server
-from recouple_core.checkpoint import save_checkpoint
+from recouple_core.checkpoint import load_checkpoint, save_checkpoint
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.encoders.trajectory import StateEncoder
 from recouple_core.inference import RewardScorer
@@ -47,6 +56,7 @@ from server.db.training_models import (
     new_run,
 )
 from server.migrate import upgrade_database
+from server.scoring.decoding import FLOAT32_TYPE, SHAPE_HEADER
 from server.security import hash_token, new_token
 
 TASK = "push the puck to the goal"
@@ -106,26 +116,65 @@ def register_model(settings: Settings, encoder_spec: str) -> tuple[str, str, Pat
         return str(project.id), key, path
 
 
-def client_loop(
-    url: str, key: str, body: dict[str, object], until: float, out: list[float], errors: list[int]
-) -> None:
-    """POST ``body`` until ``until``, recording each latency in seconds."""
-    with httpx.Client(headers={"Authorization": f"Bearer {key}"}, timeout=60) as http:
+class ThinBody(BaseModel):
+    """The thin endpoint's body: the same JSON as ours, as pydantic lists of floats."""
+
+    obs: list[list[float]]
+    actions: list[list[float]]
+
+
+def thin_app() -> FastAPI:
+    """The thinnest scoring endpoint: parse, score with the same scorer, answer (no auth, no DB).
+
+    Reads the checkpoint named by ``BENCH_THIN_CHECKPOINT``; ``uvicorn --factory``.
+    """
+    torch.set_num_threads(1)  # as the server's scorer cache does
+    ckpt = load_checkpoint(Path(os.environ["BENCH_THIN_CHECKPOINT"]))
+    scorer = RewardScorer(ckpt.model, load_language_encoder(ckpt.encoder_spec))
+    app = FastAPI()
+
+    @app.get("/api/v1/health")
+    def health() -> dict[str, str]:
+        return {"status": "ok"}
+
+    @app.post("/score")
+    def score(body: ThinBody) -> dict[str, object]:
+        obs = np.asarray(body.obs, np.float32)[None]
+        act = np.asarray(body.actions, np.float32)[None]
+        result = scorer.score(obs, act, TASK)
+        return {"step_rewards": result.step_rewards[0].tolist(), "total": float(result.returns[0])}
+
+    return app
+
+
+@dataclass(frozen=True)
+class Target:
+    """One endpoint and body to load: its URL, headers and content."""
+
+    name: str
+    url: str
+    headers: dict[str, str]
+    content: bytes
+
+
+def client_loop(target: Target, until: float, out: list[float], errors: list[int]) -> None:
+    """POST the target's body until ``until``, recording each latency in seconds."""
+    with httpx.Client(headers=target.headers, timeout=60) as http:
         while time.perf_counter() < until:
             t0 = time.perf_counter()
-            resp = http.post(url, json=body)
+            resp = http.post(target.url, content=target.content)
             out.append(time.perf_counter() - t0)
             if resp.status_code != 200:
                 errors.append(resp.status_code)
 
 
-def run_level(url: str, key: str, body: dict[str, object], clients: int, seconds: float) -> str:
-    """One concurrency level: a table row of req/s, p50 and p99."""
+def run_level(target: Target, clients: int, seconds: float) -> tuple[list[float], float, int]:
+    """``clients`` threads on one target for ``seconds``: (latencies in s, wall time, errors)."""
     latencies: list[list[float]] = [[] for _ in range(clients)]
     errors: list[int] = []
     until = time.perf_counter() + seconds
     threads = [
-        threading.Thread(target=client_loop, args=(url, key, body, until, latencies[i], errors))
+        threading.Thread(target=client_loop, args=(target, until, latencies[i], errors))
         for i in range(clients)
     ]
     start = time.perf_counter()
@@ -133,19 +182,75 @@ def run_level(url: str, key: str, body: dict[str, object], clients: int, seconds
         t.start()
     for t in threads:
         t.join()
-    wall = time.perf_counter() - start
-    times = np.array([x for xs in latencies for x in xs]) * 1000
-    p50, p99 = np.percentile(times, [50, 99])
-    rate = len(times) / wall
-    return f"| {clients} | {len(times)} | {rate:.1f} | {p50:.1f} | {p99:.1f} | {len(errors)} |"
+    return [x for xs in latencies for x in xs], time.perf_counter() - start, len(errors)
+
+
+def interleaved(
+    all_targets: tuple[Target, ...], clients: int, seconds: float, rounds: int
+) -> list[tuple[float, float, float, int]]:
+    """Each target's (req/s, p50 ms, p99 ms, errors) over ``rounds`` alternating slices.
+
+    On a shared machine the load drifts; slices taken in turn give every target the same mix.
+    """
+    times: list[list[float]] = [[] for _ in all_targets]
+    walls, errors = [0.0] * len(all_targets), [0] * len(all_targets)
+    for r in range(rounds):
+        for i in np.roll(np.arange(len(all_targets)), r):
+            lat, wall, err = run_level(all_targets[i], clients, seconds / rounds)
+            times[i] += lat
+            walls[i] += wall
+            errors[i] += err
+    out = []
+    for lat, wall, err in zip(times, walls, errors, strict=True):
+        p50, p99 = np.percentile(np.array(lat) * 1000, [50, 99])
+        out.append((len(lat) / wall, float(p50), float(p99), err))
+    return out
+
+
+def targets(ours: str, thin: str, key: str, obs: np.ndarray, act: np.ndarray) -> tuple[Target, ...]:
+    """Our endpoint with JSON and with raw float32, and the thin endpoint with the same JSON."""
+    body = json.dumps({"obs": obs.tolist(), "actions": act.tolist()}).encode()
+    as_json = {"content-type": "application/json"}
+    raw = {"content-type": FLOAT32_TYPE, SHAPE_HEADER: str(len(obs))}
+    bearer = {"Authorization": f"Bearer {key}"}
+    content = obs.astype("<f4").tobytes() + act.astype("<f4").tobytes()
+    return (
+        Target("ours, JSON", ours, {**bearer, **as_json}, body),
+        Target("ours, float32", ours, {**bearer, **raw}, content),
+        Target("thin, JSON", thin, as_json, body),
+    )
+
+
+def same_numbers(ours: Target, thin: Target) -> bool:
+    """Whether both endpoints answer the same step rewards for the same trajectory."""
+    with httpx.Client(timeout=60) as http:
+        a = http.post(ours.url, content=ours.content, headers=ours.headers).json()["items"][0]
+        b = http.post(thin.url, content=thin.content, headers=thin.headers).json()
+    return bool(a["step_rewards"] == b["step_rewards"] and a["total"] == b["total"])
+
+
+def print_levels(
+    all_targets: tuple[Target, ...], levels: list[int], seconds: float, rounds: int
+) -> None:
+    """A table: each level runs every target in alternating slices; ratios are to the thin one."""
+    print("| clients | endpoint | req/s | p50 ms | p99 ms | errors | req/s vs thin |")
+    print("|---|---|---|---|---|---|---|")
+    for clients in levels:
+        stats = interleaved(all_targets, clients, seconds, rounds)
+        thin_rate = stats[-1][0]
+        for target, (rate, p50, p99, errors) in zip(all_targets, stats, strict=True):
+            name = target.name
+            print(
+                f"| {clients} | {name} | {rate:.1f} | {p50:.1f} | {p99:.1f} | {errors} "
+                f"| {rate / thin_rate:.2f} |",
+                flush=True,
+            )
 
 
 def batch_rates(
     url: str, key: str, ckpt: Path, obs: np.ndarray, act: np.ndarray, batch: int, repeats: int
 ) -> tuple[float, float]:
     """Trajectories per second of one ``batch``-sized request, over HTTP and in process."""
-    from recouple_core.checkpoint import load_checkpoint
-
     obs_b, act_b = np.repeat(obs[None], batch, 0), np.repeat(act[None], batch, 0)
     buf = io.BytesIO()
     np.savez(buf, obs=obs_b, act=act_b)
@@ -167,15 +272,17 @@ def batch_rates(
 
 
 def main() -> None:
-    """Parse arguments, start the service, run the levels and the batch comparison."""
+    """Parse arguments, start both services, run the levels and the batch comparison."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--clients", type=int, nargs="+", default=[1, 8, 32])
-    parser.add_argument("--seconds", type=float, default=5.0, help="per concurrency level")
+    parser.add_argument("--seconds", type=float, default=5.0, help="per endpoint and level")
     parser.add_argument("--steps", type=int, default=64)
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--encoder", default="minilm")
     parser.add_argument("--database-url", default="")
+    parser.add_argument("--workers", type=int, default=1, help="our server's processes")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating slices per level")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(
@@ -183,22 +290,31 @@ def main() -> None:
         )
         project_id, key, ckpt = register_model(settings, args.encoder)
         obs, act = meta_world_trajectory(args.steps)
-        port = free_port()
-        server = start_server(settings, port)
+        port, thin_port = free_port(), free_port()
+        server = start_server(settings, port, workers=args.workers)
+        thin = start_server(
+            settings, thin_port, factory="bench.scoring:thin_app",
+            env={"BENCH_THIN_CHECKPOINT": str(ckpt)},
+        )  # fmt: skip
         try:
             url = f"http://127.0.0.1:{port}/api/v1/projects/{project_id}/score"
-            body: dict[str, object] = {"obs": obs.tolist(), "actions": act.tolist()}
-            run_level(url, key, body, 1, 1.0)  # warm-up: loads the model and the encoder
-            print(f"POST /score, one {args.steps}-step Meta-World trajectory (JSON), ", end="")
-            print(f"{args.seconds:.0f} s per level")
-            print("| clients | requests | req/s | p50 ms | p99 ms | errors |")
-            print("|---|---|---|---|---|---|")
-            for clients in args.clients:
-                print(run_level(url, key, body, clients, args.seconds), flush=True)
+            all_targets = targets(url, f"http://127.0.0.1:{thin_port}/score", key, obs, act)
+            for target in all_targets:
+                run_level(target, 2, 1.0)  # warm-up: loads the model and the encoder
+            print(
+                f"same numbers as the thin endpoint: {same_numbers(all_targets[0], all_targets[2])}"
+            )
+            print(
+                f"POST /score, one {args.steps}-step Meta-World trajectory, {args.seconds:.0f} s ",
+                end="",
+            )
+            print(f"per endpoint and level, our server with {args.workers} process(es)")
+            print_levels(all_targets, args.clients, args.seconds, args.rounds)
             http_rate, local_rate = batch_rates(url, key, ckpt, obs, act, args.batch, args.repeats)
         finally:
-            server.terminate()
-            server.wait(timeout=30)
+            for proc in (server, thin):
+                proc.terminate()
+                proc.wait(timeout=30)
     print(
         f"\nbatch of {args.batch} trajectories (.npz): HTTP {http_rate:.0f} traj/s, in process "
         f"{local_rate:.0f} traj/s, HTTP/in-process {http_rate / local_rate:.2f}"

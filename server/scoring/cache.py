@@ -18,6 +18,7 @@ import torch
 from recouple_core.checkpoint import load_checkpoint
 from recouple_core.encoders.language import LanguageEncoder, load_language_encoder
 from recouple_core.inference import RewardScorer
+from server.scoring.batching import MicroBatcher
 
 
 class ScorerCache:
@@ -38,6 +39,7 @@ class ScorerCache:
         self._encoders: dict[str, LanguageEncoder] = {}
         self._lock = threading.Lock()
         self.loads = 0
+        self.batcher = MicroBatcher()
 
     def get(self, version_id: uuid.UUID, checkpoint: str, encoder_spec: str) -> RewardScorer:
         """The scorer of a version, loaded from ``data_dir / checkpoint`` on first use."""

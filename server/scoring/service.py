@@ -118,7 +118,8 @@ def score(
         reasons = (
             [items[i].rationale or body_rationale or "" for i in index] if with_reason else None
         )
-        result = scorer.score(obs, act, task_text or project.task_text, reasons)
+        tasks = [task_text or project.task_text] * len(index)
+        result = cache.batcher.score(scorer, obs, act, tasks, reasons)
         for k, i in enumerate(index):
             out[i] = _item(result, k)
     return ScoreResponse(
