@@ -50,7 +50,7 @@ def create_pairs(
     units: UnitsOfWorkDep,
     admin: ReadingAdminDep,
     settings: SettingsDep,
-) -> PairsCreated:
+) -> Response:
     """Make new pairs to label with a sampler (admin), written in chunks of 500 pairs; active
     samplers score by the active model's ensemble."""
     project = get_project(session, project_id, admin)
@@ -59,7 +59,9 @@ def create_pairs(
         scorer = active_scorer(session, project, settings.data_dir, load_language_encoder)
     proposals = service.propose_pairs(session, project, body, scorer)
     items = service.create_pairs(units, project, body, proposals)
-    return PairsCreated(items=items, total=len(items))
+    content = PairsCreated.model_construct(items=items, total=len(items)).model_dump_json()
+    # Already built from the stored values: sent as is, not validated again against the model.
+    return Response(content, status_code=201, media_type="application/json")
 
 
 @router.post("/projects/{project_id}/queries/next", response_model=NextQuery)

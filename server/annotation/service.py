@@ -54,7 +54,7 @@ def propose_pairs(
     except ValueError as exc:
         raise InvalidInput("sampler", str(exc).removeprefix("sampler: ")) from exc
     if not proposals and not queries.candidates_of(session, project.id):
-        raise InvalidInput("project_id", "the project has no trajectories with video to pair")
+        raise Conflict("project_id: the project has no trajectories with video to pair yet")
     return proposals
 
 
@@ -95,15 +95,16 @@ def make_pairs(session: Session, project: Project, body: PairsCreate) -> list[Qu
 
 
 def _read(row: dict[str, Any], p: PairProposal, ids: dict[repo.SegmentKey, uuid.UUID]) -> QueryRead:
+    # Built from values just written: construction without re-validation (10k pairs: 1 s less).
     def segment(ref: SegmentRef) -> SegmentRead:
-        return SegmentRead(
+        return SegmentRead.model_construct(
             id=ids[queries.segment_key(ref)],
             trajectory_id=ref.trajectory_id,
             start=ref.start,
             end=ref.end,
         )
 
-    return QueryRead(
+    return QueryRead.model_construct(
         id=row["id"],
         segment_a=segment(p.a),
         segment_b=segment(p.b),

@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from recouple_core.dataset import PreferenceData
 from server.db.models import AnnotationRevision, Choice, PresentedOrder, Project, Segment
-from server.errors import InvalidInput
+from server.errors import Conflict
 from server.export.repository import LabelRow
 from server.labels import label_for, labelled_dataset, trajectory_arrays
 
@@ -84,7 +84,7 @@ def build_dataset(
     """
     kept = [r for r in rows if r.annotation.choice is not None and _label(r) is not None]
     if not kept:
-        raise InvalidInput("project_id", "no left/right/equal answers to export yet")
+        raise Conflict("project_id: no left/right/equal answers to export yet")
     arrays = trajectory_arrays(session, {s.trajectory_id for r in kept for s in (r.seg_a, r.seg_b)})
     dropped = {
         c.value: sum(r.annotation.choice is c for r in rows) for c in (Choice.SKIP, Choice.BOTH_BAD)

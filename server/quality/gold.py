@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from server.annotation.repository import ensure_segments
 from server.db.models import Project, Query
 from server.db.quality_models import GoldPair, GoldSource
-from server.errors import InvalidInput
+from server.errors import Conflict
 from server.quality.repository import trajectory_rewards
 from server.quality.schemas import GoldGenerate
 
@@ -63,7 +63,7 @@ def generate_gold(
     """New gold queries from the trajectories' per-step rewards (422 when none has them)."""
     rewards = trajectory_rewards(session, project.id)
     if not rewards:
-        raise InvalidInput("project_id", "no trajectory carries per-step meta.rewards")
+        raise Conflict("project_id: no trajectory of the project carries per-step meta.rewards")
     length = project.segment_length
     pairs = separated_pairs(
         draw_windows(rewards, length, DRAWS_PER_PAIR * body.n_pairs, rng), body.n_pairs

@@ -6,9 +6,10 @@ import enum
 import uuid
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field
 
 from server.db.quality_models import DEFAULT_CHECK_RATE, GoldSource
+from server.fields import Number
 
 
 class FlagKind(enum.StrEnum):
@@ -91,17 +92,13 @@ class QualitySettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    gold_rate: float = Field(default=DEFAULT_CHECK_RATE, ge=0, le=1)
-    repeat_rate: float = Field(default=DEFAULT_CHECK_RATE, ge=0, le=1)
+    # At most half each, so that checks never crowd out the pairs being labelled (and the two
+    # rates' sum, at most 1, is a bound the schema states).
+    gold_rate: Number = Field(default=DEFAULT_CHECK_RATE, ge=0, le=0.5)
+    repeat_rate: Number = Field(default=DEFAULT_CHECK_RATE, ge=0, le=0.5)
     exclude_flagged: bool = Field(
         default=False, description="leave flagged annotators' labels out of training and exports"
     )
-
-    @model_validator(mode="after")
-    def _check_sum(self) -> QualitySettings:
-        if self.gold_rate + self.repeat_rate > 1:
-            raise ValueError("repeat_rate: gold_rate + repeat_rate must be at most 1")
-        return self
 
 
 GoldAnswer = Literal["a", "b", "equal"]

@@ -141,7 +141,7 @@ def test_no_checks_are_served_at_rate_zero(client: TestClient, app: FastAPI) -> 
     [
         ({"gold_rate": 1.5}, "gold_rate"),
         ({"repeat_rate": -0.1}, "repeat_rate"),
-        ({"gold_rate": 0.6, "repeat_rate": 0.6}, "repeat_rate"),
+        ({"gold_rate": 0.6}, "gold_rate"),
         ({"exclude_flagged": "maybe"}, "exclude_flagged"),
     ],
 )
@@ -184,7 +184,7 @@ def test_generated_gold_pairs_are_far_apart_in_return_and_labelled_by_it(
     plain = [trajectory_json(rng) for _ in range(2)]
     upload(client, admin, project["id"], plain)
     resp = client.post(url, json={"n_pairs": 3, "seed": 0}, headers=auth(admin))
-    assert resp.status_code == 422 and resp.json()["detail"].startswith("project_id")
+    assert resp.status_code == 409 and resp.json()["detail"].startswith("project_id")
     rewarded = []
     for level in (-2.0, -1.0, 1.0, 2.0):
         traj = trajectory_json(rng)
