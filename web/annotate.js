@@ -20,7 +20,6 @@ const CHOICE_KEYS = {
 };
 const NAMES = { left: "Left", right: "Right", equal: "Equal", both_bad: "Both bad", skip: "Skip" };
 const CONTROLS = "input, select, textarea, button, a[href], [contenteditable], dialog";
-const RETRY = { first: 1000, max: 30000 };
 const POLL_MS = 5000;
 const state = { chips: [], last: null, editing: null, status: {} };
 const clock = new VisibleClock();
@@ -41,21 +40,11 @@ async function main() {
   await start(user);
 }
 
-// fn() until it answers: a transient failure (server down, 5xx) is retried with backoff and
-// shown as such; any other error is thrown.
-async function retrying(fn, what = "Can't reach the server") {
-  for (let delay = RETRY.first; ; delay = Math.min(RETRY.max, delay * 2)) {
-    try {
-      const result = await fn();
-      setStatus("");
-      return result;
-    } catch (e) {
-      if (!e.transient) throw e;
-      setStatus(`${what}; retrying in ${Math.round(delay / 1000)} s.`);
-      await new Promise((resolve) => setTimeout(resolve, delay));
-    }
-  }
-}
+// fn() until the server answers, the wait shown on the status line.
+const retrying = (fn) =>
+  api.retrying(fn, (delay) =>
+    setStatus(delay ? `Can't reach the server; retrying in ${Math.round(delay / 1000)} s.` : ""),
+  );
 
 // The status line has two sources: requests being retried, and answers waiting to be sent.
 function setStatus(text, source = "request") {
@@ -138,7 +127,11 @@ async function show(result, edit = null) {
   state.nudged = false;
   state.key = draft.key || crypto.randomUUID();
   say(edit ? "Changing your last answer: Enter saves it, Esc goes back." : "");
-  await player.load([q.left, q.right], q.fps);
+  try {
+    await player.load([q.left, q.right], q.fps);
+  } catch (e) {
+    say(`${e.message}. S skips this pair.`); // the pair can still be answered or skipped
+  }
   $("pair").dataset.queryId = q.query_id;
   clock.start();
   player.play().catch(() => renderControls(player));
@@ -333,6 +326,7 @@ function bindControls() {
   const keepFocus = (e) => e.preventDefault();
   all(".controls button, .choices button, .zoom", (b) => (b.onmousedown = keepFocus));
   document.addEventListener("keydown", onKey);
+  window.addEventListener("online", () => outbox.flush()); // the network is back: send now
 }
 
 function zoom(side) {

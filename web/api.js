@@ -16,6 +16,23 @@ export class ApiError extends Error {
 }
 
 const BASE = "/api/v1";
+export const BACKOFF = { first: 1000, max: 30000 };
+
+// fn() until it answers: a transient failure (server down, 5xx) is retried with exponential
+// backoff, onWait(ms) told before each wait and onWait(0) once it answered; other errors throw.
+export async function retrying(fn, onWait) {
+  for (let delay = BACKOFF.first; ; delay = Math.min(BACKOFF.max, delay * 2)) {
+    try {
+      const result = await fn();
+      onWait(0);
+      return result;
+    } catch (e) {
+      if (!e.transient) throw e;
+      onWait(delay);
+      await new Promise((resolve) => setTimeout(resolve, delay));
+    }
+  }
+}
 
 export async function api(path, { method = "GET", body } = {}) {
   const init = { method, headers: {}, credentials: "same-origin" };

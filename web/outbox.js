@@ -3,9 +3,8 @@
 // Sends are one at a time, in order (a revision never overtakes the answer it revises); a
 // transient failure is retried with exponential backoff, a refusal (4xx) is reported and dropped.
 
-import { submitAnnotation, reviseAnnotation } from "./api.js";
+import { BACKOFF, submitAnnotation, reviseAnnotation } from "./api.js";
 
-const BACKOFF = { first: 1000, max: 30000 };
 
 export class Outbox {
   // key: the localStorage key (one outbox per annotator); onChange({waiting, retryIn, error})
