@@ -167,6 +167,18 @@ def upsert_rationale(session: Session, project_id: uuid.UUID, text: str, now: da
     session.execute(stmt)
 
 
+def forget_rationale_use(session: Session, project_id: uuid.UUID, text: str) -> None:
+    """Count one use less of ``text`` (an answer that used it was changed)."""
+    stmt = (
+        sa.update(RationaleTerm)
+        .where(RationaleTerm.project_id == project_id, RationaleTerm.text == text)
+        .where(RationaleTerm.uses > 0)
+        .values(uses=RationaleTerm.uses - 1)
+        .execution_options(synchronize_session=False)
+    )
+    session.execute(stmt)
+
+
 def rationale_suggestions(
     session: Session, project_id: uuid.UUID, prefix: str, limit: int
 ) -> list[RationaleTerm]:
@@ -174,7 +186,9 @@ def rationale_suggestions(
 
     Those that start with ``prefix`` come before those that only contain it.
     """
-    stmt = select(RationaleTerm).where(RationaleTerm.project_id == project_id)
+    stmt = select(RationaleTerm).where(
+        RationaleTerm.project_id == project_id, RationaleTerm.uses > 0
+    )
     order: list[sa.ColumnElement[Any]] = []
     if prefix:
         text = func.lower(RationaleTerm.text)

@@ -200,11 +200,21 @@ def revise_annotation(
             revised_at=now,
         )
     )
+    if assignment.rationale != rationale:
+        _recount_rationale(session, project_id, assignment.rationale, rationale, now)
     assignment.choice, assignment.rationale, assignment.answered_at = body.choice, rationale, now
-    if rationale:
-        repo.upsert_rationale(session, project_id, rationale[:500], now)
     session.flush()
     return assignment
+
+
+def _recount_rationale(
+    session: Session, project_id: uuid.UUID, old: str, new: str, now: datetime
+) -> None:
+    """Move one use from the replaced rationale to the new one (the chips stay honest)."""
+    if old:
+        repo.forget_rationale_use(session, project_id, old[:500])
+    if new:
+        repo.upsert_rationale(session, project_id, new[:500], now)
 
 
 _SPACES = re.compile(r"\s+")

@@ -228,6 +228,8 @@ def test_an_answer_is_revised_with_its_history_kept(client: TestClient, app: Fas
     [row] = [json.loads(line) for line in rows]
     assert row["choice"] == "right" and row["rationale"] == "smoother"
     assert [(r["choice"], r["rationale"]) for r in row["revisions"]] == [("left", "faster")]
+    resp = client.get(f"/api/v1/projects/{project_id}/rationales", headers=auth(token))
+    assert resp.json()["items"] == [{"text": "smoother", "uses": 1}]  # "faster" is no longer used
 
 
 def test_revising_needs_an_answer_a_lease_or_the_last_answer(
