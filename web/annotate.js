@@ -194,9 +194,7 @@ function takeChip(n) {
 function choose(choice) {
   state.choice = choice;
   document.querySelectorAll("[data-choice]").forEach((b) => {
-    const on = b.dataset.choice === choice;
-    b.classList.toggle("selected", on);
-    b.setAttribute("aria-pressed", String(on));
+    b.setAttribute("aria-pressed", String(b.dataset.choice === choice));
   });
   $("submit").disabled = !choice;
   if (choice) say("");
