@@ -21,7 +21,7 @@ from server.projects.schemas import ProjectCreate
 from server.projects.service import create_annotator, create_project
 from server.security import hash_token
 from server.trajectories.arrays import TrajectoryArrays
-from server.trajectories.service import store_trajectories
+from server.trajectories.service import requeue_stale_renders, store_trajectories
 
 DEMO_NAME = "Meta-World push (demo)"
 DEMO_TASK = "push"
@@ -122,7 +122,11 @@ def seed_demo(
     """Create the demo project once (renders are queued), and the demo tokens."""
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     with unit_of_work(factory, dispatcher) as session:
-        project = project_by_name(session, DEMO_NAME) or _create_demo_project(session, settings)
+        project = project_by_name(session, DEMO_NAME)
+        if project is None:
+            project = _create_demo_project(session, settings)
+        else:  # videos rendered before a change of render size (or fps) are made again
+            requeue_stale_renders(session, project, settings.video_fps)
         admin = _token(session, settings.data_dir / "admin_token", "admin", Role.ADMIN, None)
         annotator = _token(
             session, settings.data_dir / "demo_token", "demo annotator", Role.ANNOTATOR, project

@@ -19,7 +19,7 @@ from server.config import Settings
 from server.db.models import Project, RenderStatus, Trajectory
 from server.errors import InvalidInput, NotFound, describe_validation_errors
 from server.jobs import RENDER_TRAJECTORY, enqueue
-from server.rendering import frames_path
+from server.rendering import frames_path, video_hash_for
 from server.trajectories import arrays, blobs
 from server.trajectories import repository as repo
 from server.trajectories.arrays import TrajectoryArrays
@@ -140,6 +140,23 @@ def _save_frames(path: Path, frames: np.ndarray) -> None:
     with tmp.open("wb") as fh:
         np.save(fh, frames, allow_pickle=False)
     os.replace(tmp, path)
+
+
+def requeue_stale_renders(session: Session, project: Project, fps: int) -> int:
+    """Re-render the project's videos made with other settings (e.g. an older render size).
+
+    Returns how many were queued; their pairs are not served until the new videos are ready.
+    """
+    stale = [
+        t
+        for t in repo.trajectories_of(session, project.id)
+        if t.render_status is RenderStatus.READY and t.video_hash != video_hash_for(t, project, fps)
+    ]
+    for traj in stale:
+        traj.render_status = RenderStatus.PENDING
+        enqueue(session, RENDER_TRAJECTORY, {"trajectory_id": str(traj.id)})
+    session.flush()
+    return len(stale)
 
 
 def list_trajectories(session: Session, project_id: uuid.UUID) -> list[Trajectory]:

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from server import demo
 from server.config import Settings
-from server.db.models import RenderStatus, Trajectory
+from server.db.models import Project, RenderStatus, Trajectory
 from server.rendering import requeue_pending, video_path
 from server.video import count_frames, encode_mp4
 from tests.server.conftest import InlineDispatcher, build_app
@@ -134,3 +135,20 @@ def test_encode_pads_odd_sizes_and_rejects_bad_frames(tmp_path: Path) -> None:
     assert count_frames(path) == 5
     with pytest.raises(ValueError, match="uint8"):
         encode_mp4(frames.astype(np.float32), tmp_path / "w.mp4", fps=10)
+
+
+def test_the_demo_re_renders_videos_made_at_another_size(settings: Settings) -> None:
+    app = build_app(settings)
+    with TestClient(app) as client:
+        admin = admin_token(app)
+        project = create_project(client, admin, name=demo.DEMO_NAME, simulator="metaworld:push")
+        (traj_id,) = _upload(client, admin, project["id"], [_states_traj(np.random.default_rng(0))])
+        make_pairs(client, admin, project["id"], 2)
+        with app.state.sessionmaker.begin() as session:
+            session.get_one(Project, uuid.UUID(project["id"])).render_size = 320
+        demo.seed_demo(app.state.sessionmaker, app.state.dispatcher, settings)
+        with app.state.sessionmaker() as session:
+            traj = session.get_one(Trajectory, uuid.UUID(traj_id))
+        assert traj.render_status is RenderStatus.READY
+        with av.open(str(video_path(settings, traj.video_hash or ""))) as container:
+            assert container.streams.video[0].width == 320
