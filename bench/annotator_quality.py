@@ -6,8 +6,9 @@ label 50 pairs each (checks included: gold pairs and repeats at the default 5%),
 same lognormal viewing times and non-empty rationales, so only the answers give the bad ones
 away. Runs in process on a temporary SQLite database through the service functions (the
 queue, the answers, the report) with a simulated clock, for each seed, and prints precision
-and recall of "flagged" against "bad", and whether the training snapshot with
-`exclude_flagged` holds exactly the good annotators' labels.
+and recall of "flagged" against "bad", whether the training snapshot with `exclude_flagged`
+holds exactly the good annotators' labels, and the ground-truth accuracy of a reward model
+trained on all labels, without the flagged annotators, and on the good annotators only.
 
     .venv/bin/python bench/annotator_quality.py --out results/annotator-quality
 """
@@ -26,8 +27,13 @@ from typing import Any
 
 import numpy as np
 import sqlalchemy as sa
+import torch
 from sqlalchemy.orm import Session
 
+from recouple_core.config import TrainConfig
+from recouple_core.dataset import PreferenceData
+from recouple_core.encoders.language import LanguageEncoder, load_language_encoder
+from recouple_core.training.fit import evaluate, fit
 from server.annotation.schemas import AnnotationCreate, PairsCreate
 from server.annotation.service import make_pairs, next_query, shown_segments, submit_annotation
 from server.config import Settings
@@ -58,6 +64,7 @@ from worker.jobs.snapshot import take_snapshot
 
 N_ANNOTATORS, N_BAD, LABELS, SEGMENT, FPS = 10, 2, 50, 20, 20
 MISTAKE, TEMPERATURE, N_GOLD = 0.1, 1.0, 10
+UPDATES = 150
 BAD = {"random": "answers at random", "left": "always picks left"}
 
 
@@ -181,10 +188,58 @@ def run_seed(seed: int, workdir: Path) -> dict[str, Any]:
                 assert served, "ran out of pairs"
                 clock += timedelta(seconds=30)
         report = quality_report(session, project, FPS)
-        snapshot = take_snapshot(session, project.id, 0.2, fps=FPS)
+        excluded = take_snapshot(session, project.id, 0.0, fps=FPS)
+        write_settings(session, project.id, QualitySettings(exclude_flagged=False))
+        everyone = take_snapshot(session, project.id, 0.0, fps=FPS).train
         good_labels = _good_label_ids(session, project, {p.id for p in people if p.kind == "good"})
+        val = _truth_pairs(arrays, np.random.default_rng(10_000 + seed))
     dispatcher.shutdown()
-    return _summary(seed, people, report, snapshot.record, good_labels)
+    ids = everyone.meta["annotation_ids"]
+    good_only = everyone.subset([i for i, a in enumerate(ids) if a in good_labels])
+    accuracy = {
+        "all annotators": _accuracy(everyone, val, seed),
+        "flagged excluded": _accuracy(excluded.train, val, seed),
+    }
+    same = set(excluded.train.meta["annotation_ids"]) == good_labels
+    # The same labels train the same model (same seed): trained once when they coincide.
+    accuracy["good annotators only"] = (
+        accuracy["flagged excluded"] if same else _accuracy(good_only, val, seed)
+    )
+    return {**_summary(seed, people, report, excluded.record, good_labels), "accuracy": accuracy}
+
+
+ENCODER: LanguageEncoder = load_language_encoder("hashing:16")
+
+
+def _truth_pairs(arrays: Arrays, rng: np.random.Generator, n: int = 400) -> PreferenceData:
+    """Held-out pairs of random windows labelled by the ground-truth return (never served)."""
+    ids = sorted(arrays, key=str)
+    obs, act, ret = [], [], []
+    for _ in range(2 * n):
+        traj = arrays[ids[int(rng.integers(len(ids)))]]
+        start = int(rng.integers(0, len(traj["obs"]) - SEGMENT + 1))
+        obs.append(traj["obs"][start : start + SEGMENT])
+        act.append(traj["actions"][start : start + SEGMENT])
+        ret.append(float(traj["obs"][start : start + SEGMENT, 0].sum()))
+    return PreferenceData(
+        obs_a=np.stack(obs[:n]),
+        act_a=np.stack(act[:n]),
+        obs_b=np.stack(obs[n:]),
+        act_b=np.stack(act[n:]),
+        label=(np.array(ret[:n]) > np.array(ret[n:])).astype(np.float32),
+        task_id=np.zeros(n, dtype=np.int64),
+        task_texts=("push the puck to the goal",),
+    )
+
+
+def _accuracy(train: PreferenceData, val: PreferenceData, seed: int) -> float:
+    """Ground-truth pair accuracy of a Bradley-Terry model trained on ``train``."""
+    config = TrainConfig.from_dict(
+        {"method": "bt-multi", "max_updates": UPDATES, "batch_size": 64, "seed": seed}
+    )
+    result = fit(train, {}, config, ENCODER, progress=False)
+    (task_accuracy,) = evaluate(result, {"val": val}, ENCODER)["val"].values()
+    return float(task_accuracy)
 
 
 def _good_label_ids(session: Session, project: Project, good: set[uuid.UUID]) -> set[str]:
@@ -256,7 +311,21 @@ def _markdown(rows: list[dict[str, Any]], command: str) -> str:
         "",
         f"Mean precision {np.mean(precision):.2f}, mean recall {np.mean(recall):.2f}"
         f" over {len(rows)} seeds.",
+        "",
+        f"Ground-truth accuracy on 400 held-out pairs of a Bradley-Terry model (bt-multi,"
+        f" {UPDATES} updates of 64 pairs, hashing encoder) trained on each seed's labels"
+        " (repeats left out; when the labels without the flagged annotators are exactly the"
+        " good annotators' labels, one model stands for both):",
+        "",
+        "| seed | " + " | ".join(rows[0]["accuracy"]) + " |",
+        "|---|" + "---|" * len(rows[0]["accuracy"]),
     ]
+    for r in rows:
+        lines.append(
+            f"| {r['seed']} | " + " | ".join(f"{v:.3f}" for v in r["accuracy"].values()) + " |"
+        )
+    means = [np.mean([r["accuracy"][k] for r in rows]) for k in rows[0]["accuracy"]]
+    lines.append("| mean | " + " | ".join(f"{m:.3f}" for m in means) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -266,6 +335,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
+    torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         rows = [run_seed(seed, Path(tmp)) for seed in args.seeds]
     command = "python bench/annotator_quality.py --out results/annotator-quality"
