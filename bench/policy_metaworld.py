@@ -99,6 +99,26 @@ def train_and_evaluate(
     }
 
 
+def blind_expert_success(episodes: int, seed: int) -> dict[str, float]:
+    """Success of the scripted expert when it sees the goal slots as the centre of the goal
+    range: the ceiling of a policy that does everything right but cannot see the goal, as the
+    play data's policies cannot (BENCHMARKS §2 zeroes the goal slots)."""
+    from recouple_core.simulators.metaworld.episode import make_env, make_expert
+    from recouple_core.simulators.metaworld.policy_rollout import episode_seeds, rollout
+
+    expert = make_expert(NOVEL_TASK)
+    probe = make_env(NOVEL_TASK, 0)
+    centre = (probe.goal_space.low + probe.goal_space.high) / 2
+    probe.close()
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return np.asarray(expert.get_action(np.concatenate([obs[:36], centre])), np.float32)
+
+    seeds = episode_seeds(seed, episodes)
+    blind = [rollout(act, NOVEL_TASK, int(s))[0] for s in seeds]
+    return {"blind_expert_success": float(np.mean(blind)), "goal_centre": centre.tolist()}
+
+
 def write_report(rows: list[dict[str, float]], out: Path, args: argparse.Namespace) -> None:
     """results.json and results.md: success rate mean ± std over seeds."""
     (out / "results.json").write_text(json.dumps(rows, indent=1))
@@ -131,9 +151,17 @@ def main() -> None:
     parser.add_argument("--suite-seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     parser.add_argument("--data-only", action="store_true", help="stop after the play data")
+    parser.add_argument(
+        "--blind-expert", action="store_true", help="only the goal-blind expert's success rate"
+    )
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
+    if args.blind_expert:
+        result = blind_expert_success(args.episodes, 1000)
+        (args.out / "blind_expert.json").write_text(json.dumps(result, indent=1))
+        print(json.dumps(result))
+        return
     data = build_play_data(args.out, args.suite_seed)
     print(json.dumps(dict(data.meta), indent=1))
     if args.data_only:
