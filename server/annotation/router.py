@@ -1,4 +1,4 @@
-"""Routes: make pairs, serve the next query, submit an answer, rationale autocomplete."""
+"""Routes: make pairs, serve the next query, submit or revise an answer, progress, autocomplete."""
 
 from __future__ import annotations
 
@@ -7,26 +7,36 @@ from datetime import timedelta
 
 from fastapi import APIRouter, Query, Response
 
+from recouple_core.encoders.language import load_language_encoder
 from server.annotation import repository as repo
 from server.annotation import service
+from server.annotation.active import active_scorer
+from server.annotation.samplers import ACTIVE_SAMPLERS
 from server.annotation.schemas import (
     AnnotationCreate,
     AnnotationRead,
+    AnnotationUpdate,
     NextQuery,
     NextQueryRequest,
     PairsCreate,
     PairsCreated,
     Progress,
-    QueryRead,
     RationaleList,
     RationaleSuggestion,
-    SegmentRead,
     ServedQuery,
     ShownSide,
 )
 from server.db.base import utcnow
 from server.db.models import Segment
-from server.deps import AdminDep, CurrentAnnotator, RngDep, SessionDep, SettingsDep
+from server.deps import (
+    CurrentAnnotator,
+    ReadingAdminDep,
+    ReadSessionDep,
+    RngDep,
+    SessionDep,
+    SettingsDep,
+    UnitsOfWorkDep,
+)
 from server.projects.service import get_project
 
 router = APIRouter(tags=["annotation"])
@@ -34,26 +44,21 @@ router = APIRouter(tags=["annotation"])
 
 @router.post("/projects/{project_id}/queries", response_model=PairsCreated, status_code=201)
 def create_pairs(
-    project_id: uuid.UUID, body: PairsCreate, session: SessionDep, admin: AdminDep
+    project_id: uuid.UUID,
+    body: PairsCreate,
+    session: ReadSessionDep,
+    units: UnitsOfWorkDep,
+    admin: ReadingAdminDep,
+    settings: SettingsDep,
 ) -> PairsCreated:
-    """Make new pairs to label with a sampler (admin)."""
+    """Make new pairs to label with a sampler (admin), written in chunks of 500 pairs; active
+    samplers score by the active model's ensemble."""
     project = get_project(session, project_id, admin)
-    queries = service.make_pairs(session, project, body)
-    segments = repo.segments_by_id(
-        session, [s for q in queries for s in (q.segment_a_id, q.segment_b_id)]
-    )
-    items = [
-        QueryRead(
-            id=q.id,
-            segment_a=SegmentRead.model_validate(segments[q.segment_a_id]),
-            segment_b=SegmentRead.model_validate(segments[q.segment_b_id]),
-            sampler=q.sampler,
-            acquisition_score=q.acquisition_score,
-            priority=q.priority,
-            required_annotations=q.required_annotations,
-        )
-        for q in queries
-    ]
+    scorer = None
+    if body.sampler in ACTIVE_SAMPLERS:
+        scorer = active_scorer(session, project, settings.data_dir, load_language_encoder)
+    proposals = service.propose_pairs(session, project, body, scorer)
+    items = service.create_pairs(units, project, body, proposals)
     return PairsCreated(items=items, total=len(items))
 
 
@@ -98,6 +103,14 @@ def _side(segment: Segment, fps: int) -> ShownSide:
     )
 
 
+@router.get("/projects/{project_id}/progress", response_model=Progress)
+def read_progress(project_id: uuid.UUID, session: SessionDep, caller: CurrentAnnotator) -> Progress:
+    """How many queries the caller answered and how many are open to it (leases nothing)."""
+    project = get_project(session, project_id, caller)
+    answered, open_ = repo.annotator_progress(session, project.id, caller.id, utcnow())
+    return Progress(answered=answered, open=open_)
+
+
 @router.post(
     "/queries/{query_id}/annotation",
     response_model=AnnotationRead,
@@ -118,6 +131,15 @@ def create_annotation(
     return AnnotationRead.model_validate(assignment)
 
 
+@router.put("/queries/{query_id}/annotation", response_model=AnnotationRead)
+def revise_annotation(
+    query_id: uuid.UUID, body: AnnotationUpdate, session: SessionDep, caller: CurrentAnnotator
+) -> AnnotationRead:
+    """Change the caller's answer (while its lease lasts, or the last one); history is kept."""
+    assignment = service.revise_annotation(session, caller, query_id, body, utcnow())
+    return AnnotationRead.model_validate(assignment)
+
+
 @router.get("/projects/{project_id}/rationales", response_model=RationaleList)
 def list_rationales(
     project_id: uuid.UUID,
@@ -126,7 +148,7 @@ def list_rationales(
     prefix: str = Query(default="", max_length=200),
     limit: int = Query(default=8, ge=1, le=50),
 ) -> RationaleList:
-    """Earlier rationales of the project containing ``prefix``, most used first."""
+    """Earlier rationales containing ``prefix``: those starting with it first, then by use."""
     project = get_project(session, project_id, caller)
     terms = repo.rationale_suggestions(session, project.id, prefix.strip(), limit)
     return RationaleList(items=[RationaleSuggestion(text=t.text, uses=t.uses) for t in terms])

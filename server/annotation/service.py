@@ -1,20 +1,31 @@
-"""Making pairs, serving the next query, recording answers (the unit of work commits)."""
+"""Making pairs, serving the next query, recording and revising answers (the caller commits)."""
 
 from __future__ import annotations
 
 import random
 import re
 import uuid
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from datetime import datetime, timedelta
+from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session
 
+from server.annotation import queries
 from server.annotation import repository as repo
-from server.annotation.samplers import SAMPLERS, Candidate
-from server.annotation.schemas import AnnotationCreate, PairsCreate
+from server.annotation.samplers import PairProposal, PoolScorer, SegmentRef
+from server.annotation.schemas import (
+    AnnotationCreate,
+    AnnotationUpdate,
+    PairsCreate,
+    QueryRead,
+    SegmentRead,
+)
 from server.db.models import (
     Annotation,
+    AnnotationRevision,
     Annotator,
     PresentedOrder,
     Project,
@@ -22,37 +33,85 @@ from server.db.models import (
     Segment,
 )
 from server.errors import Conflict, InvalidInput, NotFound
-from server.trajectories.repository import renderable_lengths
+from server.quality.checks import serve_check
 
 LOCK_BATCH = 5
+PAIR_CHUNK = 500  # pairs per write transaction of a large pair creation
+UnitsOfWork = Callable[[], AbstractContextManager[Session]]
 
 
-def make_pairs(session: Session, project: Project, body: PairsCreate) -> list[Query]:
-    """Create up to ``n_pairs`` queries from the project's renderable trajectories."""
-    lengths = renderable_lengths(session, project.id)
-    candidates = [Candidate(traj_id, length) for traj_id, length in lengths]
-    if not candidates:
-        raise InvalidInput("project_id", "the project has no trajectories with video to pair")
-    sampler = SAMPLERS[body.sampler]
+def propose_pairs(
+    session: Session, project: Project, body: PairsCreate, scorer: PoolScorer | None = None
+) -> list[PairProposal]:
+    """Up to ``n_pairs`` pairs from the project's renderable trajectories (reads only).
+
+    ``scorer`` scores pools for an active sampler (the active model's ensemble); without one
+    an active sampler draws uniformly.
+    """
     rng = np.random.default_rng(body.seed)
-    proposals = sampler.propose(candidates, body.n_pairs, project.segment_length, rng)
-    queries = []
-    for p in proposals:
-        seg_a = repo.get_or_create_segment(session, p.a.trajectory_id, p.a.start, p.a.end)
-        seg_b = repo.get_or_create_segment(session, p.b.trajectory_id, p.b.start, p.b.end)
-        query = Query(
-            project_id=project.id,
-            segment_a_id=seg_a.id,
-            segment_b_id=seg_b.id,
-            sampler=sampler.name,
-            acquisition_score=p.score,
-            priority=body.priority,
-            required_annotations=body.required_annotations,
+    try:
+        proposals = queries.propose(session, project, body.sampler, body.n_pairs, rng, scorer)
+    except ValueError as exc:
+        raise InvalidInput("sampler", str(exc).removeprefix("sampler: ")) from exc
+    if not proposals and not queries.candidates_of(session, project.id):
+        raise InvalidInput("project_id", "the project has no trajectories with video to pair")
+    return proposals
+
+
+def store_pairs(
+    session: Session, project_id: uuid.UUID, body: PairsCreate, proposals: Sequence[PairProposal]
+) -> list[QueryRead]:
+    """Insert the proposals' new segments and their queries, a statement each."""
+    rows, ids = queries.insert_queries(
+        session,
+        project_id,
+        proposals,
+        sampler=body.sampler,
+        priority=body.priority,
+        required_annotations=body.required_annotations,
+    )
+    return [_read(row, p, ids) for row, p in zip(rows, proposals, strict=True)]
+
+
+def create_pairs(
+    units: UnitsOfWork, project: Project, body: PairsCreate, proposals: Sequence[PairProposal]
+) -> list[QueryRead]:
+    """Store the proposals in transactions of ``PAIR_CHUNK`` pairs each.
+
+    Between chunks SQLite's write lock is free, so annotators wait for one chunk (tens of ms),
+    never for the whole batch. A failure keeps the chunks committed before it: whole pairs,
+    each servable on its own.
+    """
+    created: list[QueryRead] = []
+    for start in range(0, len(proposals), PAIR_CHUNK):
+        with units() as session:
+            created += store_pairs(session, project.id, body, proposals[start : start + PAIR_CHUNK])
+    return created
+
+
+def make_pairs(session: Session, project: Project, body: PairsCreate) -> list[QueryRead]:
+    """Propose and store pairs in the caller's transaction (seeding, demos, benchmarks)."""
+    return store_pairs(session, project.id, body, propose_pairs(session, project, body))
+
+
+def _read(row: dict[str, Any], p: PairProposal, ids: dict[repo.SegmentKey, uuid.UUID]) -> QueryRead:
+    def segment(ref: SegmentRef) -> SegmentRead:
+        return SegmentRead(
+            id=ids[queries.segment_key(ref)],
+            trajectory_id=ref.trajectory_id,
+            start=ref.start,
+            end=ref.end,
         )
-        session.add(query)
-        queries.append(query)
-    session.flush()
-    return queries
+
+    return QueryRead(
+        id=row["id"],
+        segment_a=segment(p.a),
+        segment_b=segment(p.b),
+        sampler=row["sampler"],
+        acquisition_score=p.score,
+        priority=row["priority"],
+        required_annotations=row["required_annotations"],
+    )
 
 
 def next_query(
@@ -64,7 +123,7 @@ def next_query(
     lease: timedelta,
     rng: random.Random,
 ) -> Annotation | None:
-    """The annotator's next assignment: an outstanding one, else a newly leased query.
+    """The annotator's next assignment: an outstanding one, a quality check, or a new lease.
 
     A new lease randomises which segment is shown on the left and records it. The quota is
     re-counted after the row lock is taken, because the candidate scan may have read before a
@@ -73,6 +132,9 @@ def next_query(
     held = repo.outstanding_assignment(session, annotator.id, now, exclude)
     if held is not None:
         return held
+    check = serve_check(session, project, annotator, now, lease, rng)
+    if check is not None:
+        return check
     tried: list[uuid.UUID] = list(exclude)
     while True:
         args = (session, project.id, annotator.id, now, tried)
@@ -165,6 +227,45 @@ def submit_annotation(
     if key is not None and assignment.idempotency_key == key and same:
         return assignment, False
     raise Conflict(f"query_id: you already answered query {query_id}")
+
+
+def revise_annotation(
+    session: Session,
+    annotator: Annotator,
+    query_id: uuid.UUID,
+    body: AnnotationUpdate,
+    now: datetime,
+) -> Annotation:
+    """Change an answer, keeping the one it replaces as a revision (a no-op when unchanged).
+
+    Allowed while the query's lease lasts, and always for the annotator's last answer.
+    """
+    assignment = repo.assignment(session, query_id, annotator.id)
+    if assignment is None:
+        raise NotFound(f"query_id: query {query_id} was not served to you")
+    if assignment.choice is None or assignment.answered_at is None:
+        raise Conflict(f"query_id: query {query_id} is not answered yet (POST the answer first)")
+    rationale = normalise_rationale(body.rationale)
+    if assignment.choice == body.choice and assignment.rationale == rationale:
+        return assignment
+    project_id = session.get_one(Query, query_id).project_id
+    last = repo.last_answer_id(session, project_id, annotator.id)
+    if assignment.lease_until <= now and last != assignment.id:
+        raise Conflict("query_id: its lease has ended and it is not your last answer")
+    session.add(
+        AnnotationRevision(
+            annotation_id=assignment.id,
+            choice=assignment.choice,
+            rationale=assignment.rationale,
+            answered_at=assignment.answered_at,
+            revised_at=now,
+        )
+    )
+    assignment.choice, assignment.rationale, assignment.answered_at = body.choice, rationale, now
+    if rationale:
+        repo.upsert_rationale(session, project_id, rationale[:500], now)
+    session.flush()
+    return assignment
 
 
 _SPACES = re.compile(r"\s+")

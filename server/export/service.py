@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 import tempfile
-from collections.abc import Iterator, Sequence
+import uuid
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -12,14 +13,19 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from recouple_core.dataset import PreferenceData
-from server.db.models import Choice, Project, Segment
+from server.db.models import AnnotationRevision, Choice, PresentedOrder, Project, Segment
 from server.errors import InvalidInput
 from server.export.repository import LabelRow
 from server.labels import label_for, labelled_dataset, trajectory_arrays
 
 
-def jsonl_lines(rows: Sequence[LabelRow]) -> Iterator[str]:
-    """One JSON object per answer, skips and "both bad" included."""
+def jsonl_lines(
+    rows: Sequence[LabelRow], revisions: Mapping[uuid.UUID, Sequence[AnnotationRevision]]
+) -> Iterator[str]:
+    """One JSON object per answer (the latest), skips and "both bad" included.
+
+    ``revisions`` lists, per annotation, the answers it replaced (oldest first).
+    """
     for r in rows:
         a = r.annotation
         assert a.choice is not None
@@ -38,8 +44,19 @@ def jsonl_lines(rows: Sequence[LabelRow]) -> Iterator[str]:
             "shown_at": _iso(a.shown_at),
             "answered_at": _iso(a.answered_at),
             "replays": a.replays,
+            "revisions": [_revision_json(v, a.presented_order) for v in revisions.get(a.id, [])],
         }
         yield json.dumps(record) + "\n"
+
+
+def _revision_json(rev: AnnotationRevision, order: PresentedOrder) -> dict[str, Any]:
+    return {
+        "choice": rev.choice.value,
+        "label": label_for(rev.choice, order),
+        "rationale": rev.rationale,
+        "answered_at": _iso(rev.answered_at),
+        "revised_at": _iso(rev.revised_at),
+    }
 
 
 def _segment_json(segment: Segment, content_hash: str) -> dict[str, Any]:
@@ -55,8 +72,16 @@ def _iso(value: datetime | None) -> str | None:
     return value.isoformat() if value is not None else None
 
 
-def build_dataset(session: Session, project: Project, rows: Sequence[LabelRow]) -> PreferenceData:
-    """The labelled pairs (left/right/equal) as a validated ``PreferenceData``."""
+def build_dataset(
+    session: Session,
+    project: Project,
+    rows: Sequence[LabelRow],
+    excluded_annotators: Iterable[uuid.UUID] = (),
+) -> PreferenceData:
+    """The labelled pairs (left/right/equal) as a validated ``PreferenceData``.
+
+    ``excluded_annotators`` (whose rows the caller left out) is recorded in the metadata.
+    """
     kept = [r for r in rows if r.annotation.choice is not None and _label(r) is not None]
     if not kept:
         raise InvalidInput("project_id", "no left/right/equal answers to export yet")
@@ -70,6 +95,7 @@ def build_dataset(session: Session, project: Project, rows: Sequence[LabelRow]) 
         "annotation_ids": [str(r.annotation.id) for r in kept],
         "annotator_ids": [str(r.annotation.annotator_id) for r in kept],
         "dropped": dropped,
+        "excluded_annotators": sorted(str(a) for a in excluded_annotators),
     }
     return labelled_dataset(project, [(r.annotation, r.seg_a, r.seg_b) for r in kept], arrays, meta)
 

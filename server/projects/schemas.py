@@ -8,8 +8,11 @@ from datetime import datetime
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.db.models import ObservationKind, Role
+from server.fields import Integer
 
 DEFAULT_PROMPT = "Why is the one you chose better?"
+GUIDELINES_MAX = 20_000
+GUIDELINES_HELP = "Markdown shown to annotators on their first visit and behind the ? key"
 
 
 class ProjectCreate(BaseModel):
@@ -21,9 +24,9 @@ class ProjectCreate(BaseModel):
     task_text: str = Field(min_length=1, max_length=2000)
     rationale_prompt: str = Field(default=DEFAULT_PROMPT, min_length=1, max_length=500)
     observation_kind: ObservationKind = ObservationKind.STATE
-    observation_shape: list[int] = Field(min_length=1, max_length=3)
-    action_dim: int = Field(ge=1, le=1024)
-    segment_length: int = Field(ge=1, le=1000)
+    observation_shape: list[Integer] = Field(min_length=1, max_length=3)
+    action_dim: Integer = Field(ge=1, le=1024)
+    segment_length: Integer = Field(ge=1, le=1000)
     simulator: str | None = Field(
         default=None,
         pattern=r"^[a-z0-9_]+:[A-Za-z0-9_.\-]+$",
@@ -31,6 +34,11 @@ class ProjectCreate(BaseModel):
             "re-renders uploaded states: metaworld:<task> (push, push-wall, ...) or"
             " maniskill:<env id> (MS-Pick-Larger-v1, ...)"
         ),
+    )
+
+    guidelines: str = Field(default="", max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
+    render_size: int = Field(
+        default=256, ge=64, le=1024, description="side in pixels of simulator re-renders"
     )
 
     @model_validator(mode="after")
@@ -55,6 +63,14 @@ def _check_simulator(simulator: str) -> None:
         raise ValueError(f"simulator: {exc}") from None
 
 
+class ProjectUpdate(BaseModel):
+    """Changes to a project (admin): its guidelines."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    guidelines: str = Field(max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
+
+
 class ProjectRead(BaseModel):
     """A project as stored."""
 
@@ -69,6 +85,8 @@ class ProjectRead(BaseModel):
     action_dim: int
     segment_length: int
     simulator: str | None
+    guidelines: str
+    render_size: int
     created_at: datetime
 
 

@@ -4,32 +4,27 @@ from __future__ import annotations
 
 import threading
 import uuid
-from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request
-from pydantic import ValidationError
-from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from server.db.session import unit_of_work
-from server.deps import AdminDep, SessionDep, SettingsDep, bearer_token
-from server.errors import InvalidInput, describe_validation_errors
+from server.deps import AdminDep, ReadSessionDep, SessionDep, SettingsDep, bearer_token
 from server.projects.service import get_project
-from server.scoring import service
+from server.scoring import decoding, service
 from server.scoring.cache import ScorerCache
 from server.scoring.schemas import ScoreRequest, ScoreResponse, ScoringKeyCreate, ScoringKeyCreated
 from server.trajectories.router import read_limited_body
 
 router = APIRouter(tags=["scoring"])
 _CACHE_LOCK = threading.Lock()
-NPZ_TYPES = ("application/x-npz", "application/octet-stream", "application/zip")
 
 SCORE_DOC = {
     "requestBody": {
         "content": {
             "application/json": {"schema": ScoreRequest.model_json_schema()},
             "application/x-npz": {"schema": {"type": "string", "format": "binary"}},
+            decoding.FLOAT32_TYPE: {"schema": {"type": "string", "format": "binary"}},
         },
         "required": True,
     }
@@ -46,27 +41,7 @@ def get_scorer_cache(request: Request, settings: SettingsDep) -> ScorerCache:
     return cache
 
 
-def get_read_session(request: Request) -> Iterator[Session]:
-    """A read-only unit of work: scoring never takes SQLite's write lock."""
-    state = request.app.state
-    with unit_of_work(state.sessionmaker, state.dispatcher, read_only=True) as session:
-        yield session
-
-
 CacheDep = Annotated[ScorerCache, Depends(get_scorer_cache)]
-ReadSessionDep = Annotated[Session, Depends(get_read_session, scope="function")]
-
-
-def _parse(content: bytes, content_type: str) -> tuple[list[service.Item], ScoreRequest]:
-    if content_type.startswith(NPZ_TYPES):
-        return service.items_from_npz(content), ScoreRequest()
-    if not content_type.startswith("application/json"):
-        raise InvalidInput("content-type", "send application/json or application/x-npz")
-    try:
-        body = ScoreRequest.model_validate_json(content)
-    except ValidationError as exc:
-        raise InvalidInput("body", describe_validation_errors(exc.errors())) from exc
-    return service.items_from_json(body), body
 
 
 @router.post("/projects/{project_id}/score", response_model=ScoreResponse, openapi_extra=SCORE_DOC)
@@ -78,17 +53,17 @@ async def score_trajectories(
     cache: CacheDep,
 ) -> ScoreResponse:
     """Per-step rewards and returns (and, with a rationale, their parts) with the active model."""
-    token = bearer_token(request)
+    # The key is checked before the body is read: an unknown caller costs no memory.
+    project = await run_in_threadpool(service.authorise, session, bearer_token(request), project_id)
     content = await read_limited_body(request, settings.max_upload_bytes)
     rationale = request.query_params.get("rationale")
 
     def work() -> ScoreResponse:
-        project = service.authorise(session, token, project_id)
-        items, body = _parse(content, request.headers.get("content-type", ""))
-        service.validate(items, project, settings.max_trajectory_steps)
+        given = decoding.decode(content, request.headers, project, settings.max_decoded_bytes)
+        service.validate(given.items, project, settings.max_trajectory_steps)
         version = service.active_model(session, project)
         return service.score(
-            cache, version, project, items, body.rationale or rationale, body.task_text
+            cache, version, project, given.items, given.rationale or rationale, given.task_text
         )
 
     return await run_in_threadpool(work)

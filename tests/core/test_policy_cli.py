@@ -69,7 +69,6 @@ def run(capsys: pytest.CaptureFixture[str], *args: str | Path) -> tuple[int, str
 
 
 def test_relabel_train_eval(files: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
-    pytest.importorskip("minari")
     out = files["dir"] / "relabelled.npz"
     minari = str(files["dir"] / "minari")
     args = ("--out", out, "--minari-id", "recouple/play-v0")
