@@ -2,19 +2,33 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from alembic import command
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from playwright.sync_api import sync_playwright
 
+from server.config import Settings
+from tests.server.conftest import alembic_config, build_app
 from tests.server.factories import admin_token, auth, create_annotator_token, labelling_setup
 from tests.server.factories import next_query as serve_next
 from tests.server.live import serve
-from tests.web.test_annotator_page import CHROMIUM, FLAGS, page_app  # noqa: F401  (fixture)
+from tests.web.conftest import CHROMIUM, FLAGS
 
 pytestmark = pytest.mark.browser
+
+
+@pytest.fixture
+def page_app(tmp_path: Path) -> Iterator[tuple[FastAPI, TestClient]]:
+    """The app on a migrated SQLite file, with a client."""
+    url = f"sqlite:///{tmp_path / 'web.db'}"
+    command.upgrade(alembic_config(url), "head")
+    app = build_app(Settings(database_url=url, data_dir=tmp_path / "data", seed=0))
+    with TestClient(app) as client:
+        yield app, client
 
 
 def _answer_all(client: TestClient, token: str, project_id: str, choice: str) -> None:
@@ -28,7 +42,7 @@ def _answer_all(client: TestClient, token: str, project_id: str, choice: str) ->
 
 
 def test_quality_page_shows_the_report_and_saves_settings(
-    page_app: tuple[FastAPI, TestClient],  # noqa: F811
+    page_app: tuple[FastAPI, TestClient],
     tmp_path: Path,
 ) -> None:
     app, client = page_app
