@@ -9,14 +9,13 @@ import pytest
 from alembic import command
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
-from playwright.sync_api import sync_playwright
+from playwright.sync_api import Browser
 
 from server.config import Settings
 from tests.server.conftest import alembic_config, build_app
 from tests.server.factories import admin_token, auth, create_annotator_token, labelling_setup
 from tests.server.factories import next_query as serve_next
 from tests.server.live import serve
-from tests.web.conftest import CHROMIUM, FLAGS
 
 pytestmark = pytest.mark.browser
 
@@ -42,16 +41,14 @@ def _answer_all(client: TestClient, token: str, project_id: str, choice: str) ->
 
 
 def test_quality_page_shows_the_report_and_saves_settings(
-    page_app: tuple[FastAPI, TestClient],
-    tmp_path: Path,
+    page_app: tuple[FastAPI, TestClient], browser: Browser
 ) -> None:
     app, client = page_app
     admin, project_id, first = labelling_setup(client, app, n_pairs=3, required_annotations=2)
     second = create_annotator_token(client, admin, project_id, name="second")
     _answer_all(client, first, project_id, "left")
     _answer_all(client, second, project_id, "right")
-    with serve(app) as base, sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+    with serve(app) as base:
         page = browser.new_page()
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
@@ -65,7 +62,7 @@ def test_quality_page_shows_the_report_and_saves_settings(
         page.fill("#gold_rate", "0.1")
         page.click("#settings button[type=submit]")
         page.wait_for_function("() => document.getElementById('status').textContent === 'Saved.'")
-        browser.close()
+        page.close()
     assert errors == []
     stored = client.get(f"/api/v1/projects/{project_id}/quality-settings", headers=auth(admin))
     assert stored.json() == {"gold_rate": 0.1, "repeat_rate": 0.05, "exclude_flagged": True}
