@@ -4,7 +4,8 @@ Starts the service in its own process (uvicorn on 127.0.0.1, SQLite in a tempora
 unless --database-url is given), seeds a project with rendered trajectories and enough pairs,
 then lets N client threads label (next query, then submit) and prints p50/p99 per endpoint.
 
-    .venv/bin/python bench/api_latency.py [--labels 40] [--clients 1 20]
+    .venv/bin/python bench/api_latency.py [--labels 40] [--clients 1 20] [--open-pairs N]
+        [--during-pairs 10000]   # an admin creates pairs while the annotators label
 """
 
 from __future__ import annotations
@@ -37,8 +38,9 @@ from server.trajectories.arrays import TrajectoryArrays
 from server.trajectories.service import store_trajectories
 
 
-def seed(settings: Settings, n_pairs: int, n_annotators: int) -> tuple[str, list[str]]:
-    """A project with 8 rendered trajectories, ``n_pairs`` queries and annotator tokens."""
+def seed(settings: Settings, n_pairs: int, n_annotators: int) -> tuple[str, list[str], str]:
+    """A project with rendered trajectories (8, or more for large queues), ``n_pairs`` queries,
+    annotator tokens and an admin token."""
     upgrade_database(settings.resolved_database_url)
     factory = make_sessionmaker(make_engine(settings.resolved_database_url))
     dispatcher = ThreadDispatcher({RENDER_TRAJECTORY: make_render_job(factory, settings)})
@@ -59,18 +61,21 @@ def seed(settings: Settings, n_pairs: int, n_annotators: int) -> tuple[str, list
                 frames=rng.integers(0, 255, (100, 64, 64, 3), dtype=np.uint8),
                 source="bench",
             )
-            for _ in range(8)
+            for _ in range(max(8, n_pairs // 2000))  # 61 segments each: pairs stay sparse
         ]
         store_trajectories(session, settings, project, trajs)
-        make_pairs(session, project, PairsCreate(n_pairs=n_pairs, seed=0))
+        for first in range(0, n_pairs, 10_000):  # the request's bound on one creation
+            batch = PairsCreate(n_pairs=min(10_000, n_pairs - first), seed=first)
+            make_pairs(session, project, batch)
         project_id = str(project.id)
         tokens = [
             create_annotator(session, f"bench{i}", Role.ANNOTATOR, project.id)[1]
             for i in range(n_annotators)
         ]
+        admin = create_annotator(session, "bench-admin", Role.ADMIN, None)[1]
     dispatcher.wait()
     dispatcher.shutdown()
-    return project_id, tokens
+    return project_id, tokens, admin
 
 
 def free_port() -> int:
@@ -131,6 +136,15 @@ def label(
                 errors.append(resp.status_code)
 
 
+def create_pairs(base: str, project_id: str, admin: str, n: int, out: list[str]) -> None:
+    """POST one creation of ``n`` pairs; appends its status and duration to ``out``."""
+    t0 = time.perf_counter()
+    with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {admin}"}) as http:
+        body = {"n_pairs": n, "seed": 12345}
+        resp = http.post(f"/api/v1/projects/{project_id}/queries", json=body, timeout=600)
+    out.append(f"creation of {n} pairs: {resp.status_code} in {time.perf_counter() - t0:.1f} s")
+
+
 def run_level(base: str, project_id: str, tokens: list[str], labels: int) -> dict[str, list[float]]:
     """All clients label concurrently; returns the latencies per endpoint."""
     times: dict[str, list[float]] = {"next": [], "submit": []}
@@ -154,17 +168,23 @@ def main() -> int:
     parser.add_argument("--labels", type=int, default=40, help="labels per client")
     parser.add_argument("--clients", type=int, nargs="+", default=[1, 20])
     parser.add_argument("--database-url", default="", help="default: SQLite in a temp folder")
+    parser.add_argument(
+        "--open-pairs", type=int, default=0, help="queue size (default: what the levels label)"
+    )
+    parser.add_argument(
+        "--during-pairs", type=int, default=0, help="an admin creates this many pairs per level"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(database_url=args.database_url, data_dir=Path(tmp))
-        needed = sum(args.clients) * args.labels
-        project_id, tokens = seed(settings, needed, max(args.clients) * len(args.clients))
+        needed = max(sum(args.clients) * args.labels, args.open_pairs)
+        project_id, tokens, admin = seed(settings, needed, max(args.clients) * len(args.clients))
         port = free_port()
         server = start_server(settings, port)
         try:
             print(
                 f"database: {settings.resolved_database_url.split('://')[0]}, "
-                f"{args.labels} labels per client"
+                f"{args.labels} labels per client, {needed} open pairs"
             )
             print(
                 f"{'clients':>7} {'endpoint':>8} {'n':>5} {'p50 ms':>8} {'p99 ms':>8}"
@@ -173,13 +193,23 @@ def main() -> int:
             offset = 0
             for n in args.clients:
                 group, offset = tokens[offset : offset + n], offset + n
+                base = f"http://127.0.0.1:{port}"
+                created: list[str] = []
+                creator = threading.Thread(
+                    target=create_pairs, args=(base, project_id, admin, args.during_pairs, created)
+                )
+                if args.during_pairs:
+                    creator.start()
                 start = time.perf_counter()
-                times = run_level(f"http://127.0.0.1:{port}", project_id, group, args.labels)
+                times = run_level(base, project_id, group, args.labels)
                 rate = len(times["submit"]) / (time.perf_counter() - start)
                 for name, values in times.items():
                     ms = np.array(values) * 1000
                     p50, p99 = np.percentile(ms, 50), np.percentile(ms, 99)
                     print(f"{n:>7} {name:>8} {len(ms):>5} {p50:>8.1f} {p99:>8.1f} {rate:>9.1f}")
+                if args.during_pairs:
+                    creator.join()
+                    print(f"{'':>7} meanwhile {created[0]}")
         finally:
             server.terminate()
             server.wait(timeout=20)
