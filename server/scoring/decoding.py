@@ -8,6 +8,7 @@ floats. The raw body is the observations then the actions, C order, shaped by th
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -128,8 +129,8 @@ def _from_float32(content: bytes, shape_header: str, project: Project) -> list[I
     n, steps = (1, int(match[1])) if match[2] is None else (int(match[1]), int(match[2]))
     obs_shape = (n, steps, *project.observation_shape)
     act_shape = (n, steps, project.action_dim)
-    split = int(np.prod(obs_shape)) * 4
-    expected = split + int(np.prod(act_shape)) * 4
+    split = math.prod(obs_shape) * 4  # Python integers: no overflow for absurd headers
+    expected = split + math.prod(act_shape) * 4
     if len(content) != expected:
         raise InvalidInput(
             "body", f"{len(content)} bytes, expected {expected} for shape {n},{steps}"

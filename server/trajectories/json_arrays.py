@@ -8,6 +8,8 @@ time. Beyond the result, the transient memory is a few bytes per number, freed a
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from server.errors import InvalidInput
@@ -63,7 +65,7 @@ def _numbers(
     codes: np.ndarray, commas: np.ndarray, shape: tuple[int, ...], field: str
 ) -> np.ndarray:
     """The numbers in order, parsed a chunk of text at a time (cut at commas) into the result."""
-    out = np.empty(int(np.prod(shape)), np.float64)
+    out = np.empty(math.prod(shape), np.float64)
     cuts = commas[np.unique(np.searchsorted(commas, np.arange(1, len(codes), _CHUNK)))[:-1]]
     filled = 0
     for start, end in zip([-1, *cuts.tolist()], [*cuts.tolist(), len(codes)], strict=True):

@@ -134,7 +134,9 @@ def test_a_raw_float32_body_scores_as_json_does(
     json_resp = post(client, trained, {"trajectories": trajs})
     assert batch.json()["items"] == json_resp.json()["items"]
     assert single.json()["items"] == [json_resp.json()["items"][1]]
-    for shape, field in [("3,5", "body"), ("", "x-recouple-shape"), ("3,x", "x-recouple-shape")]:
+    bad_shapes = [("3,5", "body"), ("999999999,999999999", "body")]
+    bad_shapes += [("", "x-recouple-shape"), ("3,x", "x-recouple-shape")]
+    for shape, field in bad_shapes:
         bad = client.post(url, content=raw, headers={**headers, "x-recouple-shape": shape})
         assert bad.status_code == 422 and bad.json()["detail"].startswith(field + ":"), bad.text
 
