@@ -20,14 +20,13 @@ import numpy as np
 from server.db.models import Project
 from server.errors import InvalidInput
 from server.scoring.service import Item
-from server.trajectories.json_arrays import parse_array
+from server.trajectories.json_arrays import decode_json, parse_array
 from server.trajectories.npz import load_npz
 
 NPZ_TYPES = ("application/x-npz", "application/octet-stream", "application/zip")
 FLOAT32_TYPE = "application/x-recouple-float32"
 SHAPE_HEADER = "x-recouple-shape"
 NPZ_KEYS = ("obs", "actions", "act")
-_NON_FINITE = re.compile(rb"-?Infinity|NaN")
 _SHAPE = re.compile(r"^\s*(\d{1,9})\s*(?:,\s*(\d{1,9})\s*)?$")
 
 Text = Annotated[str, msgspec.Meta(max_length=2000)]
@@ -76,26 +75,8 @@ def decode(
 
 
 def _from_json(content: bytes) -> ScoreInput:
-    try:
-        body = _decode_json(content)
-    except msgspec.ValidationError as exc:
-        message, _, path = str(exc).partition(" - at `$")
-        field = path.rstrip("`").lstrip(".") or "body"
-        raise InvalidInput(field, message) from exc
-    except msgspec.DecodeError as exc:
-        raise InvalidInput("body", f"not valid UTF-8 JSON ({exc})") from exc
+    body = decode_json(_DECODER, content)
     return ScoreInput(_json_items(body), body.rationale, body.task_text)
-
-
-def _decode_json(content: bytes) -> _Body:
-    try:
-        return _DECODER.decode(content)
-    except msgspec.DecodeError:
-        if _NON_FINITE.search(content) is None:
-            raise
-    # Python's json module writes NaN and Infinity, which JSON lacks: read them as overflowing
-    # numbers, so the refusal names the field holding them rather than the whole body.
-    return _DECODER.decode(_NON_FINITE.sub(b"1e999", content))
 
 
 def _given(raw: msgspec.Raw) -> bool:

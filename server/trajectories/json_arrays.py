@@ -9,11 +9,15 @@ time. Beyond the result, the transient memory is a few bytes per number, freed a
 from __future__ import annotations
 
 import math
+import re
+from typing import TypeVar
 
+import msgspec
 import numpy as np
 
 from server.errors import InvalidInput
 
+T = TypeVar("T")
 _OPEN, _CLOSE, _COMMA = 1, 2, 3  # byte classes; 0 is everything else
 _CLASSES = np.zeros(256, np.uint8)
 _CLASSES[[ord("["), ord("]"), ord(",")]] = [_OPEN, _CLOSE, _COMMA]
@@ -111,5 +115,31 @@ def _dimension(kind: np.ndarray, depth: np.ndarray, level: int, ndim: int, field
     owner = np.cumsum(opens, dtype=np.int32) - 1  # the array at this level of each character
     per_array = np.bincount(owner[commas], minlength=int(opens.sum()))
     if (per_array != per_array[0]).any():
-        raise InvalidInput(field, "must be a rectangular array (rows of equal length)")
+        raise InvalidInput(field, "must be a rectangular array (ragged: rows of different lengths)")
     return int(per_array[0]) + 1
+
+
+_NON_FINITE = re.compile(rb"-?Infinity|NaN")
+
+
+def decode_json(decoder: msgspec.json.Decoder[T], content: bytes) -> T:
+    """``decoder.decode(content)``, reading JSON's missing NaN and Infinity as overflows.
+
+    Python's json module writes them; read as ``1e999`` (infinite), the refusal then names the
+    field that holds them rather than the whole body.
+
+    Raises:
+        InvalidInput: Not UTF-8 JSON, or a field of the wrong type (named by its path).
+    """
+    try:
+        try:
+            return decoder.decode(content)
+        except msgspec.DecodeError:
+            if _NON_FINITE.search(content) is None:
+                raise
+        return decoder.decode(_NON_FINITE.sub(b"1e999", content))
+    except msgspec.ValidationError as exc:
+        message, _, path = str(exc).partition(" - at `$")
+        raise InvalidInput(path.rstrip("`").lstrip(".") or "body", message) from exc
+    except msgspec.DecodeError as exc:
+        raise InvalidInput("body", f"not valid UTF-8 JSON ({exc})") from exc

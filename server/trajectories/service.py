@@ -2,46 +2,84 @@
 
 from __future__ import annotations
 
-import json
 import os
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
+import msgspec
 import numpy as np
-from pydantic import ValidationError
+from pydantic import TypeAdapter, ValidationError
 from sqlalchemy.orm import Session
 
 from server.config import Settings
 from server.db.models import Project, RenderStatus, Trajectory
 from server.errors import InvalidInput, NotFound, describe_validation_errors
+from server.fields import JsonObject
 from server.jobs import RENDER_TRAJECTORY, enqueue
 from server.rendering import frames_path
 from server.trajectories import arrays, blobs
 from server.trajectories import repository as repo
 from server.trajectories.arrays import TrajectoryArrays
+from server.trajectories.json_arrays import decode_json, parse_array
 from server.trajectories.npz import load_npz
-from server.trajectories.schemas import TrajectoryUpload
+from server.trajectories.schemas import Source
 
 NPZ_KEYS = frozenset({"obs", "actions", "states", "frames"})
 
 
+class _JsonTrajectory(msgspec.Struct, forbid_unknown_fields=True):
+    """``TrajectoryIn`` as msgspec reads it: the arrays kept as JSON text."""
+
+    obs: msgspec.Raw
+    actions: msgspec.Raw
+    states: msgspec.Raw = msgspec.Raw()
+    frames: msgspec.Raw = msgspec.Raw()
+    source: Any = "upload"
+    meta: Any = msgspec.field(default_factory=dict)
+
+
+class _JsonUpload(msgspec.Struct, forbid_unknown_fields=True):
+    trajectories: Annotated[list[_JsonTrajectory], msgspec.Meta(min_length=1, max_length=1000)]
+
+
+_UPLOAD = msgspec.json.Decoder(_JsonUpload)
+_SOURCE, _META = TypeAdapter(Source), TypeAdapter(JsonObject)
+
+
 def parse_json_upload(body: bytes, project: Project, max_steps: int) -> list[TrajectoryArrays]:
-    """Validate a JSON upload: ``{"trajectories": [{obs, actions, states?, frames?}, ...]}``."""
-    try:
-        payload = json.loads(body)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InvalidInput("body", f"not valid JSON ({exc})") from exc
-    try:
-        upload = TrajectoryUpload.model_validate(payload)
-    except ValidationError as exc:
-        raise InvalidInput("body", describe_validation_errors(exc.errors())) from exc
+    """Validate a JSON upload: ``{"trajectories": [{obs, actions, states?, frames?}, ...]}``.
+
+    The arrays are decoded straight to ``ndarray`` (no Python float lists).
+    """
+    upload = decode_json(_UPLOAD, body)
     out = []
     for i, item in enumerate(upload.trajectories):
-        checked = arrays.validate(item.model_dump(), project, max_steps, f"trajectories[{i}]")
-        out.append(_with_provenance(checked, item.source, item.meta))
+        where = f"trajectories[{i}]"
+        raw = {
+            key: parse_array(value, f"{where}.{key}") if _given(value) else None
+            for key, value in _raw_arrays(item).items()
+        }
+        checked = arrays.validate(raw, project, max_steps, where)
+        source = _checked(_SOURCE, item.source, f"{where}.source")
+        out.append(_with_provenance(checked, source, _checked(_META, item.meta, f"{where}.meta")))
     return out
+
+
+def _raw_arrays(item: _JsonTrajectory) -> dict[str, msgspec.Raw]:
+    return {"obs": item.obs, "actions": item.actions, "states": item.states, "frames": item.frames}
+
+
+def _given(raw: msgspec.Raw) -> bool:
+    return bool(raw) and bytes(raw) != b"null"
+
+
+def _checked(adapter: TypeAdapter[Any], value: Any, field: str) -> Any:
+    try:
+        return adapter.validate_python(value)
+    except ValidationError as exc:
+        raise InvalidInput(field, describe_validation_errors(exc.errors())) from exc
 
 
 def parse_npz_upload(

@@ -73,7 +73,9 @@ def test_json_upload_stores_renders_and_deduplicates(client: TestClient, app: Fa
         (lambda t: t.update(states=[[0.0]] * 12), "trajectories[1].states", "no simulator"),
         (lambda t: t.update(frames=[[[[300, 0, 0]]]] * 12), "trajectories[1].frames", "0..255"),
         (lambda t: t.update(frames=t["frames"][:5]), "trajectories[1].frames", "5 frames"),
-        (lambda t: t.update(extra=1), "trajectories.1.extra", "Extra inputs"),
+        (lambda t: t.update(extra=1), "trajectories[1]", "unknown field `extra`"),
+        (lambda t: t.update(source="a\x00b"), "trajectories[1].source", "NUL"),
+        (lambda t: t["obs"][0].__setitem__(0, True), "trajectories[1].obs", "numbers"),
     ],
 )
 def test_bad_uploads_are_refused_and_nothing_is_written(
