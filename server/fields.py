@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from pydantic import AfterValidator, BeforeValidator, Strict, StringConstraints
+from pydantic import AfterValidator, BeforeValidator, Field, Strict
 
 # The largest value an INTEGER column holds on PostgreSQL (and the bound of path numbers).
 MAX_INT32 = 2**31 - 1
@@ -49,7 +49,9 @@ def _storable_json(value: Any) -> Any:
     return value
 
 
-# The pattern puts "no NUL" into the schema, so a generated client never sends one; the
-# validator also refuses unpaired surrogates, which JSON can carry as escapes.
-Text = Annotated[str, StringConstraints(pattern=r"^[^\x00]*$"), AfterValidator(storable_text)]
+# "No NUL" is stated in the schema, so that a generated client never sends one; the validator
+# checks it (and unpaired surrogates, which JSON can carry as escapes) with a message that says so.
+NO_NUL = "^[^\\x00]*$"
+"""A JSON Schema pattern for text without NUL (PostgreSQL cannot store or compare it)."""
+Text = Annotated[str, AfterValidator(storable_text), Field(json_schema_extra={"pattern": NO_NUL})]
 JsonObject = Annotated[dict[str, Any], AfterValidator(_storable_json)]

@@ -37,6 +37,7 @@ from server.deps import (
     SettingsDep,
     UnitsOfWorkDep,
 )
+from server.fields import NO_NUL
 from server.projects.service import get_project
 
 router = APIRouter(tags=["annotation"])
@@ -147,7 +148,7 @@ def list_rationales(
     project_id: uuid.UUID,
     session: SessionDep,
     caller: CurrentAnnotator,
-    prefix: str = Query(default="", max_length=200),
+    prefix: str = Query(default="", max_length=200, pattern=NO_NUL),
     limit: int = Query(default=8, ge=1, le=50),
 ) -> RationaleList:
     """Earlier rationales containing ``prefix``: those starting with it first, then by use."""

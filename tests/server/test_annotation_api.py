@@ -290,3 +290,13 @@ def test_revising_needs_an_answer_a_lease_or_the_last_answer(
     resp = _revise(client, token, first, choice="right")
     assert resp.status_code == 409 and "lease has ended" in resp.json()["detail"]
     assert _revise(client, token, second, choice="right").status_code == 200
+
+
+def test_a_suggestion_prefix_with_nul_is_refused_naming_it(
+    client: TestClient, app: FastAPI
+) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=1)
+    url = f"/api/v1/projects/{project_id}/rationales"
+    resp = client.get(url, params={"prefix": "a\x00b"}, headers=auth(token))
+    assert resp.status_code == 422 and resp.json()["detail"].startswith("prefix"), resp.text
+    assert client.get(url, params={"prefix": "a b"}, headers=auth(token)).status_code == 200
