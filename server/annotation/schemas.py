@@ -121,7 +121,7 @@ class AnnotationUpdate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     choice: Choice
-    rationale: str = Field(default="", max_length=2000)
+    rationale: Text = Field(default="", max_length=2000)
 
 
 class AnnotationRead(BaseModel):

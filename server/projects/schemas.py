@@ -39,7 +39,7 @@ class ProjectCreate(BaseModel):
         ),
     )
 
-    guidelines: str = Field(default="", max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
+    guidelines: Text = Field(default="", max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
     render_size: int = Field(
         default=256, ge=64, le=1024, description="side in pixels of simulator re-renders"
     )
@@ -71,7 +71,7 @@ class ProjectUpdate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    guidelines: str = Field(max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
+    guidelines: Text = Field(max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
 
 
 class ProjectRead(BaseModel):

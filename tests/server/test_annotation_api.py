@@ -300,3 +300,13 @@ def test_a_suggestion_prefix_with_nul_is_refused_naming_it(
     resp = client.get(url, params={"prefix": "a\x00b"}, headers=auth(token))
     assert resp.status_code == 422 and resp.json()["detail"].startswith("prefix"), resp.text
     assert client.get(url, params={"prefix": "a b"}, headers=auth(token)).status_code == 200
+
+
+def test_a_revised_reason_with_nul_is_refused(client: TestClient, app: FastAPI) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=1)
+    query_id = next_query(client, token, project_id)["query"]["query_id"]
+    body = {"choice": "left", "rationale": "ok"}
+    url = f"/api/v1/queries/{query_id}/annotation"
+    assert client.post(url, json=body, headers=auth(token)).status_code == 201
+    resp = _revise(client, token, query_id, rationale="a\x00b")
+    assert resp.status_code == 422 and "rationale" in resp.json()["detail"], resp.text

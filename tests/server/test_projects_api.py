@@ -151,3 +151,21 @@ def test_guidelines_are_set_by_an_admin_and_read_by_annotators(
     assert resp.status_code == 422 and resp.json()["detail"].startswith("guidelines")
     resp = client.patch(url, json={"name": "renamed"}, headers=auth(admin))
     assert resp.status_code == 422
+
+
+def test_guidelines_with_nul_are_refused_naming_the_field(client: TestClient, app: FastAPI) -> None:
+    admin = admin_token(app)
+    body = {
+        "name": "nul",
+        "task_text": "t",
+        "observation_shape": [4],
+        "action_dim": 2,
+        "segment_length": 2,
+        "guidelines": "a\x00b",
+    }
+    resp = client.post("/api/v1/projects", json=body, headers=auth(admin))
+    assert resp.status_code == 422 and "guidelines" in resp.json()["detail"], resp.text
+    project = create_project(client, admin)
+    url = f"/api/v1/projects/{project['id']}"
+    resp = client.patch(url, json={"guidelines": "a\x00b"}, headers=auth(admin))
+    assert resp.status_code == 422 and "guidelines" in resp.json()["detail"], resp.text

@@ -7,6 +7,7 @@ labelled project so that requests reach the logic behind the 404s.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +45,9 @@ schemathesis.serializer.alias(
 # query must be one of the project's). A 422 there is right
 # for schema-valid data, so "schema-valid data is accepted" does not apply to them.
 MAX_EXAMPLES = 12  # per operation and generation mode: about a minute per database
+# The same examples every run (hypothesis derives them from the test), so that a red run is
+# reproducible and CI does not turn red by chance; RECOUPLE_FUZZ_RANDOM=1 explores new ones.
+DERANDOMIZE = os.environ.get("RECOUPLE_FUZZ_RANDOM", "") != "1"
 SEMANTIC_BODIES = {
     "POST /api/v1/projects",
     "POST /api/v1/projects/{project_id}/trajectories",
@@ -98,6 +102,7 @@ def _check_operation(
     @given(case=operation.as_strategy(mode, path_parameters=fixed))
     @settings(
         max_examples=MAX_EXAMPLES,
+        derandomize=DERANDOMIZE,
         deadline=None,
         database=None,
         suppress_health_check=list(HealthCheck),
