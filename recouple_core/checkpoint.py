@@ -78,9 +78,21 @@ def save_checkpoint(
         "normalization": stats,
         **(extra or {}),
     }
+    return write_checkpoint_dir(path, state, config)
+
+
+def write_checkpoint_dir(
+    path: Path, state: dict[str, torch.Tensor], config: dict[str, Any], weights: str = WEIGHTS
+) -> Path:
+    """Write ``state`` (safetensors, as ``weights``) and ``config`` (JSON, ``config.json``) as
+    directory ``path``, atomically.
+
+    The files go to a temporary directory beside ``path``, renamed into place (replacing an
+    existing ``path``), so a reader never sees half a checkpoint.
+    """
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
-        save_file(state, str(tmp / WEIGHTS))
+        save_file(state, str(tmp / weights))
         (tmp / CONFIG).write_text(json.dumps(config, indent=2, default=str))
         if path.exists():
             shutil.rmtree(path)

@@ -8,17 +8,15 @@ directory beside the target and renamed into place.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
+from recouple_core.checkpoint import write_checkpoint_dir
 from recouple_core.policy.networks import DeterministicActor
 
 FORMAT_VERSION = 1
@@ -82,17 +80,7 @@ def save_policy(
         **extra,
     }
     state = {k: v.detach().cpu().contiguous() for k, v in actor.state_dict().items()}
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-    try:
-        save_file(state, str(tmp / WEIGHTS))
-        (tmp / CONFIG).write_text(json.dumps(config, indent=1, default=str))
-        if path.exists():
-            shutil.rmtree(path)
-        os.replace(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return path
+    return write_checkpoint_dir(path, state, config, weights=WEIGHTS)
 
 
 def load_policy(path: str | Path, device: str = "cpu") -> Policy:
