@@ -23,6 +23,11 @@ class Settings(BaseSettings):
         default=256 * 1024 * 1024, gt=0, description="what the arrays of an .npz body may expand to"
     )
     max_trajectory_steps: int = Field(default=5000, gt=0)
+    max_json_bytes: int = Field(
+        default=1024 * 1024,
+        gt=0,
+        description="the largest body of a write route other than uploads and /score",
+    )
     scoring_cache_seconds: float = Field(
         default=2.0,
         ge=0,

@@ -11,6 +11,7 @@ from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.annotation.router import router as annotation_router
+from server.body_limit import JsonBodyLimit
 from server.config import Settings, get_settings
 from server.db.session import engine_from_settings, make_sessionmaker
 from server.errors import ERROR_RESPONSES, register_exception_handlers
@@ -53,6 +54,7 @@ def create_app(
     app.state.rng = random.Random(settings.seed)
     app.state.scoring_grants = GrantCache(settings.scoring_cache_seconds)
     register_exception_handlers(app)
+    app.add_middleware(JsonBodyLimit, limit=settings.max_json_bytes)
     app.include_router(_api_router(), prefix=API_PREFIX, responses=ERROR_RESPONSES)
     if settings.web_dir.is_dir():
         app.mount("/web", StaticFiles(directory=settings.web_dir, html=True), name="web")

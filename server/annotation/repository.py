@@ -10,9 +10,18 @@ from typing import Any, cast
 import sqlalchemy as sa
 from sqlalchemy import func, select
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Mapped, Session
 
-from server.db.models import Annotation, Query, RationaleTerm, RenderStatus, Segment, Trajectory
+from server.db.models import (
+    Annotation,
+    Annotator,
+    Project,
+    Query,
+    RationaleTerm,
+    RenderStatus,
+    Segment,
+    Trajectory,
+)
 
 SegmentKey = tuple[uuid.UUID, int, int]  # (trajectory id, start, end)
 
@@ -34,10 +43,33 @@ def ensure_segments(session: Session, keys: Collection[SegmentKey]) -> dict[Segm
     return {(t, a, b): sid for sid, t, a, b in found}
 
 
-def insert_queries(session: Session, rows: Sequence[dict[str, object]]) -> None:
-    """Insert query rows (with their ids) in one executemany."""
+def insert_queries(session: Session, rows: Sequence[dict[str, Any]]) -> None:
+    """Insert query rows (with their ids) in one executemany, counting those asking for labels.
+
+    Every query that asks for labels is inserted here (generated gold pairs and repeats ask
+    for none), so ``Project.labelled_pair_count`` stays the number of such queries.
+    """
     table = cast(sa.Table, Query.__table__)
     session.connection().execute(sa.insert(table), rows)  # Core: no ORM bookkeeping
+    counts: dict[uuid.UUID, int] = {}
+    for row in rows:
+        if int(row["required_annotations"]) > 0:
+            counts[row["project_id"]] = counts.get(row["project_id"], 0) + 1
+    for project_id, n in counts.items():
+        count_labelled_pairs(session, project_id, n)
+
+
+def count_labelled_pairs(session: Session, project_id: uuid.UUID, change: int) -> None:
+    """Add ``change`` to the project's count of queries that ask for labels.
+
+    Called by :func:`insert_queries` and when a query stops asking for labels (marked gold).
+    """
+    session.execute(
+        sa.update(Project)
+        .where(Project.id == project_id)
+        .values(labelled_pair_count=Project.labelled_pair_count + change)
+        .execution_options(synchronize_session=False)
+    )
 
 
 def _active(now: datetime) -> sa.ColumnElement[bool]:
@@ -51,11 +83,18 @@ def active_count(session: Session, query_id: uuid.UUID, now: datetime) -> int:
     return int(session.scalar(stmt) or 0)
 
 
-def _ready_segments() -> sa.Select[uuid.UUID]:
-    return (
+def segment_ready(
+    segment_id: sa.ColumnElement[uuid.UUID] | Mapped[uuid.UUID],
+) -> sa.ColumnElement[bool]:
+    """Whether the segment's video is rendered: one primary-key lookup per candidate row.
+
+    Correlated rather than ``IN (every ready segment)``, which SQLite materialised by scanning
+    all trajectories on every lease.
+    """
+    return sa.exists(
         select(Segment.id)
         .join(Trajectory, Trajectory.id == Segment.trajectory_id)
-        .where(Trajectory.render_status == RenderStatus.READY)
+        .where(Segment.id == segment_id, Trajectory.render_status == RenderStatus.READY)
     )
 
 
@@ -70,6 +109,9 @@ def lock_candidates(
 ) -> list[Query]:
     """Queries this annotator never got, with room left and both videos ready, row-locked.
 
+    Read in serving order through ``ix_queries_serving``, so the database stops at the first
+    ``limit`` matches instead of sorting the whole queue.
+
     On PostgreSQL ``skip_locked`` passes over rows another request holds (``False`` waits for
     them); SQLite serialises writers instead. The caller re-checks the quota after locking.
     """
@@ -83,8 +125,8 @@ def lock_candidates(
             Query.project_id == project_id,
             ~sa.exists(mine),
             held.scalar_subquery() < Query.required_annotations,
-            Query.segment_a_id.in_(_ready_segments()),
-            Query.segment_b_id.in_(_ready_segments()),
+            segment_ready(Query.segment_a_id),
+            segment_ready(Query.segment_b_id),
         )
         .order_by(Query.priority.desc(), Query.created_at, Query.id)
         .limit(limit)
@@ -208,32 +250,51 @@ def segments_by_id(session: Session, ids: Sequence[uuid.UUID]) -> dict[uuid.UUID
     return {s.id: s for s in session.scalars(select(Segment).where(Segment.id.in_(ids)))}
 
 
+def _in_project(project_id: uuid.UUID) -> sa.ColumnElement[bool]:
+    """The annotation's query belongs to the project: one primary-key lookup per annotation."""
+    return sa.exists(
+        select(Query.id).where(Query.id == Annotation.query_id, Query.project_id == project_id)
+    )
+
+
 def annotator_progress(
     session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID, now: datetime
 ) -> tuple[int, int]:
-    """(queries the annotator answered, queries open to it: held by it or with room left)."""
-    mine = (
-        select(Annotation.choice.is_not(None), Annotation.lease_until > now)
-        .join(Query, Query.id == Annotation.query_id)
-        .where(Query.project_id == project_id, Annotation.annotator_id == annotator_id)
+    """(queries the annotator answered, queries open to it: held by it or with room left).
+
+    Open = the project's pairs that ask for labels (``Project.labelled_pair_count``) less those
+    closed to this annotator (ever served to it, or held or answered by their quota of
+    others), read from the annotations of the project's annotators: the cost follows the
+    labels given, not the queue's size. Gold pairs and repeats ask for no label of their own,
+    so they are neither counted nor closed. Reading them through a join from the queries let
+    SQLite's planner start from the project's queries and read the whole queue.
+    """
+    mine = select(Annotation.choice.is_not(None), Annotation.lease_until > now).where(
+        Annotation.annotator_id == annotator_id, _in_project(project_id)
     )
     rows = session.execute(mine).all()
     answered = sum(1 for done, _ in rows if done)
     holding = sum(1 for done, leased in rows if not done and leased)
-    held = select(func.count()).where(Annotation.query_id == Query.id, _active(now))
-    ever_mine = select(Annotation.id).where(
-        Annotation.query_id == Query.id, Annotation.annotator_id == annotator_id
+    required = (
+        select(Query.required_annotations).where(Query.id == Annotation.query_id).scalar_subquery()
     )
-    room = session.scalar(
-        select(func.count())
-        .select_from(Query)
-        .where(
-            Query.project_id == project_id,
-            ~sa.exists(ever_mine),
-            held.scalar_subquery() < Query.required_annotations,
+    is_mine = sa.case((Annotation.annotator_id == annotator_id, 1), else_=0)
+    is_active = sa.case((_active(now), 1), else_=0)
+    project_annotators = select(Annotator.id).where(Annotator.project_id == project_id)
+    closed = (
+        select(Annotation.query_id)
+        .where(Annotation.annotator_id.in_(project_annotators), _in_project(project_id))
+        .group_by(Annotation.query_id)
+        .having(
+            func.max(required) > 0,  # gold pairs and repeats are not in the count
+            sa.or_(func.sum(is_mine) > 0, func.sum(is_active) >= func.max(required)),
         )
+        .subquery()
     )
-    return answered, holding + int(room or 0)
+    n_closed = int(session.scalar(select(func.count()).select_from(closed)) or 0)
+    total = select(Project.labelled_pair_count).where(Project.id == project_id)
+    room = int(session.scalar(total) or 0) - n_closed
+    return answered, holding + room
 
 
 def query_count(session: Session, project_id: uuid.UUID) -> int:

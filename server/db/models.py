@@ -77,6 +77,9 @@ class Project(IDMixin, TimestampMixin, Base):
     guidelines: Mapped[str] = mapped_column(sa.Text, nullable=False, server_default="")
     # Side in pixels of simulator re-renders (uploaded frames are shown as uploaded).
     render_size: Mapped[int] = mapped_column(sa.Integer, nullable=False, server_default="256")
+    # Pairs that ask for labels (required_annotations > 0), kept by insert_queries, so that an
+    # annotator's "open" count does not count the queue on every next-query.
+    labelled_pair_count: Mapped[int] = mapped_column(sa.Integer, nullable=False, server_default="0")
 
 
 class Annotator(IDMixin, TimestampMixin, Base):
@@ -138,6 +141,11 @@ class Query(IDMixin, TimestampMixin, Base):
     """A pair of segments to compare, how it was chosen and how many labels it needs."""
 
     __tablename__ = "queries"
+    __table_args__ = (
+        # The serving order of lock_candidates, so a lease reads the head of the queue instead
+        # of sorting every open pair (issue 18: next-query cost independent of the queue size).
+        sa.Index("ix_queries_serving", "project_id", sa.desc("priority"), "created_at", "id"),
+    )
 
     project_id: Mapped[uuid.UUID] = mapped_column(
         sa.ForeignKey("projects.id", ondelete="CASCADE"), nullable=False, index=True

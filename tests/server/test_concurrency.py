@@ -13,6 +13,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from server.db.models import Annotation
+from server.db.quality_models import RepeatCheck
 from tests.server.factories import auth, create_annotator_token, labelling_setup
 from tests.server.live import serve
 
@@ -68,14 +69,20 @@ def test_twenty_concurrent_annotators(client: TestClient, app: FastAPI) -> None:
             t.join(timeout=240)
     assert not any(t.is_alive() for t in threads)
     assert all(s < 500 for s in statuses), Counter(statuses)
-    assert len(acked) == N_QUERIES * REQUIRED
-    pairs = [(tok, q) for tok, q, _ in acked]
-    assert len(set(pairs)) == len(pairs)  # no query answered twice by one annotator
     with app.state.sessionmaker() as session:
         rows = session.execute(
             sa.select(Annotation.query_id, Annotation.choice).where(Annotation.choice.is_not(None))
         ).all()
+        # The project's default quality settings serve repeats (5%): each is a fresh query,
+        # answered once by the annotator of the answer it repeats, beside the quota.
+        repeats = {str(q) for q in session.scalars(sa.select(RepeatCheck.query_id))}
+    regular = [a for a in acked if a[1] not in repeats]
+    assert len(regular) == N_QUERIES * REQUIRED
+    assert len(acked) - len(regular) == len(repeats)
+    pairs = [(tok, q) for tok, q, _ in acked]
+    assert len(set(pairs)) == len(pairs)  # no query answered twice by one annotator
     stored = Counter((str(q), c.value) for q, c in rows)
     assert stored == Counter((q, c) for _, q, c in acked)
     per_query = Counter(str(q) for q, _ in rows)
-    assert set(per_query.values()) == {REQUIRED}
+    assert {n for q, n in per_query.items() if q not in repeats} == {REQUIRED}
+    assert all(per_query[q] == 1 for q in repeats)

@@ -14,6 +14,7 @@ from datetime import timedelta
 import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
+from server.annotation.repository import count_labelled_pairs
 from server.db.base import utcnow
 from server.db.models import (
     Annotation,
@@ -130,6 +131,7 @@ def _answer(
     )
     session.add(query)
     session.flush()
+    count_labelled_pairs(session, seeded.project_id, 1)
     a_better = a[1] > b[1]
     choice = Choice.LEFT if a_better == a_left else Choice.RIGHT
     now = utcnow()

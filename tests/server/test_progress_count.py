@@ -1,0 +1,105 @@
+"""An annotator's "open" count, kept without counting the queue, against the count done slowly."""
+
+from __future__ import annotations
+
+import random
+import uuid
+from datetime import datetime
+
+import sqlalchemy as sa
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+from sqlalchemy.orm import Session
+
+from server.db.base import utcnow
+from server.db.models import Annotation, Annotator, Query
+from tests.server.factories import auth, create_annotator_token, labelling_setup, make_pairs
+
+
+def _open_by_scanning(session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID) -> int:
+    """The definition, one correlated count per query: held by the annotator, or never served
+    to it with fewer active assignments (answered, or leased and unexpired) than it asks for."""
+    now = utcnow()
+    active = sa.or_(Annotation.choice.is_not(None), Annotation.lease_until > now)
+    held = sa.select(sa.func.count()).where(Annotation.query_id == Query.id, active)
+    mine = sa.select(Annotation.id).where(
+        Annotation.query_id == Query.id, Annotation.annotator_id == annotator_id
+    )
+    room = session.scalar(
+        sa.select(sa.func.count()).where(
+            Query.project_id == project_id,
+            ~sa.exists(mine),
+            held.scalar_subquery() < Query.required_annotations,
+        )
+    )
+    holding = session.scalar(
+        sa.select(sa.func.count())
+        .select_from(Annotation)
+        .join(Query, Query.id == Annotation.query_id)
+        .where(
+            Query.project_id == project_id,
+            Annotation.annotator_id == annotator_id,
+            Annotation.choice.is_(None),
+            Annotation.lease_until > now,
+        )
+    )
+    return int(room or 0) + int(holding or 0)
+
+
+def _expire_one(app: FastAPI, rng: random.Random, now: datetime) -> None:
+    with app.state.sessionmaker() as session, session.begin():
+        leased = session.scalars(
+            sa.select(Annotation).where(Annotation.choice.is_(None), Annotation.lease_until > now)
+        ).all()
+        if leased:
+            row = leased[rng.randrange(len(leased))]
+            row.lease_until = row.shown_at
+
+
+def test_open_count_matches_the_queue_scan_through_leases_answers_expiry_and_checks(
+    client: TestClient, app: FastAPI
+) -> None:
+    admin, project_id, first = labelling_setup(client, app, n_traj=4, n_pairs=8)
+    make_pairs(client, admin, project_id, 6, seed=3, required_annotations=2, priority=1)
+    tokens = [first, create_annotator_token(client, admin, project_id, name="second")]
+    tokens.append(create_annotator_token(client, admin, project_id, name="third"))
+    with app.state.sessionmaker() as session:
+        some = [str(q) for q in session.scalars(sa.select(Query.id).order_by(Query.id).limit(2))]
+        names = dict(session.execute(sa.select(Annotator.name, Annotator.id)).all())
+    for query_id in some:  # regular pairs marked gold keep asking for labels
+        resp = client.post(
+            f"/api/v1/projects/{project_id}/gold-pairs",
+            json={"query_id": query_id, "answer": "a"},
+            headers=auth(admin),
+        )
+        assert resp.status_code == 201, resp.text
+    settings = {"gold_rate": 0.2, "repeat_rate": 0.3}
+    resp = client.put(
+        f"/api/v1/projects/{project_id}/quality-settings", json=settings, headers=auth(admin)
+    )
+    assert resp.status_code == 200, resp.text
+    rng = random.Random(0)
+    checked = 0
+    for step in range(60):
+        i = rng.randrange(len(tokens))
+        resp = client.post(
+            f"/api/v1/projects/{project_id}/queries/next", json={}, headers=auth(tokens[i])
+        )
+        assert resp.status_code == 200, resp.text
+        body = resp.json()
+        name = ["ann", "second", "third"][i]
+        with app.state.sessionmaker() as session:
+            expected = _open_by_scanning(session, uuid.UUID(project_id), names[name])
+        assert body["progress"]["open"] == expected, (step, name)
+        checked += 1
+        query = body["query"]
+        if query is not None and rng.random() < 0.7:
+            resp = client.post(
+                f"/api/v1/queries/{query['query_id']}/annotation",
+                json={"choice": rng.choice(["left", "right", "equal"])},
+                headers=auth(tokens[i]),
+            )
+            assert resp.status_code == 201, resp.text
+        if rng.random() < 0.2:
+            _expire_one(app, rng, utcnow())
+    assert checked == 60
