@@ -2,8 +2,10 @@
 
 :func:`render_trajectory` is a plain, idempotent job: it reads the trajectory, gets its frames
 (uploaded frames, image observations, or a simulator re-render of stored states), encodes an
-MP4 named by a content hash (so equal inputs are encoded once) and records the result. The API
-enqueues it by name (:data:`server.jobs.RENDER_TRAJECTORY`) after commit; with the Celery
+MP4 named by a content hash (so equal inputs are encoded once) and records the result. Frames
+smaller than the project's ``render_size`` are enlarged by a whole factor, nearest neighbour
+(:func:`server.video.upscale_factor`), so every video is shown at about the project's size. The
+API enqueues it by name (:data:`server.jobs.RENDER_TRAJECTORY`) after commit; with the Celery
 dispatcher the worker's task ``recouple.render_trajectory`` runs it (``worker.tasks``), otherwise
 the in-process :class:`server.jobs.ThreadDispatcher` does. This module imports no FastAPI (an
 import-linter contract), so the worker can import it.
@@ -29,7 +31,7 @@ from server.db.models import Project, RenderStatus, Trajectory
 from server.jobs import RENDER_TRAJECTORY, JobDispatcher
 from server.trajectories.blobs import unpack
 from server.trajectories.repository import pending_ids
-from server.video import encode_mp4
+from server.video import encode_mp4, upscale_factor
 
 log = logging.getLogger(__name__)
 
@@ -72,9 +74,10 @@ def video_path(settings: Settings, video_hash: str) -> Path:
 
 
 def video_hash_for(trajectory: Trajectory, project: Project, fps: int) -> str:
-    """Hash of everything the video depends on: its frames (or states and size), fps, encoder."""
+    """Hash of everything the video depends on: frames (or states), render size, fps, encoder."""
     rendered = f"{trajectory.content_hash}:{project.simulator}:{project.render_size}"
-    source = trajectory.frames_hash or rendered
+    uploaded = f"{trajectory.frames_hash}:x{project.render_size}"
+    source = uploaded if trajectory.frames_hash else rendered
     return hashlib.sha256(f"{source}:{fps}:{RENDER_VERSION}".encode()).hexdigest()
 
 
@@ -107,7 +110,9 @@ def render_trajectory(
     try:
         path = video_path(settings, job.target)
         if not path.is_file():
-            encode_mp4(_frames_of(job, settings, renderer), path, settings.video_fps)
+            frames = _frames_of(job, settings, renderer)
+            scale = upscale_factor(frames.shape[1], frames.shape[2], job.size)
+            encode_mp4(frames, path, settings.video_fps, scale)
             outcome = RenderOutcome.RENDERED
     except Exception as exc:
         log.exception("rendering trajectory %s failed", trajectory_id)

@@ -158,6 +158,24 @@ def last_answer_id(
     return session.scalar(stmt)
 
 
+def revisable_answers(
+    session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID, now: datetime, limit: int
+) -> list[Annotation]:
+    """The annotator's answers in the project whose lease has not ended, and its last answer,
+    newest first (at most ``limit``)."""
+    last = last_answer_id(session, project_id, annotator_id)
+    stmt = (
+        select(Annotation)
+        .join(Query, Query.id == Annotation.query_id)
+        .where(Query.project_id == project_id, Annotation.annotator_id == annotator_id)
+        .where(Annotation.answered_at.is_not(None))
+        .where(sa.or_(Annotation.lease_until > now, Annotation.id == last))
+        .order_by(Annotation.answered_at.desc(), Annotation.id.desc())
+        .limit(limit)
+    )
+    return list(session.scalars(stmt))
+
+
 def upsert_rationale(session: Session, project_id: uuid.UUID, text: str, now: datetime) -> None:
     """Count one more use of ``text`` in the project's vocabulary (insert or increment)."""
     stmt = _insert(session)(RationaleTerm).values(

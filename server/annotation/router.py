@@ -6,6 +6,7 @@ import uuid
 from datetime import timedelta
 
 from fastapi import APIRouter, Query, Response
+from sqlalchemy.orm import Session
 
 from recouple_core.encoders.language import load_language_encoder
 from server.annotation import repository as repo
@@ -23,11 +24,12 @@ from server.annotation.schemas import (
     Progress,
     RationaleList,
     RationaleSuggestion,
+    RecentAnswer,
+    RecentAnswers,
     ServedQuery,
-    ShownSide,
 )
 from server.db.base import utcnow
-from server.db.models import Segment
+from server.db.models import Annotation, Project
 from server.deps import (
     CurrentAnnotator,
     ReadingAdminDep,
@@ -38,6 +40,7 @@ from server.deps import (
     UnitsOfWorkDep,
 )
 from server.fields import NO_NUL
+from server.projects.examples import shown_side
 from server.projects.service import get_project
 
 router = APIRouter(tags=["annotation"])
@@ -84,26 +87,52 @@ def next_query(
     if assignment is None:
         reason = "no open queries" if open_ == 0 else "open queries are waiting for their videos"
         return NextQuery(query=None, progress=progress, reason=reason)
+    return NextQuery(
+        query=_served(session, project, assignment, settings.video_fps), progress=progress
+    )
+
+
+def _served(session: Session, project: Project, assignment: Annotation, fps: int) -> ServedQuery:
+    """The assignment's query as its annotator sees it (sides in the order it was shown)."""
     query, left, right = service.shown_segments(session, assignment)
-    served = ServedQuery(
+    return ServedQuery(
         query_id=query.id,
         task_text=project.task_text,
         rationale_prompt=project.rationale_prompt,
-        fps=settings.video_fps,
-        left=_side(left, settings.video_fps),
-        right=_side(right, settings.video_fps),
+        fps=fps,
+        left=shown_side(left, fps),
+        right=shown_side(right, fps),
         lease_until=assignment.lease_until,
     )
-    return NextQuery(query=served, progress=progress)
 
 
-def _side(segment: Segment, fps: int) -> ShownSide:
-    return ShownSide(
-        video_url=f"/api/v1/trajectories/{segment.trajectory_id}/video",
-        start_time=segment.start / fps,
-        end_time=segment.end / fps,
-        steps=segment.end - segment.start,
-    )
+@router.get("/projects/{project_id}/annotations/recent", response_model=RecentAnswers)
+def recent_answers(
+    project_id: uuid.UUID,
+    session: SessionDep,
+    settings: SettingsDep,
+    caller: CurrentAnnotator,
+    limit: int = Query(default=10, ge=1, le=50),
+) -> RecentAnswers:
+    """The caller's answers that can still be changed (``PUT /queries/{id}/annotation``): those
+    whose lease has not ended, and the last one; newest first, with the pair as it was shown."""
+    project = get_project(session, project_id, caller)
+    now, last = utcnow(), repo.last_answer_id(session, project.id, caller.id)
+    items = []
+    for a in repo.revisable_answers(session, project.id, caller.id, now, limit):
+        assert a.choice is not None and a.answered_at is not None  # answered ones only
+        until = a.lease_until if a.lease_until > now or a.id != last else None
+        served = _served(session, project, a, settings.video_fps)
+        items.append(
+            RecentAnswer(
+                query=served,
+                choice=a.choice,
+                rationale=a.rationale,
+                answered_at=a.answered_at,
+                revisable_until=until,
+            )
+        )
+    return RecentAnswers(items=items)
 
 
 @router.get("/projects/{project_id}/progress", response_model=Progress)

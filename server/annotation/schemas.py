@@ -140,6 +140,25 @@ class AnnotationRead(BaseModel):
     idempotency_key: str | None
 
 
+class RecentAnswer(BaseModel):
+    """One of the caller's answers that can still be changed, with the pair as it was shown."""
+
+    query: ServedQuery
+    choice: Choice
+    rationale: str
+    answered_at: datetime
+    revisable_until: datetime | None = Field(
+        description="when its lease ends; null for the last answer past its lease (it stays"
+        " revisable until the next answer)"
+    )
+
+
+class RecentAnswers(BaseModel):
+    """The caller's revisable answers in a project, newest first."""
+
+    items: list[RecentAnswer]
+
+
 class RationaleSuggestion(BaseModel):
     """An earlier rationale and how often it was used."""
 

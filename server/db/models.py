@@ -1,4 +1,5 @@
-"""ORM models: projects, annotators, trajectories, segments, queries, answers and revisions."""
+"""ORM models: projects, annotators, trajectories, segments, queries, answers and revisions,
+and the guidelines' example pairs."""
 
 from __future__ import annotations
 
@@ -75,7 +76,8 @@ class Project(IDMixin, TimestampMixin, Base):
     simulator: Mapped[str | None] = mapped_column(sa.String(200), nullable=True)
     # Markdown shown to annotators on their first visit and behind "?" (set by an admin).
     guidelines: Mapped[str] = mapped_column(sa.Text, nullable=False, server_default="")
-    # Side in pixels of simulator re-renders (uploaded frames are shown as uploaded).
+    # Side in pixels of the videos: simulator re-renders are drawn at it, smaller uploaded frames
+    # are enlarged to it by a whole factor (server.video.upscale_factor).
     render_size: Mapped[int] = mapped_column(sa.Integer, nullable=False, server_default="256")
 
 
@@ -212,3 +214,26 @@ class AnnotationRevision(IDMixin, Base):
     rationale: Mapped[str] = mapped_column(sa.Text, nullable=False)
     answered_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
     revised_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+
+
+class GuidelineExample(TimestampMixin, Base):
+    """A query shown in the project's guidelines with its intended answer and reason.
+
+    ``answer`` is in A/B terms (``a``, ``b``, ``equal``, ``both_bad``); the guidelines show A on
+    the left. An example leaves the regular queue (its query's ``required_annotations`` is set
+    to 0, the value it had kept here and put back when the example is removed): a pair whose
+    answer every annotator was shown is no longer a question.
+    """
+
+    __tablename__ = "guideline_examples"
+
+    query_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("queries.id", ondelete="CASCADE"), primary_key=True
+    )
+    project_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("projects.id", ondelete="CASCADE"), nullable=False, index=True
+    )
+    position: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    answer: Mapped[str] = mapped_column(sa.String(16), nullable=False)
+    rationale: Mapped[str] = mapped_column(sa.Text, nullable=False)
+    required_annotations: Mapped[int] = mapped_column(sa.Integer, nullable=False)

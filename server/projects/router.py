@@ -8,12 +8,14 @@ from fastapi import APIRouter, Response, status
 
 from server.db.models import Role
 from server.deps import TOKEN_COOKIE, AdminDep, CurrentAnnotator, SessionDep, SettingsDep
-from server.projects import service
+from server.projects import examples, service
 from server.projects.schemas import (
     AnnotatorCreate,
     AnnotatorCreated,
     AnnotatorList,
     AnnotatorRead,
+    ExampleList,
+    ExamplesUpdate,
     ProjectCreate,
     ProjectList,
     ProjectRead,
@@ -76,6 +78,32 @@ def update_project(
     """Change a project's guidelines (admin)."""
     project = service.get_project(session, project_id, admin)
     return ProjectRead.model_validate(service.update_project(session, project, body))
+
+
+@router.get("/projects/{project_id}/examples", response_model=ExampleList, tags=["projects"])
+def read_examples(
+    project_id: uuid.UUID, session: SessionDep, settings: SettingsDep, caller: CurrentAnnotator
+) -> ExampleList:
+    """The guidelines' example pairs with their intended answers (A is shown on the left)."""
+    project = service.get_project(session, project_id, caller)
+    items = examples.example_reads(session, project.id, settings.video_fps)
+    return ExampleList(items=items, total=len(items))
+
+
+@router.put("/projects/{project_id}/examples", response_model=ExampleList, tags=["projects"])
+def write_examples(
+    project_id: uuid.UUID,
+    body: ExamplesUpdate,
+    session: SessionDep,
+    settings: SettingsDep,
+    admin: AdminDep,
+) -> ExampleList:
+    """Set the guidelines' example pairs (admin): queries of the project, never gold pairs;
+    they leave the regular queue while they are examples."""
+    project = service.get_project(session, project_id, admin)
+    examples.set_examples(session, project, body)
+    items = examples.example_reads(session, project.id, settings.video_fps)
+    return ExampleList(items=items, total=len(items))
 
 
 @router.post(

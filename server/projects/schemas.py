@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import uuid
 from datetime import datetime
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from server.annotation.schemas import ShownSide
 from server.db.models import ObservationKind, Role
 from server.fields import JSON_INTEGER, Integer, Text
 
@@ -41,7 +42,13 @@ class ProjectCreate(BaseModel):
 
     guidelines: Text = Field(default="", max_length=GUIDELINES_MAX, description=GUIDELINES_HELP)
     render_size: int = Field(
-        default=256, ge=64, le=1024, description="side in pixels of simulator re-renders"
+        default=256,
+        ge=64,
+        le=1024,
+        description=(
+            "side in pixels of the videos: simulator re-renders are drawn at it, smaller"
+            " uploaded frames are enlarged to it by a whole factor (nearest neighbour)"
+        ),
     )
 
     @model_validator(mode="after")
@@ -139,3 +146,43 @@ class SignIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     token: Text = Field(min_length=1, max_length=200)
+
+
+ExampleAnswer = Literal["a", "b", "equal", "both_bad"]
+MAX_EXAMPLES = 6
+
+
+class ExampleCreate(BaseModel):
+    """One example pair: a query of the project, its intended answer (A/B terms) and reason."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    query_id: uuid.UUID
+    answer: ExampleAnswer = Field(description="a, b, equal or both_bad; A is shown on the left")
+    rationale: Text = Field(min_length=1, max_length=500)
+
+
+class ExamplesUpdate(BaseModel):
+    """The guidelines' example pairs, in order (replaces the earlier list; [] removes them)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    items: list[ExampleCreate] = Field(max_length=MAX_EXAMPLES)
+
+
+class ExampleRead(BaseModel):
+    """An example pair as the guidelines show it: A on the left, B on the right."""
+
+    query_id: uuid.UUID
+    answer: ExampleAnswer
+    rationale: str
+    fps: int
+    left: ShownSide
+    right: ShownSide
+
+
+class ExampleList(BaseModel):
+    """The project's example pairs, in order."""
+
+    items: list[ExampleRead]
+    total: int

@@ -18,6 +18,7 @@ from sqlalchemy.orm import Session
 from server.db.models import Annotation, Annotator, PresentedOrder, Project, Query
 from server.db.quality_models import GoldPair, GoldSource, ProjectQuality, RepeatCheck
 from server.errors import InvalidInput
+from server.projects.examples import is_example
 from server.quality import repository as repo
 from server.quality.schemas import (
     GOLD_ANSWERS,
@@ -57,6 +58,8 @@ def mark_gold(session: Session, project: Project, body: GoldPairCreate) -> GoldP
     query = repo.project_query(session, project.id, body.query_id)
     if query is None:
         raise InvalidInput("query_id", f"no query {body.query_id} in this project")
+    if is_example(session, query):
+        raise InvalidInput("query_id", "an example of the guidelines cannot be a gold pair")
     gold = session.get(GoldPair, query.id)
     if gold is None:
         gold = GoldPair(query_id=query.id)

@@ -19,6 +19,7 @@ from server.annotation.repository import ensure_segments
 from server.db.models import Project, Query
 from server.db.quality_models import GoldPair, GoldSource
 from server.errors import Conflict
+from server.projects.examples import example_segment_pairs
 from server.quality.repository import trajectory_rewards
 from server.quality.schemas import GoldGenerate
 
@@ -68,12 +69,15 @@ def generate_gold(
     pairs = separated_pairs(
         draw_windows(rewards, length, DRAWS_PER_PAIR * body.n_pairs, rng), body.n_pairs
     )
+    shown = example_segment_pairs(session, project.id)
     out = []
     for high, low in pairs:
         a, b = (high, low) if rng.random() < 0.5 else (low, high)
         key_a = (a.trajectory_id, a.start, a.start + length)
         key_b = (b.trajectory_id, b.start, b.start + length)
         ids = ensure_segments(session, {key_a, key_b})
+        if {ids[key_a], ids[key_b]} in shown:
+            continue  # the guidelines show this pair's answer: it cannot test anyone
         query = Query(
             project_id=project.id,
             segment_a_id=ids[key_a],

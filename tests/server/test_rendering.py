@@ -152,3 +152,54 @@ def test_the_demo_re_renders_videos_made_at_another_size(settings: Settings) -> 
         assert traj.render_status is RenderStatus.READY
         with av.open(str(video_path(settings, traj.video_hash or ""))) as container:
             assert container.streams.video[0].width == 320
+
+
+def _frames_traj(size: int, steps: int = 6) -> dict[str, Any]:
+    """A trajectory with uploaded frames: a grey floor with a 4-pixel red square."""
+    frames = np.full((steps, size, size, 3), 200, dtype=np.uint8)
+    frames[:, 8:12, 8:12] = (220, 30, 30)
+    rng = np.random.default_rng(size)  # another size, another trajectory
+    return {
+        "obs": rng.normal(size=(steps, 4)).tolist(),
+        "actions": rng.normal(size=(steps, 2)).tolist(),
+        "frames": frames.tolist(),
+    }
+
+
+def _first_frame(settings: Settings, video_hash: str) -> np.ndarray:
+    with av.open(str(video_path(settings, video_hash))) as container:
+        frame = next(container.decode(video=0))
+        return np.asarray(frame.to_ndarray(format="rgb24"))
+
+
+def test_uploaded_frames_are_enlarged_to_the_render_size_by_a_whole_factor(
+    settings: Settings,
+) -> None:
+    app = build_app(settings)
+    with TestClient(app) as client:
+        admin = admin_token(app)
+        small = create_project(client, admin)  # render_size 256
+        larger = create_project(client, admin, render_size=512)
+        (a,) = _upload(client, admin, small["id"], [_frames_traj(64)])
+        (b,) = _upload(client, admin, larger["id"], [_frames_traj(64)])
+        (c,) = _upload(client, admin, small["id"], [_frames_traj(300)])
+        with app.state.sessionmaker() as session:
+            hashes = [session.get_one(Trajectory, uuid.UUID(i)).video_hash or "" for i in (a, b, c)]
+    assert hashes[0] != hashes[1]  # the same frames at another render size: another video
+    shapes = [_first_frame(settings, h).shape for h in hashes]
+    assert shapes == [(256, 256, 3), (512, 512, 3), (300, 300, 3)]  # never shrunk
+    image = _first_frame(settings, hashes[0]).astype(int)
+    # The 4x4 square became 16x16 pixels at 32..48, red inside, grey outside its edge.
+    assert np.abs(image[33:47, 33:47] - (220, 30, 30)).max() < 40
+    assert np.abs(image[33:47, 49:60] - 200).max() < 30
+    assert np.abs(image[20:31, 33:47] - 200).max() < 30
+
+
+def test_upscaling_pads_an_odd_result_and_refuses_a_bad_scale(tmp_path: Path) -> None:
+    frames = np.zeros((3, 5, 7, 3), dtype=np.uint8)
+    path = encode_mp4(frames, tmp_path / "v.mp4", fps=10, scale=3)
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        assert (stream.width, stream.height) == (22, 16)  # 21x15, padded to even
+    with pytest.raises(ValueError, match="scale"):
+        encode_mp4(frames, tmp_path / "w.mp4", fps=10, scale=0)
