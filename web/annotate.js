@@ -9,6 +9,7 @@ import { openHelp, openHelpOnFirstVisit } from "./help.js";
 import { Outbox, drafts } from "./outbox.js";
 import { SyncedPlayer, preload } from "./player.js";
 import { RationaleBox } from "./rationale.js";
+import { expired, openRecent } from "./recent.js";
 
 const $ = (id) => document.getElementById(id);
 const CHOICE_KEYS = {
@@ -21,7 +22,7 @@ const CHOICE_KEYS = {
 const NAMES = { left: "Left", right: "Right", equal: "Equal", both_bad: "Both bad", skip: "Skip" };
 const CONTROLS = "input, select, textarea, button, a[href], [contenteditable], dialog";
 const POLL_MS = 5000;
-const state = { chips: [], last: null, editing: null, status: {} };
+const state = { chips: [], examples: [], last: null, editing: null, status: {} };
 const clock = new VisibleClock();
 let player;
 let box;
@@ -94,10 +95,32 @@ async function start(user) {
     onReject: refused,
   });
   bindControls();
-  openHelpOnFirstVisit($("help"), $("guidelines"), state.project);
+  state.examples = await loadExamples();
+  openHelpOnFirstVisit($("help"), state.project, state.examples);
   refreshChips();
   outbox.flush();
+  cleanDrafts();
   await advance(null);
+}
+
+async function loadExamples() {
+  try {
+    return (await api.examples(state.project.id)).items;
+  } catch {
+    return []; // the guidelines still show; their examples come with the next visit
+  }
+}
+
+// Drop the drafts nobody will use again: pairs answered (here, in another tab: the server's
+// revisable list knows the recent ones), pairs whose lease has ended, old ones. Never the outbox.
+async function cleanDrafts() {
+  let answered = [];
+  try {
+    answered = (await api.recentAnswers(state.project.id)).items.map((i) => i.query.query_id);
+  } catch {
+    // the lease and age bounds still apply
+  }
+  drafts.clean(new Set(answered));
 }
 
 function showEmpty(text) {
@@ -126,7 +149,7 @@ async function show(result, edit = null) {
   choose(draft.choice || null);
   state.nudged = false;
   state.key = draft.key || crypto.randomUUID();
-  say(edit ? "Changing your last answer: Enter saves it, Esc goes back." : "");
+  say(edit ? `Changing ${edit.which || "your last answer"}: Enter saves it, Esc goes back.` : "");
   try {
     await player.load([q.left, q.right], q.fps);
   } catch (e) {
@@ -202,7 +225,12 @@ function choose(choice) {
 
 function saveDraft() {
   if (!state.current || state.editing) return;
-  const draft = { choice: state.choice, rationale: $("rationale").value, key: state.key };
+  const draft = {
+    choice: state.choice,
+    rationale: $("rationale").value,
+    key: state.key,
+    leaseUntil: state.current.lease_until,
+  };
   drafts.set(state.current.query_id, draft);
 }
 
@@ -263,6 +291,29 @@ async function undo() {
   await show({ ...result, progress: null }, { choice, rationale });
 }
 
+// H: the answers that can still be changed; one picked comes back like an undo.
+async function showRecent() {
+  if (state.busy || !state.project) return;
+  let items;
+  try {
+    items = (await retrying(() => api.recentAnswers(state.project.id))).items;
+  } catch (e) {
+    return say(`Can't list your answers: ${e.detail}`);
+  }
+  openRecent($("recent"), items, reopen);
+}
+
+async function reopen(item) {
+  if (expired(item)) return say(LEASE_ENDED);
+  if (state.current?.query_id === item.query.query_id && state.editing) return;
+  if (!state.editing) {
+    saveDraft();
+    state.editing = state.result;
+  }
+  const which = "an earlier answer";
+  await show({ query: item.query, progress: null }, { ...item, which });
+}
+
 async function cancelEdit() {
   const back = state.editing;
   state.editing = null;
@@ -270,17 +321,23 @@ async function cancelEdit() {
 }
 
 function saved(entry) {
-  toast(entry.revise ? `Changed: ${entry.label}` : `Saved: ${entry.label} (U to undo)`);
+  toast(entry.revise ? `Changed: ${entry.label}` : `Saved: ${entry.label} (U to undo, H to edit)`);
   refreshProgress();
   refreshChips();
 }
 
+const LEASE_ENDED =
+  "Not changed: the time to change that answer has ended (an answer can be changed until its" +
+  " pair's lease ends, the last one until the next). It stays as it was.";
+
 function refused(entry, error) {
-  const text =
-    error.status === 409
-      ? "Not saved: that pair had already been answered (in another tab?). Moving on."
-      : `Not saved: ${error.detail}`;
+  let text = `Not saved: ${error.detail}`;
+  if (error.status === 409 && entry.revise) text = LEASE_ENDED;
+  else if (error.status === 409) {
+    text = "Not saved: that pair had already been answered (in another tab?). Moving on.";
+  }
   say(text);
+  if (!entry.revise) drafts.clear(entry.queryId);
   if (state.last && state.last.result.query?.query_id === entry.queryId) state.last = null;
   refreshProgress();
 }
@@ -316,6 +373,8 @@ function bindControls() {
   $("submit").onclick = submit;
   $("help-open").onclick = showHelp;
   $("help").addEventListener("close", focusPage);
+  $("recent").addEventListener("close", focusPage);
+  $("recent-open").onclick = showRecent;
   const all = (selector, f) => document.querySelectorAll(selector).forEach(f);
   all("[data-choice]", (b) => (b.onclick = () => pick(b.dataset.choice)));
   all("[data-zoom]", (b) => (b.onclick = () => zoom(b.dataset.zoom)));
@@ -347,7 +406,8 @@ function pick(choice) {
 function onKey(e) {
   if (e.ctrlKey || e.metaKey || e.altKey || e.defaultPrevented) return;
   if (e.target instanceof Element && e.target.closest(CONTROLS)) {
-    if (e.key === "Escape" && !$("help").open) (e.preventDefault(), focusPage());
+    const dialogOpen = $("help").open || $("recent").open;
+    if (e.key === "Escape" && !dialogOpen) (e.preventDefault(), focusPage());
     return;
   }
   const action = shortcut(e.key.length === 1 ? e.key.toLowerCase() : e.key);
@@ -359,6 +419,7 @@ function onKey(e) {
 function shortcut(key) {
   if (key === "?") return showHelp;
   if (key === "u") return undo;
+  if (key === "h") return showRecent;
   if (key === "Escape" && $("videos").dataset.zoom) return () => zoom($("videos").dataset.zoom);
   if (key === "Escape" && state.editing) return cancelEdit;
   if (!state.current) return null;
@@ -375,7 +436,7 @@ function shortcut(key) {
 }
 
 function showHelp() {
-  openHelp($("help"), $("guidelines"), state.project?.guidelines);
+  openHelp($("help"), { guidelines: state.project?.guidelines, examples: state.examples });
 }
 
 function renderControls(p) {

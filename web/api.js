@@ -67,3 +67,5 @@ export const reviseAnnotation = (queryId, body) =>
   api(`/queries/${queryId}/annotation`, { method: "PUT", body });
 export const rationales = (projectId, prefix, limit = 6) =>
   api(`/projects/${projectId}/rationales?prefix=${encodeURIComponent(prefix)}&limit=${limit}`);
+export const examples = (projectId) => api(`/projects/${projectId}/examples`);
+export const recentAnswers = (projectId) => api(`/projects/${projectId}/annotations/recent`);

@@ -87,18 +87,45 @@ function save(key, entries) {
 }
 
 // What the annotator has chosen and typed for a pair not yet submitted (survives a reload).
+// A draft carries when it was saved and when the pair's lease ends; drafts.clean removes those
+// that cannot be used again. Only keys starting with DRAFT are touched: the outbox never is.
+const DRAFT = "recouple.draft.";
+export const DRAFT_MAX_AGE_MS = 24 * 3600 * 1000;
+
 export const drafts = {
   get(queryId) {
-    try {
-      return JSON.parse(localStorage.getItem(`recouple.draft.${queryId}`) || "null");
-    } catch {
-      return null;
-    }
+    return readDraft(DRAFT + queryId);
   },
   set(queryId, draft) {
-    localStorage.setItem(`recouple.draft.${queryId}`, JSON.stringify(draft));
+    localStorage.setItem(DRAFT + queryId, JSON.stringify({ ...draft, savedAt: Date.now() }));
   },
   clear(queryId) {
-    localStorage.removeItem(`recouple.draft.${queryId}`);
+    localStorage.removeItem(DRAFT + queryId);
+  },
+  // Remove the drafts of answered pairs (`answered`: query ids), of pairs whose lease has ended,
+  // and those older than DRAFT_MAX_AGE_MS or unreadable or without a time (an earlier page's);
+  // returns how many went.
+  clean(answered = new Set(), now = Date.now()) {
+    const keys = [];
+    for (let i = 0; i < localStorage.length; i += 1) keys.push(localStorage.key(i));
+    const stale = keys.filter((key) => key?.startsWith(DRAFT) && isStale(key, answered, now));
+    stale.forEach((key) => localStorage.removeItem(key));
+    return stale.length;
   },
 };
+
+function isStale(key, answered, now) {
+  const draft = readDraft(key);
+  if (!draft || typeof draft.savedAt !== "number") return true;
+  if (answered.has(key.slice(DRAFT.length))) return true;
+  if (draft.leaseUntil && Date.parse(draft.leaseUntil) <= now) return true;
+  return now - draft.savedAt > DRAFT_MAX_AGE_MS;
+}
+
+function readDraft(key) {
+  try {
+    return JSON.parse(localStorage.getItem(key) || "null");
+  } catch {
+    return null;
+  }
+}
