@@ -321,7 +321,7 @@ async function cancelEdit() {
 }
 
 function saved(entry) {
-  toast(entry.revise ? `Changed: ${entry.label}` : `Saved: ${entry.label} (U to undo, H to edit)`);
+  toast(entry.revise ? `Changed: ${entry.label}` : `Saved: ${entry.label} (U to undo)`);
   refreshProgress();
   refreshChips();
 }

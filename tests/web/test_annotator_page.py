@@ -15,9 +15,10 @@ pytestmark = pytest.mark.browser
 
 
 def _wait_playing(page: Page) -> None:
+    """Both videos playing, at the default render size (the 64-px uploads enlarged 4x)."""
     page.wait_for_function(
-        """() => [...document.querySelectorAll('video')].every(v =>
-             v.readyState >= 2 && v.videoWidth === 64 && !v.paused)""",
+        """() => [...document.querySelectorAll('#videos video')].every(v =>
+             v.readyState >= 2 && v.videoWidth === 256 && !v.paused)""",
         timeout=15_000,
     )
 
