@@ -33,10 +33,11 @@ def set_examples(session: Session, project: Project, body: ExamplesUpdate) -> No
     """Replace the project's examples after checking every item (nothing written on a refusal)."""
     queries = [_checked_query(session, project, body.items, i) for i in range(len(body.items))]
     old = {e.query_id: e for e in examples_of(session, project.id)}
-    for query_id, example in old.items():
-        if query_id not in {q.id for q in queries}:
-            session.get_one(Query, query_id).required_annotations = example.required_annotations
-            session.delete(example)
+    kept = {q.id for q in queries}
+    for query_id, gone in old.items():
+        if query_id not in kept:
+            session.get_one(Query, query_id).required_annotations = gone.required_annotations
+            session.delete(gone)
     for position, (query, item) in enumerate(zip(queries, body.items, strict=True)):
         example = old.get(query.id)
         if example is None:
