@@ -41,8 +41,8 @@ schemathesis.serializer.alias(
 )
 # Bodies whose validity the schema cannot express: .npz files and arrays (their shapes
 # follow the project), training configs (their fields are checked by TrainConfig), a
-# project's spec (image shapes end in 3; a simulator needs a renderer), a gold answer (its
-# query must be one of the project's). A 422 there is right
+# project's spec (image shapes end in 3; a simulator needs a renderer), a gold answer and the
+# guidelines' examples (their queries must be the project's). A 422 there is right
 # for schema-valid data, so "schema-valid data is accepted" does not apply to them.
 MAX_EXAMPLES = 12  # per operation and generation mode: about a minute per database
 # The same examples every run (hypothesis derives them from the test), so that a red run is
@@ -55,6 +55,7 @@ SEMANTIC_BODIES = {
     "POST /api/v1/projects/{project_id}/training-runs",
     "PUT /api/v1/projects/{project_id}/training-settings",
     "POST /api/v1/projects/{project_id}/gold-pairs",
+    "PUT /api/v1/projects/{project_id}/examples",
 }
 
 
