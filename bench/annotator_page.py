@@ -138,7 +138,7 @@ def main() -> int:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp))
-        _, tokens = seed(settings, args.pairs + 5, 1)
+        _, tokens, _ = seed(settings, args.pairs + 5, 1)
         port = free_port()
         server = start_server(settings, port)
         try:
