@@ -1,14 +1,16 @@
 """The annotator's page in Chromium: submit → next pair playable, and key presses per label.
 
 Starts the service in its own process (uvicorn on 127.0.0.1, SQLite in a temporary folder),
-seeds a project with 64x64 rendered trajectories and enough 40-step pairs, then drives Debian's
+seeds a project with 64x64 uploaded frames (random pixels, or with ``--frames scene`` a square
+sliding over a floor; shown at the default render size, 256, after the server's 4x
+enlargement) and enough 40-step pairs, then drives Debian's
 Chromium through Playwright with the keyboard alone over ``--pairs`` pairs: a choice key, a
 reason (a chip's digit when the reason is one of the chips, typed otherwise), Enter; every
 tenth pair is skipped with S. It prints, in milliseconds, the time from the Enter key to both
 videos of the next pair playing (the ``playing`` event of each), and the key presses per label.
 Seconds of input are the key presses at an assumed pace (``--key-ms``), not a measurement.
 
-    .venv/bin/python bench/annotator_page.py [--pairs 50] [--key-ms 200]
+    .venv/bin/python bench/annotator_page.py [--pairs 50] [--key-ms 200] [--frames noise|scene]
 """
 
 from __future__ import annotations
@@ -135,10 +137,16 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=50)
     parser.add_argument("--key-ms", type=float, default=200.0, help="assumed time per key press")
+    parser.add_argument(
+        "--frames",
+        choices=["noise", "scene"],
+        default="noise",
+        help="64x64 random pixels (the encoder's worst case) or a square on a floor",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp))
-        _, tokens, _ = seed(settings, args.pairs + 5, 1)
+        _, tokens, _ = seed(settings, args.pairs + 5, 1, args.frames)
         port = free_port()
         server = start_server(settings, port)
         try:

@@ -38,9 +38,23 @@ from server.trajectories.arrays import TrajectoryArrays
 from server.trajectories.service import store_trajectories
 
 
-def seed(settings: Settings, n_pairs: int, n_annotators: int) -> tuple[str, list[str], str]:
+def scene_frames(rng: np.random.Generator, steps: int, size: int = 64) -> np.ndarray:
+    """A simple rendered scene: a grey floor and a coloured square sliding across it."""
+    frames = np.full((steps, size, size, 3), 190, dtype=np.uint8)
+    colour = rng.integers(0, 255, 3, dtype=np.uint8)
+    y = int(rng.integers(4, size - 20))
+    for t in range(steps):
+        x = int(t * (size - 16) / steps)
+        frames[t, y : y + 16, x : x + 16] = colour
+    return frames
+
+
+def seed(
+    settings: Settings, n_pairs: int, n_annotators: int, frames: str = "noise"
+) -> tuple[str, list[str], str]:
     """A project with rendered trajectories (8, or more for large queues), ``n_pairs`` queries,
-    annotator tokens and an admin token."""
+    annotator tokens and an admin token. ``frames``: ``noise`` (64x64 random pixels, the
+    encoder's worst case) or ``scene`` (:func:`scene_frames`)."""
     upgrade_database(settings.resolved_database_url)
     factory = make_sessionmaker(make_engine(settings.resolved_database_url))
     dispatcher = ThreadDispatcher({RENDER_TRAJECTORY: make_render_job(factory, settings)})
@@ -58,7 +72,11 @@ def seed(settings: Settings, n_pairs: int, n_annotators: int) -> tuple[str, list
             TrajectoryArrays(
                 obs=rng.normal(size=(100, 39)).astype(np.float32),
                 actions=rng.uniform(-1, 1, (100, 4)).astype(np.float32),
-                frames=rng.integers(0, 255, (100, 64, 64, 3), dtype=np.uint8),
+                frames=(
+                    scene_frames(rng, 100)
+                    if frames == "scene"
+                    else rng.integers(0, 255, (100, 64, 64, 3), dtype=np.uint8)
+                ),
                 source="bench",
             )
             for _ in range(max(8, n_pairs // 2000))  # 61 segments each: pairs stay sparse
