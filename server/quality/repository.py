@@ -8,7 +8,16 @@ from dataclasses import dataclass
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from server.db.models import Annotation, Annotator, Choice, Query, RenderStatus, Segment, Trajectory
+from server.db.models import (
+    Annotation,
+    Annotator,
+    Choice,
+    GuidelineExample,
+    Query,
+    RenderStatus,
+    Segment,
+    Trajectory,
+)
 from server.db.quality_models import GoldPair, ProjectQuality, RepeatCheck
 
 LABELLED = (Choice.LEFT, Choice.RIGHT, Choice.EQUAL)
@@ -99,7 +108,8 @@ def repeatable_answers(
     """The annotator's labels on regular pairs that may be repeated, oldest first.
 
     Left out: the ``gap`` most recent answers (a repeat comes later), answers already
-    repeated, and answers to check queries (gold pairs, repeats).
+    repeated, answers to check queries (gold pairs, repeats), and answers to the guidelines'
+    example pairs (everyone was shown their answer, so a repeat tests nothing).
     """
     recent = (
         sa.select(Annotation.id)
@@ -120,6 +130,9 @@ def repeatable_answers(
             ),
             ~sa.exists(sa.select(RepeatCheck.query_id).where(RepeatCheck.query_id == Query.id)),
             ~sa.exists(sa.select(GoldPair.query_id).where(GoldPair.query_id == Query.id)),
+            ~sa.exists(
+                sa.select(GuidelineExample.query_id).where(GuidelineExample.query_id == Query.id)
+            ),
         )
         .order_by(Annotation.answered_at, Annotation.id)
     )

@@ -13,6 +13,8 @@ from fastapi.testclient import TestClient
 
 from server.db.base import utcnow
 from server.db.models import Annotation, GuidelineExample, Query, Segment
+from server.quality.checks import REPEAT_GAP
+from server.quality.repository import repeatable_answers
 from tests.server.factories import (
     admin_token,
     auth,
@@ -194,3 +196,34 @@ def test_recent_answers_are_those_still_revisable_newest_first(
     assert client.get(url, headers=auth(other)).json() == {"items": []}  # one's own only
     bad = client.get(f"{url}?limit=0", headers=auth(token))
     assert bad.status_code == 422 and bad.json()["detail"].startswith("limit")
+
+
+def test_answers_to_an_example_are_never_repeated_as_a_check(
+    client: TestClient, app: FastAPI
+) -> None:
+    admin, project_id, token = _setup(client, app)
+    make_pairs(client, admin, project_id, 8)
+    answered = []
+    for _ in range(7):
+        served = next_query(client, token, project_id)["query"]
+        resp = client.post(
+            f"/api/v1/queries/{served['query_id']}/annotation",
+            json={"choice": "left"},
+            headers=auth(token),
+        )
+        assert resp.status_code == 201
+        answered.append(served["query_id"])
+    with app.state.sessionmaker() as session:
+        annotator_id = session.query(Annotation.annotator_id).limit(1).scalar()
+        pid = uuid.UUID(project_id)
+        before = repeatable_answers(session, pid, annotator_id, REPEAT_GAP)
+    item = {"query_id": answered[0], "answer": "a", "rationale": "reaches the goal"}
+    assert _put(client, admin, project_id, [item]).status_code == 200
+    with app.state.sessionmaker() as session:
+        after = repeatable_answers(session, pid, annotator_id, REPEAT_GAP)
+        example_answer = (
+            session.query(Annotation.id)
+            .filter(Annotation.query_id == uuid.UUID(answered[0]))
+            .scalar()
+        )
+    assert example_answer in before and after == [a for a in before if a != example_answer]
