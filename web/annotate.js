@@ -322,6 +322,7 @@ async function cancelEdit() {
 
 function saved(entry) {
   toast(entry.revise ? `Changed: ${entry.label}` : `Saved: ${entry.label} (U to undo)`);
+  drafts.clean(); // a long session drops the drafts whose lease ended without a reload
   refreshProgress();
   refreshChips();
 }
