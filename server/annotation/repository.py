@@ -62,7 +62,8 @@ def insert_queries(session: Session, rows: Sequence[dict[str, Any]]) -> None:
 def count_labelled_pairs(session: Session, project_id: uuid.UUID, change: int) -> None:
     """Add ``change`` to the project's count of queries that ask for labels.
 
-    Called by :func:`insert_queries` and when a query stops asking for labels (marked gold).
+    Called by :func:`insert_queries`, and when a query stops or starts again asking for labels
+    (marked gold; made a guideline example, or no longer one).
     """
     session.execute(
         sa.update(Project)
@@ -198,6 +199,24 @@ def last_answer_id(
         .limit(1)
     )
     return session.scalar(stmt)
+
+
+def revisable_answers(
+    session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID, now: datetime, limit: int
+) -> list[Annotation]:
+    """The annotator's answers in the project whose lease has not ended, and its last answer,
+    newest first (at most ``limit``)."""
+    last = last_answer_id(session, project_id, annotator_id)
+    stmt = (
+        select(Annotation)
+        .join(Query, Query.id == Annotation.query_id)
+        .where(Query.project_id == project_id, Annotation.annotator_id == annotator_id)
+        .where(Annotation.answered_at.is_not(None))
+        .where(sa.or_(Annotation.lease_until > now, Annotation.id == last))
+        .order_by(Annotation.answered_at.desc(), Annotation.id.desc())
+        .limit(limit)
+    )
+    return list(session.scalars(stmt))
 
 
 def upsert_rationale(session: Session, project_id: uuid.UUID, text: str, now: datetime) -> None:

@@ -64,7 +64,8 @@ def test_open_count_matches_the_queue_scan_through_leases_answers_expiry_and_che
     tokens = [first, create_annotator_token(client, admin, project_id, name="second")]
     tokens.append(create_annotator_token(client, admin, project_id, name="third"))
     with app.state.sessionmaker() as session:
-        some = [str(q) for q in session.scalars(sa.select(Query.id).order_by(Query.id).limit(2))]
+        ids = [str(q) for q in session.scalars(sa.select(Query.id).order_by(Query.id).limit(3))]
+        some, example = ids[:2], ids[2]
         names = dict(session.execute(sa.select(Annotator.name, Annotator.id)).all())
     for query_id in some:  # regular pairs marked gold keep asking for labels
         resp = client.post(
@@ -102,4 +103,12 @@ def test_open_count_matches_the_queue_scan_through_leases_answers_expiry_and_che
             assert resp.status_code == 201, resp.text
         if rng.random() < 0.2:
             _expire_one(app, rng, utcnow())
+        if step in (10, 40):  # a guideline example leaves the queue, then comes back
+            items = [{"query_id": example, "answer": "a", "rationale": "closer"}]
+            resp = client.put(
+                f"/api/v1/projects/{project_id}/examples",
+                json={"items": items if step == 10 else []},
+                headers=auth(admin),
+            )
+            assert resp.status_code == 200, resp.text
     assert checked == 60
