@@ -59,6 +59,19 @@ def insert_queries(session: Session, rows: Sequence[dict[str, Any]]) -> None:
         count_labelled_pairs(session, project_id, n)
 
 
+def refresh_statistics(session: Session) -> None:
+    """Let PostgreSQL's planner see the queue's new size (``ANALYZE`` of the pair tables).
+
+    Right after a large insert the planner still believes the project has a few dozen queries
+    and sorts the whole queue for each lease instead of reading ``ix_queries_serving`` in order
+    (633 ms against 0.6 ms per lease at 10k pairs, measured) until autovacuum's next analyse,
+    which never comes for a table as small as a project's trajectories. SQLite's plans here do
+    not depend on statistics, so nothing is done there.
+    """
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(sa.text("ANALYZE queries, segments, annotations, trajectories"))
+
+
 def count_labelled_pairs(session: Session, project_id: uuid.UUID, change: int) -> None:
     """Add ``change`` to the project's count of queries that ask for labels.
 

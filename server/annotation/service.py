@@ -37,6 +37,7 @@ from server.quality.checks import serve_check
 
 LOCK_BATCH = 5
 PAIR_CHUNK = 500  # pairs per write transaction of a large pair creation
+ANALYZE_AFTER_PAIRS = 1000  # a creation this large refreshes the planner statistics (PostgreSQL)
 UnitsOfWork = Callable[[], AbstractContextManager[Session]]
 
 
@@ -86,12 +87,18 @@ def create_pairs(
     for start in range(0, len(proposals), PAIR_CHUNK):
         with units() as session:
             created += store_pairs(session, project.id, body, proposals[start : start + PAIR_CHUNK])
+    if len(created) >= ANALYZE_AFTER_PAIRS:
+        with units() as session:
+            repo.refresh_statistics(session)
     return created
 
 
 def make_pairs(session: Session, project: Project, body: PairsCreate) -> list[QueryRead]:
     """Propose and store pairs in the caller's transaction (seeding, demos, benchmarks)."""
-    return store_pairs(session, project.id, body, propose_pairs(session, project, body))
+    created = store_pairs(session, project.id, body, propose_pairs(session, project, body))
+    if len(created) >= ANALYZE_AFTER_PAIRS:
+        repo.refresh_statistics(session)
+    return created
 
 
 def _read(row: dict[str, Any], p: PairProposal, ids: dict[repo.SegmentKey, uuid.UUID]) -> QueryRead:

@@ -6,6 +6,7 @@ import random
 import uuid
 from datetime import datetime
 
+import pytest
 import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
@@ -112,3 +113,23 @@ def test_open_count_matches_the_queue_scan_through_leases_answers_expiry_and_che
             )
             assert resp.status_code == 200, resp.text
     assert checked == 60
+
+
+def test_a_large_pair_creation_refreshes_postgresql_statistics(
+    client: TestClient, app: FastAPI
+) -> None:
+    """Without it the planner sorts the whole queue on each lease until autovacuum analyses."""
+    if app.state.engine.dialect.name != "postgresql":
+        pytest.skip("not applicable: SQLite's plans here do not use statistics")
+    admin, project_id, _ = labelling_setup(client, app, n_traj=10, n_pairs=1)
+    stats = sa.text(
+        "SELECT relname, last_analyze FROM pg_stat_user_tables"
+        " WHERE relname IN ('queries', 'trajectories')"
+    )
+    with app.state.engine.connect() as conn:
+        before = dict(conn.execute(stats).all())
+    make_pairs(client, admin, project_id, 1200, seed=2)
+    with app.state.engine.connect() as conn:
+        after = dict(conn.execute(stats).all())
+    assert set(after) == {"queries", "trajectories"}
+    assert all(after[t] is not None and after[t] != before.get(t) for t in after)
