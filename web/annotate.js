@@ -22,7 +22,7 @@ const CHOICE_KEYS = {
 const NAMES = { left: "Left", right: "Right", equal: "Equal", both_bad: "Both bad", skip: "Skip" };
 const CONTROLS = "input, select, textarea, button, a[href], [contenteditable], dialog";
 const POLL_MS = 5000;
-const state = { chips: [], examples: [], last: null, editing: null, status: {} };
+const state = { chips: [], examples: [], last: null, editing: null, status: {}, pollTimer: null };
 const clock = new VisibleClock();
 let player;
 let box;
@@ -140,6 +140,7 @@ async function show(result, edit = null) {
   state.current = result.query;
   if (result.progress) renderProgress(result.progress);
   if (!result.query) return showNothing(result.reason);
+  clearTimeout(state.pollTimer); // a pair on screen (an edit from the finished screen too)
   const q = result.query;
   $("empty").hidden = true;
   $("pair").hidden = false;
@@ -167,7 +168,9 @@ function showNothing(reason) {
     ? `All done: you have labelled ${state.answered} pairs. New ones will show up here.`
     : `Nothing to label right now: ${reason}. Checking again every few seconds.`;
   showEmpty(text);
-  setTimeout(() => advance(null), POLL_MS);
+  // One poll at a time: coming back here after an undo or an edit must not start a second loop.
+  clearTimeout(state.pollTimer);
+  state.pollTimer = setTimeout(() => advance(null), POLL_MS);
 }
 
 async function prefetch(currentId) {

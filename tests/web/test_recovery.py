@@ -82,3 +82,25 @@ def test_answers_wait_out_an_outage_across_a_reload(studio: Studio, open_page: O
     )
     [row] = studio.export(lab.project_id)
     assert row["query_id"] == first and row["rationale"] == "kept through the outage"
+
+
+def test_an_undo_on_the_finished_screen_leaves_one_poll_running(
+    studio: Studio, open_page: OpenPage
+) -> None:
+    lab = studio.labelling(n_pairs=1)
+    page = open_page(lab)
+    page.keyboard.press("ArrowLeft")
+    page.keyboard.type("closer")
+    page.keyboard.press("Enter")
+    wait_text(page, "toast", "U to undo")
+    page.wait_for_selector("#empty:not([hidden])")
+    page.keyboard.press("u")  # back to the pair, changed, and back to the finished screen
+    wait_pair(page)
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("Enter")
+    wait_text(page, "toast", "Changed")
+    page.wait_for_selector("#empty:not([hidden])")
+    polls: list[str] = []
+    page.on("request", lambda r: polls.append(r.url) if r.url.endswith("/queries/next") else None)
+    page.wait_for_timeout(11_000)  # two 5 s poll periods
+    assert 1 <= len(polls) <= 3, polls  # one loop; two (or more) loops would ask 4+ times
