@@ -78,23 +78,28 @@ def unserved_gold(
 ) -> list[uuid.UUID]:
     """Gold queries never served to this annotator whose two videos are ready.
 
-    Driven from the gold table, each query checked by primary key: joining from the queries'
-    project index made SQLite read the whole queue (850 ms a lease at 100k open pairs).
+    In two steps whose plans cannot read the queue: every gold pair's id (gold pairs are few),
+    then those of them in this project that can be served, looked up by primary key. Joined
+    in one statement, both planners started from the project's queries whenever the gold
+    table looked larger than the project (SQLite 850 ms, PostgreSQL 660 ms a lease at 100k
+    open pairs, measured).
     """
+    gold = list(session.scalars(sa.select(GoldPair.query_id)))
+    if not gold:
+        return []
     served = sa.select(Annotation.id).where(
         Annotation.query_id == Query.id, Annotation.annotator_id == annotator_id
     )
-    servable = sa.select(Query.id).where(
-        Query.id == GoldPair.query_id,
-        Query.project_id == project_id,
-        ~sa.exists(served),
-        segment_ready(Query.segment_a_id),
-        segment_ready(Query.segment_b_id),
-    )
     stmt = (
-        sa.select(GoldPair.query_id)
-        .where(sa.exists(servable))
-        .order_by(GoldPair.created_at, GoldPair.query_id)
+        sa.select(Query.id)
+        .where(
+            Query.id.in_(gold),
+            Query.project_id == project_id,
+            ~sa.exists(served),
+            segment_ready(Query.segment_a_id),
+            segment_ready(Query.segment_b_id),
+        )
+        .order_by(Query.created_at, Query.id)
     )
     return list(session.scalars(stmt))
 
