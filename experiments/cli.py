@@ -38,6 +38,8 @@ def register(subparsers: Any) -> None:
 
 
 def _add_bench_paper(bench: Any) -> None:
+    from experiments.paper.policy import POLICY_BUDGETS
+    from experiments.paper.policy_table import POLICY_TABLES
     from experiments.paper.tables import BUDGETS, TABLES
 
     p = bench.add_parser(
@@ -47,7 +49,7 @@ def _add_bench_paper(bench: Any) -> None:
         "method per seed and writes OUT/results.csv, results.md (ours beside the paper's "
         "numbers) and results.png. Profiles: " + "; ".join(b.description for b in BUDGETS.values()),
     )
-    p.add_argument("--table", required=True, choices=list(TABLES))
+    p.add_argument("--table", required=True, choices=[*TABLES, *POLICY_TABLES])
     p.add_argument("--profile", default="quick", choices=list(BUDGETS))
     p.add_argument("--seeds", type=at_least_one, default=3, help="training seeds 0..N-1")
     p.add_argument("--out", type=Path, required=True, help="output directory")
@@ -65,10 +67,23 @@ def _add_bench_paper(bench: Any) -> None:
         "task) or half-trajectories (alias half: Meta-World with half the trajectories), as "
         "some committed reports were made",
     )
+    p.add_argument(
+        "--policy-observation",
+        choices=["goal-visible", "goal-hidden"],
+        default="goal-visible",
+        help="policy tables: what the policy observes (the reward models always see the goal "
+        "hidden; docs/offline_rl.md)",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_encoder_args(p)
     p.set_defaults(handler=run_bench_paper)
+    p.epilog = (
+        "Policy tables ("
+        + ", ".join(POLICY_TABLES)
+        + "): "
+        + "; ".join(b.description for b in POLICY_BUDGETS.values())
+    )
 
 
 def run_bench_confound(args: argparse.Namespace) -> int:
@@ -95,14 +110,33 @@ def run_bench_confound(args: argparse.Namespace) -> int:
 
 def run_bench_paper(args: argparse.Namespace) -> int:
     """``recouple bench paper``."""
+    from experiments.paper.policy_table import POLICY_TABLES, run_policy_table
     from experiments.paper.tables import check_data_profile, run_table
 
+    command = "recouple " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
+    if args.table in POLICY_TABLES:
+        if args.max_updates is not None or args.data_profile is not None:
+            return fail(f"--max-updates and --data-profile do not apply to {args.table}")
+        encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
+        paths = run_policy_table(
+            args.table,
+            profile=args.profile,
+            seeds=range(args.seeds),
+            out_dir=args.out,
+            cache_dir=args.data_dir,
+            encoder=encoder,
+            device=args.device,
+            progress=not args.quiet,
+            command=command,
+            observation=args.policy_observation,
+        )
+        print(paths["md"].read_text())
+        return 0
     try:
         check_data_profile(args.table, args.data_profile)
     except ValueError as exc:
         return fail(str(exc))
     encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
-    command = "recouple " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
     paths = run_table(
         args.table,
         profile=args.profile,

@@ -294,17 +294,22 @@ def maniskill_image_table(ctx: TableContext) -> Iterator[Experiment]:
         )
 
 
-def metaworld_table(ctx: TableContext) -> Iterator[Experiment]:
-    """Table 2: three training tasks, reward accuracy on all four (pick-place is novel)."""
+def metaworld_suite(ctx: TableContext) -> Any:
+    """The Meta-World suite of Table 2 (data seed 0), shared with ``policy-metaworld``."""
     from recouple_core.simulators.metaworld import build_metaworld_suite
 
-    suite = build_metaworld_suite(
+    return build_metaworld_suite(
         ctx.cache_dir / "metaworld",
         profile=ctx.suite_profile(),
         seed=0,
         progress=ctx.progress,
         **ctx.overrides("metaworld"),
     )
+
+
+def metaworld_table(ctx: TableContext) -> Iterator[Experiment]:
+    """Table 2: three training tasks, reward accuracy on all four (pick-place is novel)."""
+    suite = metaworld_suite(ctx)
     val = concat_preferences([suite.val[t] for t in suite.val])
     yield Experiment("", suite.train, {"val": val}, MULTI_TASK_METHODS, ctx.budget.metaworld)
 

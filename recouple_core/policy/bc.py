@@ -8,7 +8,12 @@ import torch
 from recouple_core.offline.transitions import TransitionData
 from recouple_core.policy.config import BCConfig
 from recouple_core.policy.networks import DeterministicActor
-from recouple_core.policy.training import Batch, TransitionTensors, run_updates
+from recouple_core.policy.training import (
+    Batch,
+    PeriodicEvaluation,
+    TransitionTensors,
+    run_updates,
+)
 
 
 class BC:
@@ -40,6 +45,7 @@ def train_bc(
     rng: np.random.Generator,
     *,
     progress: bool = True,
+    evaluation: PeriodicEvaluation | None = None,
 ) -> tuple[BC, list[dict[str, float]]]:
     """Train BC on ``data`` (the reward column is not used).
 
@@ -48,6 +54,8 @@ def train_bc(
         config: Hyper-parameters.
         rng: Minibatch sampling (initialisation draws from torch's seeded global generator).
         progress: Show a progress bar.
+        evaluation: Evaluates the actor every ``evaluation.every`` updates and after the last
+            (into ``evaluation.records``); the returned actor is the final one either way.
 
     Returns:
         The trained learner (its ``actor`` is the policy) and the logged losses.
@@ -62,6 +70,9 @@ def train_bc(
         rng=rng,
         progress=progress,
         desc="BC",
+        after_update=None
+        if evaluation is None
+        else lambda step: evaluation.after_update(step, config.steps, learner.actor),
     )
     learner.actor.eval()
     return learner, history

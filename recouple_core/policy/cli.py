@@ -16,6 +16,7 @@ from recouple_core.policy.bc import train_bc
 from recouple_core.policy.checkpoint import Policy, load_policy, save_policy
 from recouple_core.policy.config import BCConfig, IQLConfig
 from recouple_core.policy.iql import train_iql
+from recouple_core.policy.training import PeriodicEvaluation
 from recouple_core.seeding import seed_everything
 
 
@@ -65,6 +66,16 @@ def _add_train(commands: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--eval-metaworld",
+        metavar="TASK",
+        help="also evaluate the policy in Meta-World every --eval-every updates (a learning "
+        "curve in config.json's 'evaluations'; the saved policy is the final one)",
+    )
+    p.add_argument("--eval-every", type=int, default=2000, help="updates between evaluations")
+    p.add_argument("--eval-episodes", type=int, default=20, help="episodes per evaluation")
+    p.add_argument("--eval-seed", type=int, default=0, help="evaluation seed")
+    p.add_argument("--workers", type=int, default=2, help="rollout processes")
     p.set_defaults(handler=run_train)
 
 
@@ -73,7 +84,8 @@ def _add_eval(commands: Any) -> None:
         "eval",
         help="a policy's success rate in Meta-World, or its actions against a transition file",
         description="With --metaworld TASK: seeded rollouts of 500 steps (success: any success "
-        "within the episode; the goal is hidden from the policy, as in the play data). With "
+        "within the episode; the policy observes the goal as its training data did: hidden, as "
+        "the play data is stored, unless it was trained on goal-visible data). With "
         "DATA: the mean squared action error to the data's actions, overall and on the "
         "transitions of the highest reward decile.",
     )
@@ -126,29 +138,64 @@ def _configs(args: argparse.Namespace) -> IQLConfig | BCConfig:
     return IQLConfig(**common, discount=args.discount, expectile=args.expectile, beta=args.beta)
 
 
+def _periodic_evaluation(args: argparse.Namespace, observation: str) -> PeriodicEvaluation | None:
+    """The ``--eval-metaworld`` learning curve's evaluator, or None without it.
+
+    Raises:
+        ValueError: On an unknown task or a bad count.
+    """
+    if args.eval_metaworld is None:
+        return None
+    from recouple_core.simulators.metaworld.policy_rollout import metaworld_evaluator
+
+    if args.eval_episodes < 1:
+        raise ValueError(f"eval_episodes must be at least 1, got {args.eval_episodes}")
+    evaluate = metaworld_evaluator(
+        args.eval_metaworld,
+        args.out.parent / f".{args.out.name}-snapshot",
+        episodes=args.eval_episodes,
+        seed=args.eval_seed,
+        workers=args.workers,
+        observation=observation,
+    )
+    return PeriodicEvaluation(args.eval_every, evaluate)
+
+
 def run_train(args: argparse.Namespace) -> int:
     """``recouple policy train``."""
     try:
         config = _configs(args)
         data = load_transitions(args.data)
+        observation = str(data.meta.get("observation", "goal-hidden"))
+        evaluation = _periodic_evaluation(args, observation)
     except ValueError as exc:
         return _fail(str(exc))
     rng = seed_everything(args.seed)
+    progress = not args.quiet
     if isinstance(config, IQLConfig):
-        iql, history = train_iql(data, config, rng, progress=not args.quiet)
+        iql, history = train_iql(data, config, rng, progress=progress, evaluation=evaluation)
         actor = iql.actor
     else:
-        bc, history = train_bc(data, config, rng, progress=not args.quiet)
+        bc, history = train_bc(data, config, rng, progress=progress, evaluation=evaluation)
         actor = bc.actor
+    curve = evaluation.records if evaluation is not None else []
     extra = {
         "train": config.to_dict(),
         "seed": args.seed,
+        "observation": observation,
         "data": _data_summary(args.data, data),
         "history": history,
+        "evaluations": curve,
     }
     save_policy(args.out, actor, algorithm=args.algo, extra=extra)
     final = {k: round(v, 5) for k, v in history[-1].items()}
-    print(f"{args.algo}: {json.dumps(final)}\nsaved to {args.out}")
+    print(f"{args.algo}: {json.dumps(final)}")
+    for point in curve:
+        print(
+            f"  step {point['step']:.0f}: success {point['success_rate']:.3f}, "
+            f"return {point['mean_return']:.1f}"
+        )
+    print(f"saved to {args.out}")
     return 0
 
 

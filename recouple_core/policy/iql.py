@@ -22,7 +22,12 @@ from recouple_core.offline.transitions import TransitionData
 from recouple_core.policy.config import IQLConfig
 from recouple_core.policy.losses import awr_weights, expectile_loss, q_target
 from recouple_core.policy.networks import DeterministicActor, TwinQ, ValueNet
-from recouple_core.policy.training import Batch, TransitionTensors, run_updates
+from recouple_core.policy.training import (
+    Batch,
+    PeriodicEvaluation,
+    TransitionTensors,
+    run_updates,
+)
 
 
 class IQL:
@@ -106,6 +111,7 @@ def train_iql(
     rng: np.random.Generator,
     *,
     progress: bool = True,
+    evaluation: PeriodicEvaluation | None = None,
 ) -> tuple[IQL, list[dict[str, float]]]:
     """Train IQL on ``data``'s reward column for ``config.steps`` updates.
 
@@ -117,6 +123,8 @@ def train_iql(
         config: Hyper-parameters.
         rng: Minibatch sampling.
         progress: Show a progress bar.
+        evaluation: Evaluates the actor every ``evaluation.every`` updates and after the last
+            (into ``evaluation.records``); the returned actor is the final one either way.
 
     Returns:
         The trained learner (its ``actor`` is the policy) and the logged metrics.
@@ -131,6 +139,9 @@ def train_iql(
         rng=rng,
         progress=progress,
         desc="IQL",
+        after_update=None
+        if evaluation is None
+        else lambda step: evaluation.after_update(step, config.steps, learner.actor),
     )
     learner.actor.eval()
     return learner, history

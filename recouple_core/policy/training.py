@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -10,6 +11,7 @@ import torch
 from tqdm.auto import tqdm
 
 from recouple_core.offline.transitions import TransitionData
+from recouple_core.policy.networks import DeterministicActor
 
 LOG_POINTS = 100  # metrics are recorded at about this many updates of a run
 
@@ -56,6 +58,40 @@ class TransitionTensors:
         return Batch(*(t[index] for t in self.all))
 
 
+@dataclass
+class PeriodicEvaluation:
+    """Evaluate the actor every ``every`` updates and after the last one (the release: 20
+    episodes every 2000 steps).
+
+    The records are a learning curve only: training selects nothing on them, and the policy a
+    run returns is the final one.
+
+    Attributes:
+        every: Updates between evaluations (≥ 1).
+        evaluate: Maps the actor (in eval mode, no dropout) to metrics, e.g. a success rate.
+        records: ``{"step": ..., **metrics}`` of each evaluation so far.
+    """
+
+    every: int
+    evaluate: Callable[[DeterministicActor], dict[str, float]]
+    records: list[dict[str, float]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise ValueError(f"every must be at least 1, got {self.every}")
+
+    def after_update(self, step: int, steps: int, actor: DeterministicActor) -> None:
+        """Evaluate ``actor`` if ``step`` (1-based) is a multiple of ``every`` or the last."""
+        if step % self.every and step != steps:
+            return
+        was_training = actor.training
+        actor.eval()
+        try:
+            self.records.append({"step": float(step), **self.evaluate(actor)})
+        finally:
+            actor.train(was_training)
+
+
 def run_updates(
     update: Callable[[Batch], dict[str, float]],
     data: TransitionTensors,
@@ -65,8 +101,13 @@ def run_updates(
     rng: np.random.Generator,
     progress: bool,
     desc: str,
+    after_update: Callable[[int], None] | None = None,
 ) -> list[dict[str, float]]:
     """Call ``update`` on ``steps`` sampled minibatches, with a progress bar.
+
+    Args:
+        after_update: Called with the 1-based step after each update (periodic evaluation);
+            it must not draw from ``rng``, so the minibatches do not depend on it.
 
     Returns:
         The metrics of every ``steps // LOG_POINTS``-th update (and the last), each with its
@@ -80,4 +121,6 @@ def run_updates(
             if step % every == 0 or step == steps:
                 history.append({"step": float(step), **metrics})
                 bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items()}, refresh=False)
+            if after_update is not None:
+                after_update(step)
     return history

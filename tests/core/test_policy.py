@@ -15,7 +15,7 @@ from recouple_core.policy.checkpoint import load_policy, save_policy
 from recouple_core.policy.config import BCConfig, IQLConfig
 from recouple_core.policy.iql import IQL, train_iql
 from recouple_core.policy.losses import awr_weights, expectile_loss, q_target
-from recouple_core.policy.training import Batch
+from recouple_core.policy.training import Batch, PeriodicEvaluation
 from recouple_core.seeding import seed_everything
 
 CHAIN = 4  # states 0..3; the goal is the last
@@ -188,3 +188,44 @@ def test_policy_checkpoint_round_trip(tmp_path: Path, rng: np.random.Generator) 
         policy.act(np.zeros((2, 5)))
     with pytest.raises(ValueError, match="not a policy checkpoint"):
         load_policy(tmp_path)
+
+
+def test_periodic_evaluation_sees_the_eval_mode_actor_and_changes_no_update(
+    rng: np.random.Generator,
+) -> None:
+    data = chain_data(rng, n=64)
+    config = IQLConfig(steps=7, hidden=(8,), batch_size=16)
+    seen: list[tuple[bool, float]] = []
+
+    def evaluate(actor: torch.nn.Module) -> dict[str, float]:
+        seen.append((actor.training, float(next(actor.parameters()).detach().sum())))
+        return {"success_rate": len(seen) / 10}
+
+    evaluation = PeriodicEvaluation(3, evaluate)
+    seed_everything(0)
+    with_eval, _ = train_iql(
+        data, config, np.random.default_rng(1), progress=False, evaluation=evaluation
+    )
+    seed_everything(0)
+    without, _ = train_iql(data, config, np.random.default_rng(1), progress=False)
+    # Steps 3, 6 and the last (7); the actor is in eval mode (no dropout) while evaluated.
+    assert [r["step"] for r in evaluation.records] == [3.0, 6.0, 7.0]
+    assert [r["success_rate"] for r in evaluation.records] == [0.1, 0.2, 0.3]
+    assert [training for training, _ in seen] == [False, False, False]
+    assert len({total for _, total in seen}) == 3  # the actor changed between evaluations
+    for a, b in zip(with_eval.actor.parameters(), without.actor.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)  # evaluation changed no update
+    with pytest.raises(ValueError, match="every must be at least 1"):
+        PeriodicEvaluation(0, evaluate)
+
+
+def test_periodic_evaluation_in_bc(rng: np.random.Generator) -> None:
+    evaluation = PeriodicEvaluation(2, lambda actor: {"x": 1.0})
+    train_bc(
+        chain_data(rng, n=32),
+        BCConfig(steps=4, hidden=(8,)),
+        rng,
+        progress=False,
+        evaluation=evaluation,
+    )
+    assert [r["step"] for r in evaluation.records] == [2.0, 4.0]

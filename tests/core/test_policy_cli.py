@@ -124,3 +124,16 @@ def test_bad_input_gives_a_clear_error(
     assert status == 2 and "unknown Meta-World task 'open-door'" in err
     status, helped, _ = run(capsys, "--help")
     assert status == 0 and "policy" in helped and "relabel" in helped
+
+
+def test_train_with_a_bad_periodic_evaluation_is_a_clear_error(
+    files: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = ("policy", "train", files["data"], "--out", files["dir"] / "p", "--steps", "2")
+    status, _, err = run(capsys, *base, "--eval-metaworld", "pick-place", "--eval-every", "0")
+    assert status == 2 and "every must be at least 1" in err and "Traceback" not in err
+    status, _, err = run(capsys, *base, "--eval-metaworld", "open-door")
+    assert status == 2 and "unknown Meta-World task 'open-door'" in err
+    status, _, err = run(capsys, *base, "--eval-metaworld", "pick-place", "--eval-episodes", "0")
+    assert status == 2 and "eval_episodes must be at least 1" in err
+    assert not (files["dir"] / "p").exists()

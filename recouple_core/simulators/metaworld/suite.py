@@ -135,6 +135,8 @@ class MetaWorldSuite:
         manifest: The cache manifest (seed, counts, packages, collection time, success rates).
         cache_path: The folder holding the trajectories.
         reused: Whether the trajectories came from an existing cache.
+        episodes: (task, split) -> the cached episodes the pairs and play segments come from
+            (goal-visible play data for a policy: :mod:`recouple_core.simulators.metaworld.goals`).
     """
 
     train: PreferenceData
@@ -143,6 +145,7 @@ class MetaWorldSuite:
     manifest: dict[str, Any] = field(default_factory=dict)
     cache_path: Path = Path()
     reused: bool = False
+    episodes: dict[tuple[str, str], list[Episode]] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         """Counts, label balance, reason frequencies and expert success rates, as JSON-able data."""
@@ -272,6 +275,11 @@ def _preference_data(
     )
 
 
+def play_rng(seed: int, task: str) -> np.random.Generator:
+    """The generator that draws ``task``'s play segments of a suite built with ``seed``."""
+    return _rng(seed, task, 2)
+
+
 def _rng(seed: int, task: str, stream: int) -> np.random.Generator:
     return np.random.default_rng([seed, list(TASKS).index(task), stream])
 
@@ -338,7 +346,7 @@ def build_metaworld_suite(
         for t in TASKS
     }
     play = {
-        t: play_segments(episodes[(t, "train")], chosen.play_segments, _rng(seed, t, 2))
+        t: play_segments(episodes[(t, "train")], chosen.play_segments, play_rng(seed, t))
         for t in TASKS
     }
     return MetaWorldSuite(
@@ -348,4 +356,5 @@ def build_metaworld_suite(
         manifest=manifest,
         cache_path=folder,
         reused=reused,
+        episodes=episodes,
     )

@@ -1,0 +1,327 @@
+"""``recouple bench paper --table policy-metaworld``: the paper's downstream policy results.
+
+Per training seed s, on the Meta-World suite of ``--table metaworld`` (data seed 0, the same
+cache):
+
+1. each reward method of the reward table (BT-Multi, RFP, ReCouPLe-EC, ReCouPLe-IC) is trained
+   by the reward table's own code path (:func:`experiments.paper.tables.run_experiment`'s
+   configuration: the profile's budget, final weights) with seed s, and its reward accuracy on
+   the novel task's validation pairs (pick-place: OOD) is measured;
+2. the novel Pick-Place's 4000 play segments are relabelled with each model's per-step reward,
+   min-max normalised (``recouple_core.offline.relabel``), and IQL trains a policy with seed s;
+3. the baselines on the same play data: BC, and IQL with the environment reward (the ceiling);
+4. every final policy is evaluated on the same 20 seeded episodes (seed 1000 + s).
+
+Outputs: results.csv (one row per method and seed), results.md (success mean ± std over seeds,
+OOD reward accuracy), results.png (success per method) and scatter.png (OOD reward accuracy
+against success of the IQL-with-reward-model runs, Pearson and Spearman over the runs and over
+the method means; the paper reports Pearson 0.924 on Meta-World).
+
+Budgets (``POLICY_BUDGETS``): ``quick`` cuts IQL/BC to 10k updates of [256, 256] networks (the
+release: 250k, [512, 512]) with the reward table's quick budget; ``paper`` uses the release's
+budgets and the reward table's paper budget (for a GPU); ``tiny`` is a smoke test.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from experiments.paper.policy import POLICY_BUDGETS, PolicyBudget, play_transitions, train_policy
+from experiments.paper.tables import (
+    BUDGETS,
+    MULTI_TASK_METHODS,
+    TableContext,
+    metaworld_suite,
+)
+from recouple_core.config import TrainConfig
+from recouple_core.dataset import concat_preferences
+from recouple_core.encoders.language import LanguageEncoder
+from recouple_core.inference import RewardScorer
+from recouple_core.offline.relabel import relabel
+from recouple_core.training.fit import evaluate, fit
+
+POLICY_TABLES = ("policy-metaworld",)
+BASELINES = ("bc", "iql-env")
+"""BC of the play data, and IQL with the environment's reward (the ceiling)."""
+PAPER_PEARSON = 0.924
+"""The paper's Pearson correlation of OOD reward accuracy and success on Meta-World."""
+
+
+def reward_models(
+    suite: Any, method: str, seed: int, updates: int, encoder: LanguageEncoder, device: str
+) -> tuple[RewardScorer, float]:
+    """Train ``method`` as the reward table does; its scorer and novel-task reward accuracy."""
+    from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
+
+    val = concat_preferences([suite.val[t] for t in suite.val])
+    config = TrainConfig(
+        method=method,
+        max_updates=updates,
+        seed=seed,
+        eval_every=updates,
+        select="final",
+        device=device,
+    )
+    result = fit(suite.train, {"val": val}, config, encoder, progress=False)
+    accuracy = evaluate(result, {"val": val}, encoder)["val"][NOVEL_TASK]
+    return RewardScorer(result.models[None].model, encoder), float(accuracy)
+
+
+def run_seed(
+    suite: Any,
+    play: Any,
+    seed: int,
+    *,
+    budget: PolicyBudget,
+    reward_updates: int,
+    encoder: LanguageEncoder,
+    device: str,
+    policy_dir: Path,
+    workers: int,
+    bar: Any,
+) -> list[dict[str, Any]]:
+    """Every method's policy for training seed ``seed``: rows of success and reward accuracy."""
+    from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
+
+    rows = []
+
+    def policy(method: str, data: Any, algo: str, accuracy: float | None) -> None:
+        run = train_policy(
+            data,
+            algo,
+            seed,
+            budget,
+            policy_dir / f"{method}-seed{seed}",
+            task=NOVEL_TASK,
+            workers=workers,
+        )
+        rows.append(
+            {
+                "method": method,
+                "seed": seed,
+                "success": run["success"],
+                "mean_return": run["mean_return"],
+                "ood_accuracy": accuracy,
+                "train_s": run["train_s"],
+                "eval_s": run["eval_s"],
+                "curve": run["curve"],
+            }
+        )
+        if not bar.disable:
+            acc = "" if accuracy is None else f", OOD reward accuracy {accuracy:.3f}"
+            bar.write(f"{method} seed {seed}: success {run['success']:.2f}{acc}", file=bar.fp)
+        bar.update()
+
+    policy("bc", play, "bc", None)
+    policy("iql-env", play, "iql", None)
+    for method in MULTI_TASK_METHODS:
+        scorer, accuracy = reward_models(suite, method, seed, reward_updates, encoder, device)
+        relabelled = relabel(scorer, play, source=f"{method} seed {seed}")
+        policy(f"iql-{method}", relabelled, "iql", accuracy)
+    return rows
+
+
+def correlations(rows: Sequence[Mapping[str, Any]]) -> dict[str, float]:
+    """Pearson and Spearman of OOD reward accuracy vs success: over runs and method means.
+
+    Values are NaN where fewer than three points exist or either variable is constant.
+    """
+    from scipy.stats import pearsonr, spearmanr
+
+    runs = [r for r in rows if r["ood_accuracy"] is not None]
+    methods = sorted({r["method"] for r in runs})
+    means = [
+        (
+            float(np.mean([r["ood_accuracy"] for r in runs if r["method"] == m])),
+            float(np.mean([r["success"] for r in runs if r["method"] == m])),
+        )
+        for m in methods
+    ]
+    out: dict[str, float] = {}
+    run_points = [(float(r["ood_accuracy"]), float(r["success"])) for r in runs]
+    for name, points in (("runs", run_points), ("means", means)):
+        x = np.asarray([p[0] for p in points], dtype=float)
+        y = np.asarray([p[1] for p in points], dtype=float)
+        ok = len(points) >= 3 and float(np.ptp(x)) > 0 and float(np.ptp(y)) > 0
+        out[f"pearson_{name}"] = float(pearsonr(x, y).statistic) if ok else float("nan")
+        out[f"spearman_{name}"] = float(spearmanr(x, y).statistic) if ok else float("nan")
+        out[f"n_{name}"] = float(len(points))
+    return out
+
+
+def _method_order(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    seen: dict[str, None] = {}
+    for r in rows:
+        seen.setdefault(r["method"], None)
+    return list(seen)
+
+
+def write_policy_report(
+    rows: Sequence[Mapping[str, Any]], out_dir: Path, notes: Sequence[str]
+) -> dict[str, Path]:
+    """OUT/results.{csv,md,png} and OUT/scatter.png of the policy table."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {k: out_dir / f"results.{k}" for k in ("csv", "md", "png")}
+    paths["scatter"] = out_dir / "scatter.png"
+    columns = ["method", "seed", "success", "mean_return", "ood_accuracy", "train_s", "eval_s"]
+    with paths["csv"].open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        for r in rows:
+            acc = r["ood_accuracy"]
+            writer.writerow({**r, "ood_accuracy": "" if acc is None else f"{acc:.4f}"})
+    corr = correlations(rows)
+    lines = [
+        "| method | success (mean ± std) | per seed | OOD reward accuracy (mean ± std) |",
+        "|---|---|---|---|",
+    ]
+    for method in _method_order(rows):
+        runs = [r for r in rows if r["method"] == method]
+        rates = [r["success"] for r in runs]
+        accs = [r["ood_accuracy"] for r in runs if r["ood_accuracy"] is not None]
+        acc = f"{np.mean(accs):.3f} ± {np.std(accs):.3f}" if accs else "–"
+        lines.append(
+            f"| {method} | {np.mean(rates):.3f} ± {np.std(rates):.3f} | "
+            + ", ".join(f"{v:.2f}" for v in rates)
+            + f" | {acc} |"
+        )
+    corr_line = (
+        f"OOD reward accuracy vs success (IQL with a reward model): Pearson "
+        f"{corr['pearson_runs']:.3f}, Spearman {corr['spearman_runs']:.3f} over "
+        f"{corr['n_runs']:.0f} runs; Pearson {corr['pearson_means']:.3f}, Spearman "
+        f"{corr['spearman_means']:.3f} over {corr['n_means']:.0f} method means "
+        f"(the paper: Pearson {PAPER_PEARSON}). scatter.png"
+    )
+    text = ["# Paper table: policy-metaworld", "", *notes, "", *lines, "", corr_line]
+    paths["md"].write_text("\n".join(text) + "\n")
+    _plot_success(rows, paths["png"])
+    _plot_scatter(rows, corr, paths["scatter"])
+    return paths
+
+
+def _plot_success(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = _method_order(rows)
+    rates = [[r["success"] for r in rows if r["method"] == m] for m in methods]
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(methods)), 3.5))
+    ax.bar(methods, [np.mean(v) for v in rates], yerr=[np.std(v) for v in rates], capsize=3)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate (Pick-Place)")
+    ax.set_title("final policies, mean ± std over seeds", fontsize=9)
+    ax.tick_params(axis="x", labelsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _plot_scatter(rows: Sequence[Mapping[str, Any]], corr: Mapping[str, float], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for method in _method_order(rows):
+        runs = [r for r in rows if r["method"] == method and r["ood_accuracy"] is not None]
+        if runs:
+            ax.scatter(
+                [r["ood_accuracy"] for r in runs], [r["success"] for r in runs], label=method
+            )
+    ax.set_xlabel("OOD reward accuracy (pick-place validation pairs)")
+    ax.set_ylabel("IQL success rate")
+    ax.set_title(
+        f"Pearson {corr['pearson_runs']:.2f}, Spearman {corr['spearman_runs']:.2f} "
+        f"({corr['n_runs']:.0f} runs)",
+        fontsize=9,
+    )
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run_policy_table(
+    name: str,
+    *,
+    profile: str,
+    seeds: Sequence[int],
+    out_dir: Path,
+    cache_dir: Path,
+    encoder: LanguageEncoder,
+    device: str = "cpu",
+    progress: bool = True,
+    command: str = "",
+    observation: str = "goal-visible",
+    policy_dir: Path | None = None,
+    workers: int = 2,
+) -> dict[str, Path]:
+    """Build the data, train the reward models and the policies, write the report.
+
+    The report is rewritten after every seed (a stopped run keeps its finished seeds, marked
+    partial).
+    """
+    from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
+
+    if name not in POLICY_TABLES:
+        raise ValueError(f"unknown policy table {name!r}; known: {', '.join(POLICY_TABLES)}")
+    budget, reward_budget = POLICY_BUDGETS[profile], BUDGETS[profile]
+    ctx = TableContext(cache_dir, profile, reward_budget, progress, device)
+    start = time.perf_counter()
+    suite = metaworld_suite(ctx)
+    play = play_transitions(
+        suite.episodes[(NOVEL_TASK, "train")],
+        NOVEL_TASK,
+        segments=len(suite.play[NOVEL_TASK]),
+        suite_seed=int(suite.manifest["seed"]),
+        observation=observation,
+    )
+    data_seconds = time.perf_counter() - start
+    policy_dir = policy_dir or cache_dir / "policies" / f"{name}-{profile}"
+    methods = len(BASELINES) + len(MULTI_TASK_METHODS)
+    bar = tqdm(total=methods * len(seeds), desc=f"{name} policies", disable=not progress)
+    rows: list[dict[str, Any]] = []
+    paths: dict[str, Path] = {}
+    composition = ", ".join(f"{k} {v}" for k, v in play.meta["composition"].items())
+    for done, seed in enumerate(seeds, 1):
+        rows += run_seed(
+            suite,
+            play,
+            seed,
+            budget=budget,
+            reward_updates=reward_budget.metaworld,
+            encoder=encoder,
+            device=device,
+            policy_dir=policy_dir,
+            workers=workers,
+            bar=bar,
+        )
+        seconds = time.perf_counter() - start
+        notes = [
+            f"Partial: seeds {list(seeds[:done])} of {list(seeds)} finished."
+            if done < len(seeds)
+            else "",
+            f"Command: `{command}`" if command else "",
+            f"Policy budget: {budget.description}. Reward models: {reward_budget.description}.",
+            f"Seeds: {list(seeds)} (reward model and policy seed; data seed 0); evaluation "
+            "episodes seeded 1000 + seed, the same for every method; final policies, nothing "
+            "selected on evaluation episodes.",
+            f"Play data: {NOVEL_TASK}'s {play.meta['segments']} segments of T = "
+            f"{play.meta['segment_length']} ({composition} by source episode); policy "
+            f"observation {observation} (the reward models see the goal hidden).",
+            f"Wall time: {seconds / 60:.1f} min ({data_seconds / 60:.1f} min building/loading "
+            "data).",
+        ]
+        paths = write_policy_report(rows, out_dir, [n for n in notes if n])
+    bar.close()
+    return paths
