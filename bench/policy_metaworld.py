@@ -122,7 +122,11 @@ def plot_curves(rows: list[dict[str, Any]], path: Path, title: str) -> None:
 
 
 def write_report(
-    rows: list[dict[str, Any]], data_meta: dict[str, Any], args: argparse.Namespace, wall_s: float
+    rows: list[dict[str, Any]],
+    data_meta: dict[str, Any],
+    args: argparse.Namespace,
+    wall_s: float,
+    timing: str = "wall time so far",
 ) -> None:
     """OUT/results.{json,csv,md} and, with curves, OUT/curve.png."""
     out: Path = args.out
@@ -145,7 +149,7 @@ def write_report(
         f"Meta-World {args.task}, play data: 4000 segments of T = 32, policy observation "
         f"{args.observation}; {args.steps} updates, hidden {args.hidden}, {args.episodes} "
         f"evaluation episodes per policy (seeds {EVAL_SEED} + training seed), final policy.\n\n"
-        f"Command: `python {' '.join(sys.argv)}`; wall time so far {wall_s / 60:.1f} min.\n\n"
+        f"Command: `python {' '.join(sys.argv)}`; {timing} {wall_s / 60:.1f} min.\n\n"
     )
     lines = summary_lines(rows)
     if any(r["curve"] for r in rows):
@@ -163,6 +167,17 @@ def write_report(
     print(header + "\n".join(lines), flush=True)
 
 
+def merge_seeds(out: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The runs of OUT/seed-*/results.json (``--only-seed`` runs), in seed order."""
+    parts = [json.loads(p.read_text()) for p in sorted(out.glob("seed-*/results.json"))]
+    if not parts:
+        raise SystemExit(f"no {out}/seed-*/results.json to merge")
+    rows = sorted(
+        (r for p in parts for r in p["runs"]), key=lambda r: (r["seed"], r["algo"] != "iql")
+    )
+    return rows, parts[0]["data"]
+
+
 def main() -> None:
     """Parse the arguments and run the stages."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -172,6 +187,14 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--hidden", default="256,256")
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument(
+        "--only-seed",
+        type=int,
+        help="run this training seed alone, into OUT/seed-N (several can run side by side)",
+    )
+    parser.add_argument(
+        "--merge", action="store_true", help="only merge OUT/seed-*/results.json into OUT"
+    )
     parser.add_argument("--algos", default="iql,bc")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--eval-every", type=int, default=0, help="curve points (0: final only)")
@@ -196,6 +219,20 @@ def main() -> None:
         (args.out / "experts.json").write_text(json.dumps(result, indent=1))
         print(json.dumps(result))
         return
+    if args.merge:
+        merged, meta = merge_seeds(args.out)
+        seconds = sum(r["train_s"] + r["eval_s"] for r in merged)
+        write_report(
+            merged,
+            meta,
+            args,
+            seconds,
+            "merged runs (seeds side by side); their train + evaluation time summed",
+        )
+        return
+    if args.only_seed is not None:
+        args.out = args.out / f"seed-{args.only_seed}"
+        args.out.mkdir(parents=True, exist_ok=True)
     data = load_data(args)
     meta = {
         **dict(data.meta),
@@ -209,7 +246,8 @@ def main() -> None:
     hidden = tuple(int(h) for h in args.hidden.split(","))
     budget = PolicyBudget(args.steps, hidden, args.episodes, args.eval_every, 500, "command line")
     rows: list[dict[str, Any]] = []
-    for seed in range(args.seeds):
+    seeds = range(args.seeds) if args.only_seed is None else [args.only_seed]
+    for seed in seeds:
         for algo in args.algos.split(","):
             run = train_policy(
                 data,

@@ -1,0 +1,114 @@
+"""The policy table end to end on a toy budget: its own code path, numbers from the runs."""
+
+from __future__ import annotations
+
+import csv
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.paper import policy_table
+from experiments.paper.policy_table import correlations, run_policy_table
+from experiments.paper.tables import TableContext
+from recouple_core.encoders.language import load_language_encoder
+from recouple_core.simulators.metaworld import TrajectoryCounts
+
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+
+METHODS = ["bc", "iql-env", "iql-bt-multi", "iql-rfp", "iql-recouple-ec", "iql-recouple-ic"]
+
+
+def _tiny_suite(self: TableContext, suite: str) -> dict[str, object]:
+    """The tiny profile's suite with 60-step episodes, so that the test takes seconds."""
+    counts = TrajectoryCounts(1, 1, 1, 1, max_steps=60)
+    return {
+        "train_counts": counts,
+        "val_counts": counts,
+        "train_pairs": 20,
+        "val_pairs": 10,
+        "play_per_task": 10,
+    }
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_the_policy_table_trains_every_method_and_reports_its_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(TableContext, "overrides", _tiny_suite)
+    encoder = load_language_encoder("hashing:16")
+    kwargs = {"profile": "tiny", "cache_dir": tmp_path / "cache", "encoder": encoder}
+    kwargs |= {"progress": False, "workers": 1}
+    paths = run_policy_table("policy-metaworld", seeds=[0], out_dir=tmp_path / "a", **kwargs)
+    assert {p.name for p in paths.values()} == {
+        "results.csv",
+        "results.md",
+        "results.png",
+        "scatter.png",
+    }
+    assert all(p.stat().st_size > 0 for p in paths.values())
+    rows = _rows(paths["csv"])
+    assert [r["method"] for r in rows] == METHODS and {r["seed"] for r in rows} == {"0"}
+    for r in rows:
+        assert 0.0 <= float(r["success"]) <= 1.0 and float(r["train_s"]) > 0
+        # OOD reward accuracy exactly for the IQL runs on a reward model's relabelling
+        assert (r["ood_accuracy"] == "") == (r["method"] in ("bc", "iql-env"))
+    md = paths["md"].read_text()
+    assert all(f"| {m} |" in md for m in METHODS) and "Pearson" in md
+    # Every policy was evaluated (in tiny, a curve point every 2 updates, the last the final).
+    policies = tmp_path / "cache" / "policies" / "policy-metaworld-tiny"
+    assert sorted(p.name for p in policies.iterdir() if not p.name.startswith(".")) == sorted(
+        f"{m}-seed0" for m in METHODS
+    )
+    # Another seed trains other reward models and policies: other numbers, not a fixed table.
+    other = run_policy_table("policy-metaworld", seeds=[1], out_dir=tmp_path / "b", **kwargs)
+    again = _rows(other["csv"])
+    assert [r["method"] for r in again] == METHODS and {r["seed"] for r in again} == {"1"}
+    returns = [float(r["mean_return"]) for r in rows]
+    assert returns != [float(r["mean_return"]) for r in again]
+    accuracies = [r["ood_accuracy"] for r in rows if r["ood_accuracy"]]
+    assert accuracies != [r["ood_accuracy"] for r in again if r["ood_accuracy"]]
+
+
+def test_correlations_by_hand() -> None:
+    rows = [
+        {"method": m, "seed": s, "success": y, "ood_accuracy": x}
+        for m, s, x, y in (
+            ("a", 0, 0.5, 0.1),
+            ("a", 1, 0.6, 0.2),
+            ("b", 0, 0.7, 0.2),
+            ("b", 1, 0.9, 0.6),
+            ("c", 0, 0.8, 0.5),
+            ("c", 1, 0.8, 0.3),
+            ("bc", 0, None, 0.9),
+        )
+    ]
+    corr = correlations(rows)
+    x, y = np.array([0.5, 0.6, 0.7, 0.9, 0.8, 0.8]), np.array([0.1, 0.2, 0.2, 0.6, 0.5, 0.3])
+    assert corr["pearson_runs"] == pytest.approx(np.corrcoef(x, y)[0, 1])
+    assert corr["n_runs"] == 6 and corr["n_means"] == 3
+    # method means (0.55, 0.15), (0.8, 0.4), (0.8, 0.4): two tie, Spearman of ranks
+    assert corr["pearson_means"] == pytest.approx(1.0)
+    assert corr["spearman_means"] == pytest.approx(1.0)
+    few = correlations(rows[:2])
+    assert np.isnan(few["pearson_runs"]) and few["n_runs"] == 2
+
+
+def test_unknown_policy_table(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unknown policy table"):
+        policy_table.run_policy_table(
+            "policy-maniskill",
+            profile="tiny",
+            seeds=[0],
+            out_dir=tmp_path,
+            cache_dir=tmp_path,
+            encoder=load_language_encoder("hashing:16"),
+        )
