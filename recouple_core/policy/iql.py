@@ -58,7 +58,7 @@ class IQL:
     def update(self, batch: Batch) -> dict[str, float]:
         """One update of V, the actor, Q and the target heads on ``batch``; returns losses."""
         target_q = self.target_q(batch)  # the target heads do not change until the last step
-        metrics = {"value_loss": self._update_value(batch, target_q)}
+        metrics = self._update_value(batch, target_q)
         metrics.update(self._update_actor(batch, target_q))
         metrics["q_loss"] = self._update_q(batch)
         self._update_target()
@@ -69,11 +69,12 @@ class IQL:
         """min_k Q̄_k(s, a) of the target heads, (B,), without gradient."""
         return self.q_target(batch.obs, batch.actions).min(0).values
 
-    def _update_value(self, batch: Batch, target_q: torch.Tensor) -> float:
-        diff = target_q - self.value(batch.obs)
-        loss = expectile_loss(diff, self.config.expectile)
+    def _update_value(self, batch: Batch, target_q: torch.Tensor) -> dict[str, float]:
+        value = self.value(batch.obs)
+        loss = expectile_loss(target_q - value, self.config.expectile)
         _step(self.value_opt, loss)
-        return float(loss.detach())
+        # The value's scale shows how far the return has propagated (r / (1 − γ) at most).
+        return {"value_loss": float(loss.detach()), "value_mean": float(value.detach().mean())}
 
     def _update_actor(self, batch: Batch, target_q: torch.Tensor) -> dict[str, float]:
         with torch.no_grad():
@@ -84,7 +85,11 @@ class IQL:
         _step(self.actor_opt, loss)
         if self.actor_schedule is not None:
             self.actor_schedule.step()
-        return {"actor_loss": float(loss.detach()), "mean_weight": float(weight.mean())}
+        return {
+            "actor_loss": float(loss.detach()),
+            "mean_weight": float(weight.mean()),
+            "advantage_std": float(advantage.std()) if len(advantage) > 1 else 0.0,
+        }
 
     def _update_q(self, batch: Batch) -> float:
         with torch.no_grad():

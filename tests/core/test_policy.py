@@ -75,9 +75,9 @@ def test_iql_value_update_is_an_expectile_of_the_target_heads(rng: np.random.Gen
     learner, batch = _learner(q=1.0, v=3.0), _batch(rng)
     with torch.no_grad():
         learner.q_target.heads[1][-1].bias.fill_(-1.0)  # min(1, -1) = -1
-    assert learner._update_value(batch, learner.target_q(batch)) == pytest.approx(
-        0.3 * 16.0, rel=1e-5
-    )
+    metrics = learner._update_value(batch, learner.target_q(batch))
+    assert metrics["value_loss"] == pytest.approx(0.3 * 16.0, rel=1e-5)
+    assert metrics["value_mean"] == pytest.approx(3.0, rel=1e-5)  # before the step
 
 
 @pytest.mark.parametrize(("q", "weight"), [(10.0, 100.0), (0.5, math.exp(1.5))])
