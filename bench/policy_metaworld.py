@@ -230,6 +230,7 @@ def main() -> None:
             "merged runs (seeds side by side); their train + evaluation time summed",
         )
         return
+    policies = args.policy_dir or Path(".recouple/policies") / args.out.name
     if args.only_seed is not None:
         args.out = args.out / f"seed-{args.only_seed}"
         args.out.mkdir(parents=True, exist_ok=True)
@@ -242,7 +243,6 @@ def main() -> None:
     print(json.dumps(meta, indent=1), flush=True)
     if args.data_only:
         return
-    policies = args.policy_dir or Path(".recouple/policies") / args.out.name
     hidden = tuple(int(h) for h in args.hidden.split(","))
     budget = PolicyBudget(args.steps, hidden, args.episodes, args.eval_every, 500, "command line")
     rows: list[dict[str, Any]] = []
