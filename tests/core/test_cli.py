@@ -112,6 +112,9 @@ def test_bad_input_gives_a_clear_error(files: dict[str, Path]) -> None:
     assert image.returncode == 2 and "Traceback" not in image.stderr
     assert "data_profile: table 'maniskill-image' has no data profile 'fifth'" in image.stderr
     assert "(known: paper, quick)" in image.stderr
+    policy = recouple(*args[:4], "--table", "policy-metaworld", "--max-updates", "5")
+    assert policy.returncode == 2 and "Traceback" not in policy.stderr
+    assert "--max-updates and --data-profile do not apply to policy-metaworld" in policy.stderr
 
 
 def test_help_lists_the_commands() -> None:
