@@ -115,16 +115,16 @@ def test_open_count_matches_the_queue_scan_through_leases_answers_expiry_and_che
     assert checked == 60
 
 
+@pytest.mark.postgres
+@pytest.mark.parametrize("database_url", ["postgres"], indirect=True)  # SQLite: no statistics
 def test_a_large_pair_creation_refreshes_postgresql_statistics(
     client: TestClient, app: FastAPI
 ) -> None:
     """Without it the planner sorts the whole queue on each lease until autovacuum analyses."""
-    if app.state.engine.dialect.name != "postgresql":
-        pytest.skip("not applicable: SQLite's plans here do not use statistics")
     admin, project_id, _ = labelling_setup(client, app, n_traj=10, n_pairs=1)
     stats = sa.text(
         "SELECT relname, last_analyze FROM pg_stat_user_tables"
-        " WHERE relname IN ('queries', 'trajectories')"
+        " WHERE relname IN ('queries', 'trajectories') AND schemaname = current_schema()"
     )
     with app.state.engine.connect() as conn:
         before = dict(conn.execute(stats).all())
