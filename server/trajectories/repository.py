@@ -29,10 +29,15 @@ def trajectories_of(session: Session, project_id: uuid.UUID) -> list[Trajectory]
 
 
 def renderable_lengths(session: Session, project_id: uuid.UUID) -> list[tuple[uuid.UUID, int]]:
-    """(id, length) of the project's trajectories that have, or will have, a video."""
+    """(id, length) of the project's trajectories that have, or will have, a video.
+
+    In content order (by hash), so a seeded sampler draws the same pairs from the same data in
+    any project, whatever the upload order or the random ids.
+    """
     stmt = select(Trajectory.id, Trajectory.length).where(
         Trajectory.project_id == project_id, Trajectory.render_status != RenderStatus.NONE
     )
+    stmt = stmt.order_by(Trajectory.content_hash)
     return [(row.id, row.length) for row in session.execute(stmt)]
 
 

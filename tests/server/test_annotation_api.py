@@ -6,6 +6,7 @@ import json
 import uuid
 from typing import Any
 
+import numpy as np
 import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
@@ -16,11 +17,15 @@ from server.db.base import Base
 from server.db.models import Annotation, PresentedOrder, Query, Segment
 from server.db.session import READ_ONLY
 from tests.server.factories import (
+    admin_token,
     auth,
     create_annotator_token,
+    create_project,
     labelling_setup,
     make_pairs,
     next_query,
+    trajectory_json,
+    upload,
 )
 
 
@@ -310,3 +315,27 @@ def test_a_revised_reason_with_nul_is_refused(client: TestClient, app: FastAPI) 
     assert client.post(url, json=body, headers=auth(token)).status_code == 201
     resp = _revise(client, token, query_id, rationale="a\x00b")
     assert resp.status_code == 422 and "rationale" in resp.json()["detail"], resp.text
+
+
+def test_a_seed_draws_the_same_pairs_from_the_same_data_in_any_project(
+    client: TestClient, app: FastAPI
+) -> None:
+    admin = admin_token(app)
+    rng = np.random.default_rng(4)
+    trajs = [trajectory_json(rng) for _ in range(5)]
+    drawn = []
+    for order in (trajs, trajs[::-1]):  # uploaded in another order: other ids, other times
+        project = create_project(client, admin)
+        ids = upload(client, admin, project["id"], order)
+        by_id = {i: json.dumps(t["obs"]) for i, t in zip(ids, order, strict=True)}
+        pairs = make_pairs(client, admin, project["id"], 6, seed=9)
+        drawn.append(
+            [
+                tuple(
+                    (by_id[p[s]["trajectory_id"]], p[s]["start"], p[s]["end"])
+                    for s in ("segment_a", "segment_b")
+                )
+                for p in pairs
+            ]
+        )
+    assert drawn[0] == drawn[1]
