@@ -87,9 +87,9 @@ def create_pairs(
     for start in range(0, len(proposals), PAIR_CHUNK):
         with units() as session:
             created += store_pairs(session, project.id, body, proposals[start : start + PAIR_CHUNK])
-    if len(created) >= ANALYZE_AFTER_PAIRS:
-        with units() as session:
-            repo.refresh_statistics(session)
+            last = start + PAIR_CHUNK >= len(proposals)
+            if last and len(proposals) >= ANALYZE_AFTER_PAIRS:
+                repo.refresh_statistics(session)  # with the last chunk: no extra transaction
     return created
 
 
