@@ -3,7 +3,8 @@
 Each request looks up the project's active version and takes that version's scorer from the
 cache (loading it on first use). A promotion changes the answer of the look-up: new requests
 get the new scorer while requests already running finish with the one they hold, so nothing
-is dropped. Language encoders are shared between versions with the same spec.
+is dropped. Language encoders are shared between versions with the same spec. A version's
+bootstrap ensemble members are loaded only when a request asks for their spread.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import threading
 import uuid
 from collections import OrderedDict
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -36,6 +38,7 @@ class ScorerCache:
         self.data_dir = data_dir
         self.capacity = capacity
         self._scorers: OrderedDict[uuid.UUID, RewardScorer] = OrderedDict()
+        self._ensembles: OrderedDict[uuid.UUID, list[RewardScorer]] = OrderedDict()
         self._encoders: dict[str, LanguageEncoder] = {}
         self._lock = threading.Lock()
         self.loads = 0
@@ -49,13 +52,36 @@ class ScorerCache:
                 self._scorers.move_to_end(version_id)
                 return scorer
             # Loading under the lock: concurrent first requests load a version once.
-            ckpt = load_checkpoint(self.data_dir / checkpoint)
-            encoder = self._encoders.get(encoder_spec)
-            if encoder is None:
-                encoder = self._encoders[encoder_spec] = load_language_encoder(encoder_spec)
-            scorer = RewardScorer.from_checkpoint(ckpt, encoder)
-            self._scorers[version_id] = scorer
+            scorer = self._scorers[version_id] = self._load(checkpoint, encoder_spec)
             self.loads += 1
             while len(self._scorers) > self.capacity:
                 self._scorers.popitem(last=False)
             return scorer
+
+    def members(
+        self, version_id: uuid.UUID, checkpoints: Sequence[str], encoder_spec: str
+    ) -> list[RewardScorer]:
+        """The scorers of a version's ensemble members (``checkpoints``), loaded on first use.
+
+        Kept apart from :meth:`get`'s scorers (at most ``capacity`` ensembles), so that
+        requests that do not ask for the ensemble's spread never load or evict members.
+        """
+        with self._lock:
+            scorers = self._ensembles.get(version_id)
+            if scorers is not None:
+                self._ensembles.move_to_end(version_id)
+                return scorers
+            scorers = [self._load(path, encoder_spec) for path in checkpoints]
+            self._ensembles[version_id] = scorers
+            self.loads += len(scorers)
+            while len(self._ensembles) > self.capacity:
+                self._ensembles.popitem(last=False)
+            return scorers
+
+    def _load(self, checkpoint: str, encoder_spec: str) -> RewardScorer:
+        """A scorer of ``data_dir / checkpoint`` with the shared encoder of ``encoder_spec``."""
+        ckpt = load_checkpoint(self.data_dir / checkpoint)
+        encoder = self._encoders.get(encoder_spec)
+        if encoder is None:
+            encoder = self._encoders[encoder_spec] = load_language_encoder(encoder_spec)
+        return RewardScorer.from_checkpoint(ckpt, encoder)

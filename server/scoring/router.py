@@ -65,8 +65,14 @@ async def score_trajectories(
     rationale: str | None = Query(
         default=None, max_length=2000, description="decompose every return along this reason"
     ),
+    ensemble_std: bool = Query(
+        default=False,
+        description="also return each trajectory's std over the active version's bootstrap "
+        "ensemble members (step_std, total_std); 422 when the version has none",
+    ),
 ) -> Response:
-    """Per-step rewards and returns (and, with a rationale, their parts) with the active model."""
+    """Per-step rewards and returns (and, with a rationale, their parts) with the active model;
+    with ``ensemble_std``, the ensemble members' spread of both."""
     # The key is checked before the body is read: an unknown caller costs no memory.
     token = bearer_token(request)
     grant = grants.get(hash_token(token), project_id) if token else None
@@ -75,11 +81,16 @@ async def score_trajectories(
     content = await read_limited_body(request, settings.max_upload_bytes)
     project = grant.project
 
+    # Refused before the body is decoded: the version's members are known from the grant.
+    members = service.ensemble_checkpoints(grant.version) if ensemble_std else []
+
     def work() -> bytes:
         given = decoding.decode(content, request.headers, project, settings.max_decoded_bytes)
         service.validate(given.items, project, settings.max_trajectory_steps)
         reason = given.rationale or rationale
-        scores = service.score(cache, grant.version, project, given.items, reason, given.task_text)
+        scores = service.score(
+            cache, grant.version, project, given.items, reason, given.task_text, members
+        )
         return scores.model_dump_json().encode()
 
     # Built by the service from the model's arrays: sent without a second validation pass.

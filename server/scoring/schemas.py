@@ -37,13 +37,22 @@ class ScoreRequest(BaseModel):
 
 
 class TrajectoryScore(BaseModel):
-    """Scores of one trajectory; the decomposition only when a rationale was given."""
+    """Scores of one trajectory; the decomposition only when a rationale was given, the
+    ensemble's spread only when ``ensemble_std`` was asked for."""
 
     step_rewards: list[float]
     total: float = Field(description="the segment return: the sum of the step rewards")
     aligned: float | None = None
     orthogonal: float | None = None
     step_aligned: list[float] | None = None
+    step_std: list[float] | None = Field(
+        default=None,
+        description="per step, the standard deviation of r_t over the ensemble members",
+    )
+    total_std: float | None = Field(
+        default=None,
+        description="the standard deviation over the members of their segment returns",
+    )
 
 
 class ScoreResponse(BaseModel):
@@ -52,6 +61,9 @@ class ScoreResponse(BaseModel):
     model_version: int
     model_id: uuid.UUID
     items: list[TrajectoryScore]
+    ensemble_size: int | None = Field(
+        default=None, description="the members behind step_std/total_std, when asked for"
+    )
 
 
 class ScoringKeyCreate(BaseModel):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import uuid
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -11,6 +12,8 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
+from recouple_core.inference import RewardScorer
+from server.annotation.active import member_checkpoints
 from server.db.models import Annotator, ObservationKind, Project, Role
 from server.db.training_models import ModelVersion, ScoringKey, active_version
 from server.errors import Conflict, Forbidden, InvalidInput, NotFound, Unauthorized
@@ -74,6 +77,18 @@ def active_model(session: Session, project: Project) -> ModelVersion:
     return version
 
 
+def ensemble_checkpoints(version: ModelVersion) -> list[str]:
+    """The checkpoints of the version's bootstrap members; 422 on ``ensemble_std`` without."""
+    checkpoints = member_checkpoints(version)
+    if len(checkpoints) < 2:
+        raise InvalidInput(
+            "ensemble_std",
+            f"model version {version.version} has no ensemble members "
+            "(train it with ensemble_size >= 2 to get the ensemble's std)",
+        )
+    return checkpoints
+
+
 def validate(items: list[Item], project: Project, max_steps: int) -> None:
     """Shapes match the project, values are finite, lengths within limits."""
     shape = tuple(project.observation_shape)
@@ -104,9 +119,16 @@ def score(
     items: list[Item],
     body_rationale: str | None,
     task_text: str | None,
+    members: Sequence[str] = (),
 ) -> ScoreResponse:
-    """Score the items with the version's scorer, batching trajectories of equal length."""
+    """Score the items with the version's scorer, batching trajectories of equal length.
+
+    With ``members`` (the checkpoints of :func:`ensemble_checkpoints`), each item also gets
+    the members' standard deviation (ddof 0) of every step reward and of the return; the
+    rewards themselves stay the version's own model's.
+    """
     scorer = cache.get(version.id, version.checkpoint, version.encoder)
+    ensemble = cache.members(version.id, members, version.encoder) if members else []
     image = project.observation_kind is ObservationKind.IMAGE
     groups: dict[tuple[int, bool], list[int]] = defaultdict(list)
     for i, item in enumerate(items):
@@ -120,18 +142,44 @@ def score(
         )
         tasks = [task_text or project.task_text] * len(index)
         result = cache.batcher.score(scorer, obs, act, tasks, reasons)
+        spread = _spread(cache, ensemble, obs, act, tasks) if ensemble else None
         for k, i in enumerate(index):
-            out[i] = _item(result, k)
+            out[i] = _item(result, k, spread)
     return ScoreResponse(
-        model_version=version.version, model_id=version.id, items=[o for o in out if o is not None]
+        model_version=version.version,
+        model_id=version.id,
+        items=[o for o in out if o is not None],
+        ensemble_size=len(ensemble) or None,
     )
 
 
-def _item(result: Any, k: int) -> TrajectoryScore:
+def _spread(
+    cache: ScorerCache,
+    ensemble: Sequence[RewardScorer],
+    obs: np.ndarray,
+    act: np.ndarray,
+    tasks: list[str],
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N, T) std over the members of each step reward and (N,) of each return (ddof 0).
+
+    The return's std is that of the members' sums, not a sum of the steps' std: the members'
+    errors are correlated along a trajectory.
+    """
+    results = [cache.batcher.score(member, obs, act, tasks, None) for member in ensemble]
+    steps = np.stack([r.step_rewards for r in results])  # (K, N, T)
+    returns = np.stack([r.returns for r in results])  # (K, N)
+    return steps.std(axis=0), returns.std(axis=0)
+
+
+def _item(
+    result: Any, k: int, spread: tuple[np.ndarray, np.ndarray] | None = None
+) -> TrajectoryScore:
     score = TrajectoryScore(
         step_rewards=result.step_rewards[k].tolist(), total=float(result.returns[k])
     )
     if result.aligned is not None:
         score.aligned, score.orthogonal = float(result.aligned[k]), float(result.orthogonal[k])
         score.step_aligned = result.step_aligned[k].tolist()
+    if spread is not None:
+        score.step_std, score.total_std = spread[0][k].tolist(), float(spread[1][k])
     return score

@@ -267,3 +267,78 @@ def test_an_npz_declaring_huge_arrays_is_refused_before_loading(
     assert resp.status_code == 413 and resp.json()["detail"].startswith("body:"), resp.text
     small = client.post(url, content=npz_declaring((8, OBS_DIM)), headers=headers)
     assert small.status_code == 422 and "not a readable .npz" in small.json()["detail"]
+
+
+def member_scorers(client: TestClient, t: dict[str, Any], data_dir: Any) -> list[RewardScorer]:
+    """RewardScorers on the active version's ensemble members, loaded by hand."""
+    models = client.get(f"/api/v1/projects/{t['pid']}/models", headers=auth(t["admin"])).json()
+    (active,) = [m for m in models["items"] if m["active"]]
+    paths = active["metrics"]["ensemble"]["checkpoints"]
+    checkpoints = [load_checkpoint(data_dir / p) for p in paths]
+    return [RewardScorer(c.model, load_language_encoder(c.encoder_spec)) for c in checkpoints]
+
+
+def test_the_ensemble_std_is_the_members_spread(
+    client: TestClient, app: FastAPI, settings: Settings, rng: np.random.Generator
+) -> None:
+    admin = admin_token(app)
+    pid = str(labelled_project(app.state.sessionmaker, 30).project_id)
+    train(app, queue(client, admin, pid, ensemble_size=3)["id"], settings.data_dir)
+    key = client.post(
+        f"/api/v1/projects/{pid}/scoring-keys", json={"name": "ci"}, headers=auth(admin)
+    ).json()["key"]
+    t = {"pid": pid, "admin": admin, "key": key}
+    trajs = [trajectory(rng, 8), trajectory(rng, 5), trajectory(rng, 8)]
+    url = f"/api/v1/projects/{pid}/score"
+    headers = {**auth(key), "content-type": "application/json"}
+    body = json.dumps({"trajectories": trajs, "rationale": "it gets closer"})
+    resp = client.post(url, params={"ensemble_std": "true"}, content=body, headers=headers)
+    assert resp.status_code == 200, resp.text
+    got = resp.json()
+    assert got["ensemble_size"] == 3
+    members = member_scorers(client, t, settings.data_dir)
+    main = library_scorer(client, t, settings.data_dir)
+    for traj, item in zip(trajs, got["items"], strict=True):
+        obs, act = np.array(traj["obs"], np.float32), np.array(traj["actions"], np.float32)
+        steps = np.stack([m.score(obs, act, TASK).step_rewards[0] for m in members])
+        totals = steps.sum(axis=1)
+        # population std (ddof 0), by hand
+        by_hand = np.sqrt(((steps - steps.mean(0)) ** 2).mean(0))
+        np.testing.assert_allclose(item["step_std"], by_hand, rtol=1e-4, atol=1e-6)
+        total_by_hand = float(np.sqrt(((totals - totals.mean()) ** 2).mean()))
+        assert item["total_std"] == pytest.approx(total_by_hand, rel=1e-4, abs=1e-6)
+        assert item["total_std"] > 0  # bootstrap members differ
+        # the rewards stay the version's own model's, decomposed as without the std
+        ref = main.score(obs, act, TASK, "it gets closer")
+        np.testing.assert_allclose(item["step_rewards"], ref.step_rewards[0], rtol=1e-5, atol=1e-6)
+        assert ref.aligned is not None
+        assert item["aligned"] == pytest.approx(float(ref.aligned[0]), rel=1e-5, abs=1e-6)
+    # the same numbers from a raw float32 body of one trajectory
+    raw = (
+        np.array(trajs[1]["obs"], "<f4").tobytes() + np.array(trajs[1]["actions"], "<f4").tobytes()
+    )
+    raw_headers = {
+        **auth(key),
+        "content-type": "application/x-recouple-float32",
+        "x-recouple-shape": "5",
+    }
+    one = client.post(url, params={"ensemble_std": "true"}, content=raw, headers=raw_headers)
+    assert one.status_code == 200, one.text
+    assert one.json()["items"][0]["step_std"] == got["items"][1]["step_std"]
+    plain = client.post(url, content=body, headers=headers).json()
+    assert plain["ensemble_size"] is None
+    assert all(i["step_std"] is None and i["total_std"] is None for i in plain["items"])
+
+
+def test_the_ensemble_std_of_a_version_without_members_is_a_422(
+    client: TestClient, trained: dict[str, Any], rng: np.random.Generator
+) -> None:
+    url = f"/api/v1/projects/{trained['pid']}/score"
+    headers = {**auth(trained["key"]), "content-type": "application/json"}
+    body = json.dumps(trajectory(rng))
+    resp = client.post(url, params={"ensemble_std": "true"}, content=body, headers=headers)
+    assert resp.status_code == 422, resp.text
+    assert resp.json()["detail"].startswith("ensemble_std:")
+    assert "ensemble_size" in resp.json()["detail"]
+    bad = client.post(url, params={"ensemble_std": "maybe"}, content=body, headers=headers)
+    assert bad.status_code == 422 and "ensemble_std" in bad.text

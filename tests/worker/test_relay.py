@@ -10,7 +10,8 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Session, sessionmaker
 
 from server.db.base import utcnow
-from server.db.models import RenderStatus, Trajectory
+from server.db.models import Annotation, Query, RenderStatus, Trajectory
+from server.db.quality_models import RepeatCheck
 from server.db.training_models import (
     ProjectTraining,
     TrainingRun,
@@ -25,6 +26,7 @@ from tests.worker.factories import (
     seed_project,
 )
 from worker.jobs.claims import claim_run
+from worker.jobs.snapshot import count_labels, take_snapshot
 from worker.relay import (
     recover_stale,
     resend_pending_renders,
@@ -91,6 +93,39 @@ def test_label_triggers_fire_once_per_n_new_labels(factory: sessionmaker[Session
     assert [r.trigger_label_count for r in runs] == [7, 12]
     assert all(r.trigger is TrainingTrigger.LABELS and r.encoder == "hashing:16" for r in runs)
     assert runs[0].config == TINY_CONFIG
+
+
+def test_repeat_checks_count_toward_no_label_trigger(factory: sessionmaker[Session]) -> None:
+    """Answers to repeat checks stay out of training, so they trigger no run either."""
+    seeded = labelled_project(factory, 6)
+    with factory.begin() as session:
+        answers = list(
+            session.scalars(
+                sa.select(Annotation)
+                .join(Query, Query.id == Annotation.query_id)
+                .where(Query.project_id == seeded.project_id)
+                .order_by(Annotation.id)
+            )
+        )
+        for repeat, original in ((answers[0], answers[1]), (answers[2], answers[3])):
+            session.add(RepeatCheck(query_id=repeat.query_id, original_id=original.id))
+        session.add(
+            ProjectTraining(
+                project_id=seeded.project_id,
+                train_every=5,
+                auto_promote=True,
+                default_config={"config": TINY_CONFIG, "encoder": "hashing:16"},
+            )
+        )
+    with factory() as session:
+        assert count_labels(session, seeded.project_id) == 4
+        snapshot = take_snapshot(session, seeded.project_id, 0.0, fps=10)
+        assert snapshot.record["count"] == 4
+    assert trigger_label_runs(factory) == 0  # 6 answers, 4 of them labels: fewer than 5
+    with factory.begin() as session:
+        add_labels(session, seeded, 1, seed=1)
+    assert trigger_label_runs(factory) == 1
+    assert [r.trigger_label_count for r in _runs(factory)] == [5]
 
 
 def test_queued_runs_are_resent_when_never_sent_or_not_started(

@@ -20,8 +20,11 @@ from sqlalchemy.orm import Session, aliased
 from recouple_core.dataset import PreferenceData
 from server.config import get_settings
 from server.db.models import Annotation, Choice, Project, Query, Segment
+from server.db.quality_models import RepeatCheck
 from server.labels import labelled_dataset, trajectory_arrays
 from server.quality.exclusion import label_filter
+from server.quality.repository import quality_settings
+from server.quality.service import flagged_annotators
 
 LABELLED = (Choice.LEFT, Choice.RIGHT, Choice.EQUAL)
 
@@ -45,14 +48,31 @@ def is_held_out(annotation_id: uuid.UUID, fraction: float) -> bool:
     return bucket < round(fraction * 10_000)
 
 
-def count_labels(session: Session, project_id: uuid.UUID) -> int:
-    """Answers of the project that enter training (left, right, equal)."""
+def count_labels(session: Session, project_id: uuid.UUID, fps: int | None = None) -> int:
+    """Answers of the project that enter training (left, right, equal): what
+    :func:`take_snapshot` would count now, so label triggers count only labels that train.
+
+    Repeat checks are left out by SQL; flagged annotators' labels too when the project
+    excludes them (then the quality report is computed, clips judged at ``fps``).
+    """
+    project = session.get(Project, project_id)
+    if project is None:
+        return 0
     stmt = (
         sa.select(sa.func.count())
         .select_from(Annotation)
         .join(Query, Query.id == Annotation.query_id)
-        .where(Query.project_id == project_id, Annotation.choice.in_(LABELLED))
+        .where(
+            Query.project_id == project_id,
+            Annotation.choice.in_(LABELLED),
+            Query.id.not_in(sa.select(RepeatCheck.query_id)),
+        )
     )
+    settings = quality_settings(session, project_id)
+    if settings is not None and settings.exclude_flagged:
+        flagged = flagged_annotators(session, project, fps or get_settings().video_fps)
+        if flagged:
+            stmt = stmt.where(Annotation.annotator_id.not_in(flagged))
     return int(session.scalar(stmt) or 0)
 
 
