@@ -30,10 +30,12 @@ def register(subparsers: Any) -> None:
     add_encoder_args(confound)
     confound.set_defaults(handler=run_bench_confound)
     _add_bench_paper(bench)
+    from experiments.active.cli import add_parser as add_label_efficiency
     from experiments.device_kit import add_parsers
     from experiments.simulation.http_loop import add_parser as add_simulate
 
     add_parsers(bench)
+    add_label_efficiency(bench)
     add_simulate(subparsers)
 
 

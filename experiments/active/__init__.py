@@ -1,0 +1,1 @@
+"""Active query selection measured through the service: ``recouple bench label-efficiency``."""

@@ -1,0 +1,204 @@
+"""One project's rounds through the service: label, train, measure, choose the next pairs.
+
+For a (task, sampler, seed): create a project, upload the task's training trajectories (with
+placeholder frames; simulated annotators judge from the ground truth of the served segments),
+turn gold pairs and repeats off (every answer is a label), then for each label budget
+b_1 < b_2 < ...:
+
+1. make ``b_i - b_{i-1}`` pairs with ``POST /projects/{id}/queries``: the first round with
+   ``uniform`` for every sampler (there is no model yet), later rounds with the sampler, which
+   the service scores with the active version's bootstrap ensemble on a uniform pool 10 times
+   the round (``server/annotation/samplers.py``);
+2. the simulated annotator answers them through ``/queries/next`` and ``/annotation``;
+3. train a run with ``ensemble_size`` K on all the labels (final weights at the profile's
+   budget, nothing held out), promote its version (the first is promoted by the worker);
+4. score the task's validation pairs through ``/score`` with the new model: the accuracy at
+   ``b_i`` labels.
+
+``uniform`` trains no members (it never reads them): its main model, the one measured, is
+trained exactly as the other samplers' are.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from experiments.active.suites import TaskData, Trajectory
+from experiments.simulation.http_loop import PLACEHOLDER, Api, pair_accuracy, score_http, train
+
+CHOICES = {"a": "left", "b": "right", "equal": "equal", "skip": "skip"}
+
+
+@dataclass(frozen=True)
+class Training:
+    """How each round trains (a ``TrainConfig`` subset and the run request's fields)."""
+
+    max_updates: int
+    hidden: tuple[int, ...]
+    batch_size: int
+    ensemble_size: int
+    encoder: str = "minilm"
+    method: str | None = None  # the server's default: recouple-ec when labels carry reasons
+
+    def request(self, seed: int, members: bool) -> dict[str, Any]:
+        """The training-run request of a round."""
+        config = {
+            "max_updates": self.max_updates,
+            "eval_every": self.max_updates,
+            "select": "final",
+            "seed": seed,
+            "hidden": list(self.hidden),
+            "batch_size": self.batch_size,
+        }
+        return {
+            "method": self.method,
+            "config": config,
+            "encoder": self.encoder,
+            "holdout_fraction": 0.0,
+            "ensemble_size": self.ensemble_size if members else 1,
+        }
+
+
+@dataclass(frozen=True)
+class Point:
+    """One measurement: labels collected so far and the model's validation accuracy."""
+
+    suite: str
+    task: str
+    sampler: str
+    seed: int
+    labels: int
+    accuracy: float
+    round_seconds: float
+    served_sampler: str
+    mean_acquisition: float | None
+    propose_seconds: float = 0.0
+    label_seconds: float = 0.0
+    train_seconds: float = 0.0
+
+
+def upload(api: Api, pid: str, trajectories: Sequence[Trajectory]) -> dict[str, Trajectory]:
+    """Upload the trajectories (placeholder frames); returns trajectory id -> trajectory."""
+    by_id: dict[str, Trajectory] = {}
+    for traj in trajectories:
+        frames = np.full((len(traj.rewards), PLACEHOLDER, PLACEHOLDER, 3), 128, np.uint8)
+        body = {
+            "obs": traj.obs.tolist(),
+            "actions": traj.actions.tolist(),
+            "frames": frames.tolist(),
+            "source": traj.source,
+        }
+        result = api.call("POST", f"/projects/{pid}/trajectories", json={"trajectories": [body]})
+        ids = [t["id"] for t in result["created"]] or list(result["duplicates"])
+        by_id[str(ids[0])] = traj
+    return by_id
+
+
+def create_project(api: Api, data: TaskData, sampler: str, seed: int) -> str:
+    """A state project for the task; returns its id."""
+    body = {
+        "name": f"label-efficiency-{data.suite}-{data.task}-{sampler}-{seed}-"
+        + uuid.uuid4().hex[:6],
+        "task_text": data.task_text,
+        "observation_shape": [data.obs_dim],
+        "action_dim": data.action_dim,
+        "segment_length": data.segment_length,
+    }
+    return str(api.call("POST", "/projects", json=body)["id"])
+
+
+def answer_all(
+    api: Api, pid: str, token: str, by_id: dict[str, Trajectory], data: TaskData, seed: int
+) -> int:
+    """The simulated annotator answers every query it is served; returns the labels given."""
+    annotator, rng, answered = data.annotator(), np.random.default_rng(seed), 0
+    # A skip is an answer but not a label: the budgets count labels (left, right, equal).
+
+    def truth(side: dict[str, Any], fps: float) -> Any:
+        traj_id = side["video_url"].split("/trajectories/")[1].split("/")[0]
+        return by_id[traj_id].truth(round(side["start_time"] * fps), side["steps"])
+
+    while query := api.call("POST", f"/projects/{pid}/queries/next", token, json={})["query"]:
+        fps = float(query["fps"])
+        judged = annotator.judge(truth(query["left"], fps), truth(query["right"], fps), rng)
+        body = {"choice": CHOICES[judged.choice], "rationale": judged.rationale}
+        api.call("POST", f"/queries/{query['query_id']}/annotation", token, json=body)
+        answered += judged.choice != "skip"
+    return answered
+
+
+def promote(api: Api, pid: str, run: dict[str, Any]) -> None:
+    """Make the run's version active (nothing is held out, so the worker promotes only the
+    first version by itself)."""
+    models = api.call("GET", f"/projects/{pid}/models")
+    version = next(m for m in models["items"] if m["run_id"] == run["id"])
+    if not version["active"]:
+        api.call("POST", f"/projects/{pid}/models/{version['version']}/promote")
+
+
+def accuracy(api: Api, pid: str, key: str, data: TaskData) -> float:
+    """The active model's accuracy on the task's validation pairs, scored over HTTP."""
+    val = data.val
+    return pair_accuracy(
+        score_http(api, pid, key, np.asarray(val.obs_a), val.act_a),
+        score_http(api, pid, key, np.asarray(val.obs_b), val.act_b),
+        val.label,
+    )
+
+
+def run_project(
+    api: Api,
+    data: TaskData,
+    sampler: str,
+    seed: int,
+    budgets: Sequence[int],
+    training: Training,
+    timeout: float,
+    on_point: Callable[[Point], None] = lambda _: None,
+) -> list[Point]:
+    """The module docstring's rounds for one (task, sampler, seed); returns one point per budget."""
+    pid = create_project(api, data, sampler, seed)
+    by_id = upload(api, pid, data.trajectories)
+    api.call("PUT", f"/projects/{pid}/quality-settings", json={"gold_rate": 0, "repeat_rate": 0})
+    token = api.call("POST", f"/projects/{pid}/annotators", json={"name": "sim"})["token"]
+    key: str | None = None
+    points: list[Point] = []
+    labels = 0
+    for i, budget in enumerate(budgets):
+        clock = [time.monotonic()]
+        round_sampler = sampler if i else "uniform"
+        made = api.call(
+            "POST",
+            f"/projects/{pid}/queries",
+            json={"n_pairs": budget - labels, "sampler": round_sampler, "seed": seed * 1000 + i},
+        )["items"]
+        scores = [q["acquisition_score"] for q in made if q["acquisition_score"] is not None]
+        clock.append(time.monotonic())
+        labels += answer_all(api, pid, token, by_id, data, seed * 1000 + i)
+        clock.append(time.monotonic())
+        run = train(api, pid, training.request(seed, sampler != "uniform"), timeout)
+        promote(api, pid, run)
+        clock.append(time.monotonic())
+        if key is None:
+            key = api.call("POST", f"/projects/{pid}/scoring-keys", json={"name": "bench"})["key"]
+        point = Point(
+            data.suite,
+            data.task,
+            sampler,
+            seed,
+            labels,
+            accuracy(api, pid, key, data),
+            time.monotonic() - clock[0],
+            ",".join(sorted({q["sampler"] for q in made})),
+            float(np.mean(scores)) if scores else None,
+            *np.diff(clock).tolist(),
+        )
+        points.append(point)
+        on_point(point)
+    return points

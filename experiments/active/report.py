@@ -1,0 +1,287 @@
+"""The label-efficiency report: results.csv, results.md (curves, labels to reach uniform's
+final accuracy, the verdict) and results.png (curves with their seed spread).
+
+A suite's accuracy at a budget is, per seed, the mean over the suite's task projects of their
+validation accuracy (each project labelled that many pairs); the table gives its mean ± std
+over seeds. "Labels to reach uniform's final accuracy" reads the mean curve: the smallest
+budget where a sampler's mean accuracy is at least uniform's mean accuracy at the largest
+budget (">" when it never gets there), and its saving against that budget. The goal of issue
+16 is a saving of at least 30% on at least one suite.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.active.loop import Point
+
+GOAL = 0.30  # the issue's goal: at least 30% fewer labels
+SAMPLER_ORDER = (
+    "uniform",
+    "disagreement",
+    "information-gain",
+    "reason-gap",
+    "kcenter-disagreement",
+    "kcenter-information-gain",
+)
+
+
+def write_points(points: Sequence[Point], path: Path) -> None:
+    """All points as CSV (one row per project and budget)."""
+    names = [f.name for f in fields(Point)]
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=names)
+        writer.writeheader()
+        for p in points:
+            writer.writerow(asdict(p))
+
+
+def read_points(path: Path) -> list[Point]:
+    """Points written by :func:`write_points`."""
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return [
+        Point(
+            r["suite"],
+            r["task"],
+            r["sampler"],
+            int(r["seed"]),
+            int(r["labels"]),
+            float(r["accuracy"]),
+            float(r["round_seconds"]),
+            r["served_sampler"],
+            float(r["mean_acquisition"]) if r["mean_acquisition"] else None,
+            *(
+                float(r.get(k) or 0.0)
+                for k in ("propose_seconds", "label_seconds", "train_seconds")
+            ),
+        )
+        for r in rows
+    ]
+
+
+def budget_of(points: Sequence[Point], labels: int, budgets: Sequence[int]) -> int:
+    """The budget a point's label count belongs to (a round can fall a few pairs short when
+    the pool holds fewer distinct pairs than asked)."""
+    return min(budgets, key=lambda b: abs(b - labels))
+
+
+@dataclass(frozen=True)
+class Curve:
+    """A suite's and sampler's accuracy per budget: per-seed values (means over tasks)."""
+
+    suite: str
+    sampler: str
+    by_budget: dict[int, list[float]]
+
+    def mean(self, budget: int) -> float:
+        """Mean over seeds."""
+        return float(np.mean(self.by_budget[budget]))
+
+    def std(self, budget: int) -> float:
+        """Std over seeds (ddof 0)."""
+        return float(np.std(self.by_budget[budget]))
+
+
+def curves(
+    points: Sequence[Point], budgets: Sequence[int], tasks: Mapping[str, Sequence[str]]
+) -> list[Curve]:
+    """Per (suite, sampler): per budget, each seed's mean over the suite's tasks.
+
+    A seed counts at a budget only when every task of the suite has its point (partial runs
+    leave incomplete seeds out rather than averaging over fewer tasks).
+    """
+    cells: dict[tuple[str, str, int, int], dict[str, float]] = defaultdict(dict)
+    for p in points:
+        cells[(p.suite, p.sampler, p.seed, budget_of(points, p.labels, budgets))][p.task] = (
+            p.accuracy
+        )
+    grouped: dict[tuple[str, str], dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for (suite, sampler, _, budget), by_task in sorted(cells.items()):
+        if set(by_task) >= set(tasks[suite]):
+            grouped[(suite, sampler)][budget].append(float(np.mean(list(by_task.values()))))
+    order = {s: i for i, s in enumerate(SAMPLER_ORDER)}
+    keys = sorted(grouped, key=lambda k: (k[0], order.get(k[1], 99), k[1]))
+    return [Curve(s, m, dict(sorted(grouped[(s, m)].items()))) for s, m in keys]
+
+
+@dataclass(frozen=True)
+class Reach:
+    """Labels a sampler needs to reach uniform's final mean accuracy on a suite."""
+
+    suite: str
+    sampler: str
+    target: float
+    final_budget: int
+    labels: int | None  # None: not reached within the budgets
+
+    @property
+    def saving(self) -> float | None:
+        """1 - labels / final budget."""
+        return None if self.labels is None else 1.0 - self.labels / self.final_budget
+
+
+def reaches(all_curves: Sequence[Curve]) -> list[Reach]:
+    """For each suite with a complete uniform curve, every sampler's :class:`Reach`."""
+    out = []
+    for uniform in (c for c in all_curves if c.sampler == "uniform"):
+        final = max(uniform.by_budget)
+        target = uniform.mean(final)
+        for c in (c for c in all_curves if c.suite == uniform.suite):
+            hit = [b for b in sorted(c.by_budget) if c.mean(b) >= target]
+            out.append(Reach(c.suite, c.sampler, target, final, hit[0] if hit else None))
+    return out
+
+
+def verdict(found: Sequence[Reach]) -> str:
+    """Whether some non-uniform sampler saved at least :data:`GOAL` of the labels somewhere."""
+    wins = [
+        r for r in found if r.sampler != "uniform" and r.saving is not None and r.saving >= GOAL
+    ]
+    if not found:
+        return "no verdict: no suite has a complete uniform curve"
+    if not wins:
+        return (
+            f"goal NOT met: no sampler reached uniform's final accuracy with {GOAL:.0%} fewer "
+            "labels on any suite"
+        )
+    named = ", ".join(f"{r.sampler} on {r.suite} ({r.saving:.0%} fewer)" for r in wins)
+    return f"goal met on the mean curves: {named}"
+
+
+def markdown(
+    points: Sequence[Point],
+    budgets: Sequence[int],
+    tasks: Mapping[str, Sequence[str]],
+    header: Sequence[str],
+) -> str:
+    """The whole results.md."""
+    all_curves = curves(points, budgets, tasks)
+    lines = [*header, "", "## Accuracy against labels per task (mean ± std over seeds)", ""]
+    present = sorted({b for c in all_curves for b in c.by_budget})
+    lines.append("| suite | sampler | seeds | " + " | ".join(str(b) for b in present) + " |")
+    lines.append("|---|---|---|" + "---|" * len(present))
+    for c in all_curves:
+        seeds = max(len(v) for v in c.by_budget.values())
+        cells = [f"{c.mean(b):.3f} ± {c.std(b):.3f}" if b in c.by_budget else "-" for b in present]
+        lines.append(f"| {c.suite} | {c.sampler} | {seeds} | " + " | ".join(cells) + " |")
+    found = reaches(all_curves)
+    lines += ["", "## Labels per task to reach uniform's final accuracy", ""]
+    lines.append("| suite | sampler | target (uniform at its last budget) | labels | saving |")
+    lines.append("|---|---|---|---|---|")
+    for r in found:
+        labels = str(r.labels) if r.labels is not None else f"> {r.final_budget}"
+        saving = f"{r.saving:.0%}" if r.saving is not None else "-"
+        lines.append(f"| {r.suite} | {r.sampler} | {r.target:.3f} | {labels} | {saving} |")
+    lines += ["", f"**Verdict:** {verdict(found)}.", ""]
+    lines += _per_task(points, budgets)
+    return "\n".join(lines) + "\n"
+
+
+def _per_task(points: Sequence[Point], budgets: Sequence[int]) -> list[str]:
+    cells: dict[tuple[str, str, str], dict[int, list[float]]] = defaultdict(
+        lambda: defaultdict(list)
+    )
+    seconds: list[float] = []
+    for p in points:
+        cells[(p.suite, p.task, p.sampler)][budget_of(points, p.labels, budgets)].append(p.accuracy)
+        seconds.append(p.round_seconds)
+    present = sorted({b for v in cells.values() for b in v})
+    lines = ["## Per task (mean ± std over seeds)", ""]
+    lines.append("| suite | task | sampler | " + " | ".join(str(b) for b in present) + " |")
+    lines.append("|---|---|---|" + "---|" * len(present))
+    order = {s: i for i, s in enumerate(SAMPLER_ORDER)}
+    for key in sorted(cells, key=lambda k: (k[0], k[1], order.get(k[2], 99))):
+        by = cells[key]
+        row = [f"{np.mean(by[b]):.3f} ± {np.std(by[b]):.3f}" if b in by else "-" for b in present]
+        lines.append(f"| {' | '.join(key)} | " + " | ".join(row) + " |")
+    if seconds:
+        lines += ["", f"Rounds: {len(seconds)}, {np.mean(seconds):.1f} s each on average."]
+    return lines + _costs(points)
+
+
+def _costs(points: Sequence[Point]) -> list[str]:
+    """Mean seconds of a round's parts per suite and sampler (rounds after the first)."""
+    groups: dict[tuple[str, str], list[Point]] = defaultdict(list)
+    for p in points:
+        groups[(p.suite, p.sampler)].append(p)
+    lines = [
+        "",
+        "## Cost of a round (mean seconds; first rounds, which also upload, left out)",
+        "",
+        "| suite | sampler | rounds | propose | label | train + promote | whole round |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    order = {s: i for i, s in enumerate(SAMPLER_ORDER)}
+    for key in sorted(groups, key=lambda k: (k[0], order.get(k[1], 99))):
+        low = min(p.labels for p in points if (p.suite, p.sampler) == key)
+        later = [p for p in groups[key] if p.labels > low] or groups[key]
+        parts = [np.mean([getattr(p, f) for p in later]) for f in _COST_FIELDS]
+        lines.append(
+            f"| {key[0]} | {key[1]} | {len(later)} | "
+            + " | ".join(f"{v:.1f}" for v in parts)
+            + " |"
+        )
+    return lines
+
+
+_COST_FIELDS = ("propose_seconds", "label_seconds", "train_seconds", "round_seconds")
+
+
+def plot(
+    points: Sequence[Point], budgets: Sequence[int], tasks: Mapping[str, Sequence[str]], path: Path
+) -> None:
+    """Mean curves per suite, the seeds' min-max as a band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    all_curves = curves(points, budgets, tasks)
+    suites = sorted({c.suite for c in all_curves}) or ["(none)"]
+    fig, axes = plt.subplots(1, len(suites), figsize=(5.5 * len(suites), 4), squeeze=False)
+    for ax, suite in zip(axes[0], suites, strict=True):
+        for c in (c for c in all_curves if c.suite == suite):
+            xs = sorted(c.by_budget)
+            mean = [c.mean(b) for b in xs]
+            ax.plot(xs, mean, marker="o", label=c.sampler)
+            low = [min(c.by_budget[b]) for b in xs]
+            high = [max(c.by_budget[b]) for b in xs]
+            ax.fill_between(xs, low, high, alpha=0.15)
+        split = "OOD accuracy" if suite == "maniskill" else "validation accuracy"
+        ax.set(title=suite, xlabel="labels per task", ylabel=split)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("Label efficiency through the service (mean over seeds; band: min-max)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_report(
+    points: Sequence[Point],
+    budgets: Sequence[int],
+    tasks: Mapping[str, Sequence[str]],
+    out: Path,
+    header: Sequence[str],
+) -> dict[str, Path]:
+    """results.csv, results.md and results.png under ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"csv": out / "results.csv", "md": out / "results.md", "png": out / "results.png"}
+    write_points(points, paths["csv"])
+    paths["md"].write_text(markdown(points, budgets, tasks, header))
+    plot(points, budgets, tasks, paths["png"])
+    return paths
+
+
+def summary_line(points: Sequence[Point]) -> dict[str, Any]:
+    """Counts of what finished (for the partial-run note)."""
+    projects = {(p.suite, p.task, p.sampler, p.seed) for p in points}
+    return {"points": len(points), "projects": len(projects)}

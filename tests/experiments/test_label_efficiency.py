@@ -1,0 +1,118 @@
+"""The label-efficiency runner: its rounds through the real API on a toy task, and its report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from fastapi.testclient import TestClient
+
+from experiments.active.loop import Point, Training, run_project
+from experiments.active.report import Reach, curves, markdown, reaches, verdict, write_report
+from experiments.active.suites import TaskData, Trajectory
+from experiments.simulation.http_loop import Api
+from recouple_core.dataset import PreferenceData
+from recouple_core.synthetic.annotator import FixedRationale, SimulatedAnnotator
+from tests.experiments.test_simulation import inline_app
+
+STEPS, SEGMENT, OBS, ACT = 24, 6, 4, 2
+
+
+def toy_task(seed: int = 0) -> TaskData:
+    """Trajectories whose ground-truth reward is obs[:, 0]; validation pairs from others."""
+    rng = np.random.default_rng(seed)
+
+    def trajectory(i: int) -> Trajectory:
+        obs = rng.normal(size=(STEPS, OBS)).astype(np.float32)
+        act = rng.uniform(-1, 1, size=(STEPS, ACT)).astype(np.float32)
+        return Trajectory(obs, act, obs[:, 0].astype(np.float64), {}, f"toy:{i}")
+
+    val_trajs = [trajectory(100 + i) for i in range(6)]
+    a, b = [], []
+    for _ in range(40):
+        i, j = rng.choice(len(val_trajs), size=2, replace=False)
+        a.append((val_trajs[i], int(rng.integers(0, STEPS - SEGMENT + 1))))
+        b.append((val_trajs[j], int(rng.integers(0, STEPS - SEGMENT + 1))))
+    ret = lambda side: np.array([t.rewards[s : s + SEGMENT].sum() for t, s in side])  # noqa: E731
+    val = PreferenceData(
+        obs_a=np.stack([t.obs[s : s + SEGMENT] for t, s in a]),
+        act_a=np.stack([t.actions[s : s + SEGMENT] for t, s in a]),
+        obs_b=np.stack([t.obs[s : s + SEGMENT] for t, s in b]),
+        act_b=np.stack([t.actions[s : s + SEGMENT] for t, s in b]),
+        label=(ret(a) > ret(b)).astype(np.float32),
+        task_id=np.zeros(40, np.int64),
+        task_texts=("push the puck to the goal",),
+    )
+    return TaskData(
+        "toy",
+        "push",
+        "push the puck to the goal",
+        SEGMENT,
+        [trajectory(i) for i in range(6)],
+        lambda: SimulatedAnnotator(rationale=FixedRationale(["the puck gets closer"])),
+        val,
+        "val",
+    )
+
+
+TOY = Training(max_updates=30, hidden=(16, 16), batch_size=8, ensemble_size=2, encoder="hashing:16")
+
+
+def test_rounds_label_train_and_select_through_the_api(clean_db: str, tmp_path: Path) -> None:
+    app, token = inline_app(clean_db, tmp_path / "data")
+    data = toy_task()
+    with TestClient(app, base_url="http://testserver/api/v1") as client:
+        api = Api("http://testserver", token, client=client)
+        active = run_project(api, data, "disagreement", 0, (12, 24, 30), TOY, 60)
+        uniform = run_project(api, data, "uniform", 0, (12, 24), TOY, 60)
+        projects = api.call("GET", "/projects")["items"]
+        runs = {
+            p["name"].split("-")[3]: api.call("GET", f"/projects/{p['id']}/training-runs")["items"]
+            for p in projects
+        }
+    assert [p.labels for p in active] == [12, 24, 30]
+    # round 1 is uniform for every sampler; then the sampler, scored by the 2 members
+    assert [p.served_sampler for p in active] == ["uniform", "disagreement", "disagreement"]
+    assert active[0].mean_acquisition is None
+    assert all(p.mean_acquisition is not None and p.mean_acquisition >= 0 for p in active[1:])
+    assert all(0.0 <= p.accuracy <= 1.0 for p in active + uniform)
+    assert [p.served_sampler for p in uniform] == ["uniform", "uniform"]
+    # the active project's runs train members, uniform's do not; one run per round
+    assert sorted(r["config"]["ensemble_size"] for r in runs["disagreement"]) == [2, 2, 2]
+    assert [r["config"].get("ensemble_size", 1) for r in runs["uniform"]] == [1, 1]
+
+
+def point(sampler: str, seed: int, labels: int, accuracy: float, task: str = "push") -> Point:
+    return Point("metaworld", task, sampler, seed, labels, accuracy, 1.0, sampler, None)
+
+
+def test_the_report_reads_labels_to_reach_uniforms_final_accuracy(tmp_path: Path) -> None:
+    budgets = (100, 200, 300, 400, 500)
+    uniform = [0.60, 0.65, 0.70, 0.72, 0.75]
+    fast = [0.60, 0.70, 0.76, 0.80, 0.80]  # reaches 0.75 at 300: 40% fewer labels
+    slow = [0.60, 0.62, 0.64, 0.70, 0.74]  # never does
+    points = []
+    for seed, shift in ((0, -0.01), (1, 0.01)):
+        for task in ("push", "push-wall"):
+            for name, acc in (("uniform", uniform), ("disagreement", fast), ("reason-gap", slow)):
+                points += [
+                    point(name, seed, b, a + shift, task) for b, a in zip(budgets, acc, strict=True)
+                ]
+    tasks = {"metaworld": ("push", "push-wall")}
+    found = {r.sampler: r for r in reaches(curves(points, budgets, tasks))}
+    assert found["uniform"].target == np.float64(0.75) or abs(found["uniform"].target - 0.75) < 1e-9
+    assert found["disagreement"].labels == 300 and abs(found["disagreement"].saving - 0.4) < 1e-9
+    assert found["reason-gap"].labels is None and found["uniform"].labels == 500
+    assert "goal met" in verdict(list(found.values())) and "disagreement" in verdict(
+        list(found.values())
+    )
+    just_short = Reach("metaworld", "disagreement", 0.75, 500, 400)  # 20% fewer
+    assert "NOT met" in verdict([just_short])
+    # a seed missing a task's point is left out of that budget rather than half-counted
+    partial = [p for p in points if not (p.seed == 1 and p.task == "push-wall" and p.labels == 500)]
+    (u,) = [c for c in curves(partial, budgets, tasks) if c.sampler == "uniform"]
+    assert len(u.by_budget[500]) == 1 and len(u.by_budget[400]) == 2
+    paths = write_report(points, budgets, tasks, tmp_path, ["# test"])
+    text = paths["md"].read_text()
+    assert "| metaworld | disagreement | 300 | 40% |" in text.replace("0.750 | ", "")
+    assert paths["png"].stat().st_size > 1000 and markdown(points, budgets, tasks, []).count("\n")
