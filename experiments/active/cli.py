@@ -14,6 +14,7 @@ import os
 import platform
 import shlex
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -53,10 +54,10 @@ PROFILES = {
     ),
     # What fits a shared 2-core CPU in about an hour (results/label-efficiency/results.md).
     "quick": Profile(
-        "100, 200, ..., 500 labels per task, 3 seeds; K = 3 members; 150 updates, MLP 128-128, "
+        "100, 200, 300, 400 labels per task, 3 seeds; K = 3 members; 150 updates, MLP 128-128, "
         "batch 64; Meta-World 8/2/2/2 trajectories of 150 steps per task, ManiSkill 25 oracle "
         "episodes per task and cube",
-        tuple(range(100, 501, 100)),
+        tuple(range(100, 401, 100)),
         3,
         Training(max_updates=150, hidden=(128, 128), batch_size=64, ensemble_size=3),
         DataSize((8, 2, 2, 2, 150), (4, 1, 1, 1, 150), 100, 25, 25, 50),
@@ -203,6 +204,7 @@ def _service(args: argparse.Namespace) -> Iterator[tuple[Any, str]]:
             raise SystemExit("recouple: error: --url needs --admin-token")
         yield Api(args.url, args.admin_token), f"the running service at {args.url}"
         return
-    with local_service(args.out / "service.log") as service:
-        where = "a local `recouple serve --worker` on SQLite (its log: service.log, not committed)"
+    log = Path(tempfile.gettempdir()) / f"recouple-label-efficiency-{os.getpid()}.log"
+    with local_service(log) as service:
+        where = f"a local `recouple serve --worker` on SQLite (its log: {log})"
         yield Api(service.url, service.admin_token), where

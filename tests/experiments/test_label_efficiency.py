@@ -67,7 +67,9 @@ def test_rounds_label_train_and_select_through_the_api(clean_db: str, tmp_path: 
         uniform = run_project(api, data, "uniform", 0, (12, 24), TOY, 60)
         projects = api.call("GET", "/projects")["items"]
         runs = {
-            p["name"].split("-")[3]: api.call("GET", f"/projects/{p['id']}/training-runs")["items"]
+            ("uniform" if "-uniform-" in p["name"] else "disagreement"): api.call(
+                "GET", f"/projects/{p['id']}/training-runs"
+            )["items"]
             for p in projects
         }
     assert [p.labels for p in active] == [12, 24, 30]
