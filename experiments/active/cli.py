@@ -98,7 +98,14 @@ def add_parser(bench: Any) -> None:
     p.add_argument("--cache-dir", type=Path, default=Path(".recouple/benchmarks"))
     p.add_argument("--workers", type=int, default=2, help="trajectory collection processes")
     p.add_argument("--timeout", type=float, default=1800, help="seconds to wait for a run")
-    p.add_argument("--report-only", action="store_true", help="rebuild the report from the CSV")
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="rebuild the report from OUT/results.csv (of a run stopped or still going: marked "
+        "partial when rounds are missing)",
+    )
+    p.add_argument("--run-command", help="with --report-only: the command that wrote the CSV")
+    p.add_argument("--wall-minutes", type=float, help="with --report-only: the run's wall time")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=run_label_efficiency)
 
@@ -111,6 +118,8 @@ def _header(
     args: argparse.Namespace, profile: Profile, seconds: float, notes: list[str]
 ) -> list[str]:
     command = "recouple " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
+    if args.report_only:
+        command = args.run_command or "(not recorded)"
     t = profile.training
     return [
         "# Label efficiency of active query selection, through the service",
@@ -136,11 +145,13 @@ def run_label_efficiency(args: argparse.Namespace) -> int:
     tasks = _tasks(args.suites)
     csv_path = args.out / "results.csv"
     args.out.mkdir(parents=True, exist_ok=True)
-    if args.report_only:
-        stored = read_points(csv_path)
-        header = _header(args, profile, 0.0, ["(report rebuilt from results.csv)"])
-        print(write_report(stored, profile.budgets, tasks, args.out, header)["md"].read_text())
-        return 0
+    jobs = [
+        (seed, suite, sampler, task)
+        for seed in seeds
+        for suite in args.suites
+        for sampler in args.samplers
+        for task in tasks[suite]
+    ]
     started = time.monotonic()
     data = {
         (s, t): load_task_data(s, t, profile.data, args.cache_dir, args.data_seed, args.workers)
@@ -151,19 +162,21 @@ def run_label_efficiency(args: argparse.Namespace) -> int:
         f"Data (data seed {args.data_seed}): "
         + "; ".join(f"{s}/{t}: {summary(d)}" for (s, t), d in data.items())
     ]
+    if args.report_only:
+        stored = read_points(csv_path)
+        expected = len(jobs) * len(profile.budgets)
+        if len(stored) < expected:
+            notes.insert(0, _partial(stored, expected))
+        minutes = args.wall_minutes or sum(p.round_seconds for p in stored) / 60
+        header = _header(args, profile, minutes * 60, notes)
+        print(write_report(stored, profile.budgets, tasks, args.out, header)["md"].read_text())
+        return 0
     points: list[Point] = []
 
     def record(point: Point) -> None:
         points.append(point)
         write_points(points, csv_path)
 
-    jobs = [
-        (seed, suite, sampler, task)
-        for seed in seeds
-        for suite in args.suites
-        for sampler in args.samplers
-        for task in tasks[suite]
-    ]
     from tqdm import tqdm
 
     bar = tqdm(total=len(jobs) * len(profile.budgets), disable=args.quiet, desc="rounds")
@@ -191,6 +204,15 @@ def run_label_efficiency(args: argparse.Namespace) -> int:
     paths = write_report(points, profile.budgets, tasks, args.out, header)
     print(paths["md"].read_text())
     return 0
+
+
+def _partial(points: list[Point], expected: int) -> str:
+    """The note of a report made before the run finished."""
+    done = sorted({p.seed for p in points})
+    return (
+        f"**PARTIAL**: {len(points)} of the {expected} rounds finished (seeds with points: "
+        f"{done}); a seed counts at a budget only where both of a suite's tasks have it."
+    )
 
 
 @contextmanager

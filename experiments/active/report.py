@@ -75,11 +75,15 @@ def budget_of(points: Sequence[Point], labels: int, budgets: Sequence[int]) -> i
 
 @dataclass(frozen=True)
 class Curve:
-    """A suite's and sampler's accuracy per budget: per-seed values (means over tasks)."""
+    """A suite's and sampler's accuracy per budget: per-seed values (means over tasks).
+
+    ``by_seed`` holds the same values by seed: budget -> seed -> accuracy.
+    """
 
     suite: str
     sampler: str
     by_budget: dict[int, list[float]]
+    by_seed: dict[int, dict[int, float]] | None = None
 
     def mean(self, budget: int) -> float:
         """Mean over seeds."""
@@ -103,13 +107,19 @@ def curves(
         cells[(p.suite, p.sampler, p.seed, budget_of(points, p.labels, budgets))][p.task] = (
             p.accuracy
         )
-    grouped: dict[tuple[str, str], dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
-    for (suite, sampler, _, budget), by_task in sorted(cells.items()):
+    grouped: dict[tuple[str, str], dict[int, dict[int, float]]] = defaultdict(
+        lambda: defaultdict(dict)
+    )
+    for (suite, sampler, seed, budget), by_task in sorted(cells.items()):
         if set(by_task) >= set(tasks[suite]):
-            grouped[(suite, sampler)][budget].append(float(np.mean(list(by_task.values()))))
+            grouped[(suite, sampler)][budget][seed] = float(np.mean(list(by_task.values())))
     order = {s: i for i, s in enumerate(SAMPLER_ORDER)}
     keys = sorted(grouped, key=lambda k: (k[0], order.get(k[1], 99), k[1]))
-    return [Curve(s, m, dict(sorted(grouped[(s, m)].items()))) for s, m in keys]
+    out = []
+    for s, m in keys:
+        by_seed = dict(sorted(grouped[(s, m)].items()))
+        out.append(Curve(s, m, {b: list(v.values()) for b, v in by_seed.items()}, by_seed))
+    return out
 
 
 @dataclass(frozen=True)
@@ -121,6 +131,8 @@ class Reach:
     target: float
     final_budget: int
     labels: int | None  # None: not reached within the budgets
+    seed_wins: int = 0  # seeds on which the sampler reached that seed's uniform final accuracy
+    seeds: int = 0  # with at least GOAL fewer labels, of the seeds both curves have
 
     @property
     def saving(self) -> float | None:
@@ -136,7 +148,38 @@ def reaches(all_curves: Sequence[Curve]) -> list[Reach]:
         target = uniform.mean(final)
         for c in (c for c in all_curves if c.suite == uniform.suite):
             hit = [b for b in sorted(c.by_budget) if c.mean(b) >= target]
-            out.append(Reach(c.suite, c.sampler, target, final, hit[0] if hit else None))
+            wins, seeds = _seed_wins(uniform, c, final)
+            out.append(
+                Reach(c.suite, c.sampler, target, final, hit[0] if hit else None, wins, seeds)
+            )
+    return out
+
+
+def _seed_wins(uniform: Curve, curve: Curve, final: int) -> tuple[int, int]:
+    """Seeds on which ``curve`` reaches uniform's final accuracy of the same seed with at
+    least :data:`GOAL` fewer labels, and the seeds both have at the final budget."""
+    if uniform.by_seed is None or curve.by_seed is None:
+        return 0, 0
+    seeds = sorted(set(uniform.by_seed[final]) & set(curve.by_seed.get(final, {})))
+    wins = 0
+    for seed in seeds:
+        target = uniform.by_seed[final][seed]
+        hit = [b for b, v in sorted(curve.by_seed.items()) if seed in v and v[seed] >= target]
+        wins += bool(hit) and 1.0 - hit[0] / final >= GOAL
+    return wins, len(seeds)
+
+
+def noise_floor(all_curves: Sequence[Curve]) -> dict[str, float]:
+    """Per suite, the range over samplers of the mean accuracy at the first budget.
+
+    Round 1 is uniform for every sampler, so these differ only by chance (the projects' pair
+    draws, the annotator's draws, training): a difference between samplers' curves smaller
+    than this is not evidence.
+    """
+    out = {}
+    for suite in sorted({c.suite for c in all_curves}):
+        firsts = [c.mean(min(c.by_budget)) for c in all_curves if c.suite == suite]
+        out[suite] = float(max(firsts) - min(firsts))
     return out
 
 
@@ -174,13 +217,29 @@ def markdown(
         lines.append(f"| {c.suite} | {c.sampler} | {seeds} | " + " | ".join(cells) + " |")
     found = reaches(all_curves)
     lines += ["", "## Labels per task to reach uniform's final accuracy", ""]
-    lines.append("| suite | sampler | target (uniform at its last budget) | labels | saving |")
-    lines.append("|---|---|---|---|---|")
+    lines.append(
+        "| suite | sampler | target (uniform at its last budget) | labels | saving "
+        f"| seeds saving ≥ {GOAL:.0%} (against their own uniform) |"
+    )
+    lines.append("|---|---|---|---|---|---|")
     for r in found:
         labels = str(r.labels) if r.labels is not None else f"> {r.final_budget}"
         saving = f"{r.saving:.0%}" if r.saving is not None else "-"
-        lines.append(f"| {r.suite} | {r.sampler} | {r.target:.3f} | {labels} | {saving} |")
-    lines += ["", f"**Verdict:** {verdict(found)}.", ""]
+        lines.append(
+            f"| {r.suite} | {r.sampler} | {r.target:.3f} | {labels} | {saving} "
+            f"| {r.seed_wins} of {r.seeds} |"
+        )
+    floors = noise_floor(all_curves)
+    lines += [
+        "",
+        "Noise floor: round 1 is uniform for every sampler, so the samplers' mean accuracies at "
+        "the first budget differ only by chance; their range is "
+        + ", ".join(f"{s} {v:.3f}" for s, v in floors.items())
+        + ". Differences between curves of that size are not evidence.",
+        "",
+        f"**Verdict:** {verdict(found)}.",
+        "",
+    ]
     lines += _per_task(points, budgets)
     return "\n".join(lines) + "\n"
 

@@ -8,7 +8,15 @@ import numpy as np
 from fastapi.testclient import TestClient
 
 from experiments.active.loop import Point, Training, run_project
-from experiments.active.report import Reach, curves, markdown, reaches, verdict, write_report
+from experiments.active.report import (
+    Reach,
+    curves,
+    markdown,
+    noise_floor,
+    reaches,
+    verdict,
+    write_report,
+)
 from experiments.active.suites import TaskData, Trajectory
 from experiments.simulation.http_loop import Api
 from recouple_core.dataset import PreferenceData
@@ -105,6 +113,10 @@ def test_the_report_reads_labels_to_reach_uniforms_final_accuracy(tmp_path: Path
     assert found["uniform"].target == np.float64(0.75) or abs(found["uniform"].target - 0.75) < 1e-9
     assert found["disagreement"].labels == 300 and abs(found["disagreement"].saving - 0.4) < 1e-9
     assert found["reason-gap"].labels is None and found["uniform"].labels == 500
+    # per seed, against the same seed's uniform: both seeds save 40%, none for reason-gap
+    assert (found["disagreement"].seed_wins, found["disagreement"].seeds) == (2, 2)
+    assert (found["reason-gap"].seed_wins, found["uniform"].seed_wins) == (0, 0)
+    assert noise_floor(curves(points, budgets, tasks)) == {"metaworld": 0.0}
     assert "goal met" in verdict(list(found.values())) and "disagreement" in verdict(
         list(found.values())
     )
@@ -116,5 +128,5 @@ def test_the_report_reads_labels_to_reach_uniforms_final_accuracy(tmp_path: Path
     assert len(u.by_budget[500]) == 1 and len(u.by_budget[400]) == 2
     paths = write_report(points, budgets, tasks, tmp_path, ["# test"])
     text = paths["md"].read_text()
-    assert "| metaworld | disagreement | 300 | 40% |" in text.replace("0.750 | ", "")
+    assert "| metaworld | disagreement | 0.750 | 300 | 40% | 2 of 2 |" in text
     assert paths["png"].stat().st_size > 1000 and markdown(points, budgets, tasks, []).count("\n")
