@@ -91,7 +91,14 @@ def add_parser(bench: Any) -> None:
         choices=[*SAMPLERS, *OPTIONAL_SAMPLERS],
         default=list(SAMPLERS),
     )
-    p.add_argument("--seeds", type=int, help="seeds 0..N-1 (default: the profile's)")
+    p.add_argument("--seeds", type=int, help="N seeds (default: the profile's)")
+    p.add_argument(
+        "--seed-start",
+        type=int,
+        default=0,
+        help="the first seed: seeds START..START+N-1 (to run seeds in parallel processes, "
+        "each with its own --out; --report-only on their concatenated results.csv)",
+    )
     p.add_argument("--data-seed", type=int, default=0)
     p.add_argument("--url", help="target a running service (default: start a local one)")
     p.add_argument("--admin-token", default=os.environ.get("RECOUPLE_ADMIN_TOKEN"))
@@ -141,7 +148,8 @@ def _header(
 def run_label_efficiency(args: argparse.Namespace) -> int:
     """``recouple bench label-efficiency``."""
     profile = PROFILES[args.profile]
-    seeds = range(args.seeds if args.seeds is not None else profile.seeds)
+    count = args.seeds if args.seeds is not None else profile.seeds
+    seeds = range(args.seed_start, args.seed_start + count)
     tasks = _tasks(args.suites)
     csv_path = args.out / "results.csv"
     args.out.mkdir(parents=True, exist_ok=True)
