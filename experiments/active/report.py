@@ -5,8 +5,10 @@ A suite's accuracy at a budget is, per seed, the mean over the suite's task proj
 validation accuracy (each project labelled that many pairs); the table gives its mean ± std
 over seeds. "Labels to reach uniform's final accuracy" reads the mean curve: the smallest
 budget where a sampler's mean accuracy is at least uniform's mean accuracy at the largest
-budget (">" when it never gets there), and its saving against that budget. The goal of issue
-16 is a saving of at least 30% on at least one suite.
+budget (">" when it never gets there), over the seeds both have there, and its saving
+against that budget; beside it, on how many of those seeds the sampler reached the same seed's
+uniform final accuracy with at least 30% fewer labels. The goal of issue 16 is a saving of at
+least 30% on at least one suite.
 """
 
 from __future__ import annotations
@@ -141,18 +143,44 @@ class Reach:
 
 
 def reaches(all_curves: Sequence[Curve]) -> list[Reach]:
-    """For each suite with a complete uniform curve, every sampler's :class:`Reach`."""
+    """For each suite with a uniform curve, every sampler's :class:`Reach`.
+
+    Paired by seed: the target is uniform's mean final accuracy over the seeds that both
+    uniform and the sampler have at the final budget, and the sampler's curve is its mean over
+    those seeds (a run stopped early compares like with like).
+    """
     out = []
     for uniform in (c for c in all_curves if c.sampler == "uniform"):
         final = max(uniform.by_budget)
-        target = uniform.mean(final)
         for c in (c for c in all_curves if c.suite == uniform.suite):
-            hit = [b for b in sorted(c.by_budget) if c.mean(b) >= target]
-            wins, seeds = _seed_wins(uniform, c, final)
+            seeds = _common_seeds(uniform, c, final)
+            if not seeds:
+                continue
+            target = float(np.mean([_at(uniform, final, s) for s in seeds]))
+            hit = [
+                b
+                for b in sorted(c.by_budget)
+                if all(s in _seeds_at(c, b) for s in seeds)
+                and np.mean([_at(c, b, s) for s in seeds]) >= target
+            ]
+            wins, _ = _seed_wins(uniform, c, final)
             out.append(
-                Reach(c.suite, c.sampler, target, final, hit[0] if hit else None, wins, seeds)
+                Reach(c.suite, c.sampler, target, final, hit[0] if hit else None, wins, len(seeds))
             )
     return out
+
+
+def _seeds_at(curve: Curve, budget: int) -> set[int]:
+    return set((curve.by_seed or {}).get(budget, {}))
+
+
+def _at(curve: Curve, budget: int, seed: int) -> float:
+    assert curve.by_seed is not None
+    return curve.by_seed[budget][seed]
+
+
+def _common_seeds(uniform: Curve, curve: Curve, final: int) -> list[int]:
+    return sorted(_seeds_at(uniform, final) & _seeds_at(curve, final))
 
 
 def _seed_wins(uniform: Curve, curve: Curve, final: int) -> tuple[int, int]:
@@ -160,7 +188,7 @@ def _seed_wins(uniform: Curve, curve: Curve, final: int) -> tuple[int, int]:
     least :data:`GOAL` fewer labels, and the seeds both have at the final budget."""
     if uniform.by_seed is None or curve.by_seed is None:
         return 0, 0
-    seeds = sorted(set(uniform.by_seed[final]) & set(curve.by_seed.get(final, {})))
+    seeds = _common_seeds(uniform, curve, final)
     wins = 0
     for seed in seeds:
         target = uniform.by_seed[final][seed]
@@ -179,7 +207,8 @@ def noise_floor(all_curves: Sequence[Curve]) -> dict[str, float]:
     out = {}
     for suite in sorted({c.suite for c in all_curves}):
         firsts = [c.mean(min(c.by_budget)) for c in all_curves if c.suite == suite]
-        out[suite] = float(max(firsts) - min(firsts))
+        if len(firsts) > 1:
+            out[suite] = float(max(firsts) - min(firsts))
     return out
 
 
@@ -219,7 +248,7 @@ def markdown(
     lines += ["", "## Labels per task to reach uniform's final accuracy", ""]
     lines.append(
         "| suite | sampler | target (uniform at its last budget) | labels | saving "
-        f"| seeds saving ≥ {GOAL:.0%} (against their own uniform) |"
+        f"| seeds saving ≥ {GOAL:.0%} (each against its own uniform) |"
     )
     lines.append("|---|---|---|---|---|---|")
     for r in found:
@@ -234,7 +263,7 @@ def markdown(
         "",
         "Noise floor: round 1 is uniform for every sampler, so the samplers' mean accuracies at "
         "the first budget differ only by chance; their range is "
-        + ", ".join(f"{s} {v:.3f}" for s, v in floors.items())
+        + (", ".join(f"{s} {v:.3f}" for s, v in floors.items()) or "n/a (one sampler)")
         + ". Differences between curves of that size are not evidence.",
         "",
         f"**Verdict:** {verdict(found)}.",

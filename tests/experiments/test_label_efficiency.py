@@ -126,6 +126,11 @@ def test_the_report_reads_labels_to_reach_uniforms_final_accuracy(tmp_path: Path
     partial = [p for p in points if not (p.seed == 1 and p.task == "push-wall" and p.labels == 500)]
     (u,) = [c for c in curves(partial, budgets, tasks) if c.sampler == "uniform"]
     assert len(u.by_budget[500]) == 1 and len(u.by_budget[400]) == 2
+    # paired by seed: with disagreement's seed 1 missing, the target is uniform's seed 0 alone
+    one_seed = [p for p in points if not (p.sampler == "disagreement" and p.seed == 1)]
+    paired = {r.sampler: r for r in reaches(curves(one_seed, budgets, tasks))}
+    assert paired["disagreement"].seeds == 1 and abs(paired["disagreement"].target - 0.74) < 1e-9
+    assert paired["uniform"].seeds == 2 and paired["disagreement"].labels == 300
     paths = write_report(points, budgets, tasks, tmp_path, ["# test"])
     text = paths["md"].read_text()
     assert "| metaworld | disagreement | 0.750 | 300 | 40% | 2 of 2 |" in text
