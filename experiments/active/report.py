@@ -212,20 +212,42 @@ def noise_floor(all_curves: Sequence[Curve]) -> dict[str, float]:
     return out
 
 
+MIN_SEEDS = 2
+"""A saving counts only on at least this many seeds (one seed is an anecdote)."""
+
+
 def verdict(found: Sequence[Reach]) -> str:
-    """Whether some non-uniform sampler saved at least :data:`GOAL` of the labels somewhere."""
-    wins = [
-        r for r in found if r.sampler != "uniform" and r.saving is not None and r.saving >= GOAL
-    ]
+    """Whether some non-uniform sampler saved at least :data:`GOAL` of the labels somewhere.
+
+    A win needs the saving on the mean curves and, seed by seed against the same seed's
+    uniform, on a majority of at least :data:`MIN_SEEDS` seeds; a mean-curve saving without
+    that is reported as such, not as the goal met.
+    """
     if not found:
         return "no verdict: no suite has a complete uniform curve"
-    if not wins:
-        return (
-            f"goal NOT met: no sampler reached uniform's final accuracy with {GOAL:.0%} fewer "
-            "labels on any suite"
+    on_mean = [
+        r for r in found if r.sampler != "uniform" and r.saving is not None and r.saving >= GOAL
+    ]
+    wins = [r for r in on_mean if r.seeds >= MIN_SEEDS and 2 * r.seed_wins > r.seeds]
+    if wins:
+        named = ", ".join(
+            f"{r.sampler} on {r.suite} ({r.saving:.0%} fewer; {r.seed_wins} of {r.seeds} seeds)"
+            for r in wins
+            if r.saving is not None
         )
-    named = ", ".join(f"{r.sampler} on {r.suite} ({r.saving:.0%} fewer)" for r in wins)
-    return f"goal met on the mean curves: {named}"
+        return f"goal met: {named}"
+    if on_mean:
+        named = ", ".join(
+            f"{r.sampler} on {r.suite} ({r.seed_wins} of {r.seeds} seeds)" for r in on_mean
+        )
+        return (
+            f"goal NOT shown: {GOAL:.0%} fewer labels on the mean curves only, not on a majority"
+            f" of at least {MIN_SEEDS} seeds: {named}"
+        )
+    return (
+        f"goal NOT met: no sampler reached uniform's final accuracy with {GOAL:.0%} fewer "
+        "labels on any suite"
+    )
 
 
 def markdown(

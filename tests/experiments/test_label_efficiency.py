@@ -122,6 +122,9 @@ def test_the_report_reads_labels_to_reach_uniforms_final_accuracy(tmp_path: Path
     )
     just_short = Reach("metaworld", "disagreement", 0.75, 500, 400)  # 20% fewer
     assert "NOT met" in verdict([just_short])
+    lone = Reach("maniskill", "information-gain", 0.56, 400, 200, seed_wins=1, seeds=1)
+    minority = Reach("metaworld", "disagreement", 0.84, 400, 200, seed_wins=1, seeds=3)
+    assert "NOT shown" in verdict([lone]) and "NOT shown" in verdict([minority])
     # a seed missing a task's point is left out of that budget rather than half-counted
     partial = [p for p in points if not (p.seed == 1 and p.task == "push-wall" and p.labels == 500)]
     (u,) = [c for c in curves(partial, budgets, tasks) if c.sampler == "uniform"]
