@@ -119,38 +119,26 @@ def run_bench_paper(args: argparse.Namespace) -> int:
     if args.table in POLICY_TABLES:
         if args.max_updates is not None or args.data_profile is not None:
             return fail(f"--max-updates and --data-profile do not apply to {args.table}")
-        encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
-        paths = run_policy_table(
-            args.table,
-            profile=args.profile,
-            seeds=range(args.seeds),
-            out_dir=args.out,
-            cache_dir=args.data_dir,
-            encoder=encoder,
-            device=args.device,
-            progress=not args.quiet,
-            command=command,
-            observation=args.policy_observation,
+    else:
+        try:
+            check_data_profile(args.table, args.data_profile)
+        except ValueError as exc:
+            return fail(str(exc))
+    common = {
+        "profile": args.profile,
+        "seeds": range(args.seeds),
+        "out_dir": args.out,
+        "cache_dir": args.data_dir,
+        "encoder": load_language_encoder(args.encoder, cache_dir=args.cache_dir),
+        "device": args.device,
+        "progress": not args.quiet,
+        "command": command,
+    }
+    if args.table in POLICY_TABLES:
+        paths = run_policy_table(args.table, observation=args.policy_observation, **common)
+    else:
+        paths = run_table(
+            args.table, max_updates=args.max_updates, data_profile=args.data_profile, **common
         )
-        print(paths["md"].read_text())
-        return 0
-    try:
-        check_data_profile(args.table, args.data_profile)
-    except ValueError as exc:
-        return fail(str(exc))
-    encoder = load_language_encoder(args.encoder, cache_dir=args.cache_dir)
-    paths = run_table(
-        args.table,
-        profile=args.profile,
-        seeds=range(args.seeds),
-        out_dir=args.out,
-        cache_dir=args.data_dir,
-        encoder=encoder,
-        device=args.device,
-        max_updates=args.max_updates,
-        progress=not args.quiet,
-        command=command,
-        data_profile=args.data_profile,
-    )
     print(paths["md"].read_text())
     return 0

@@ -72,11 +72,22 @@ def refresh_statistics(session: Session) -> None:
         session.execute(sa.text("ANALYZE queries, segments, annotations, trajectories"))
 
 
+def set_required_annotations(session: Session, query: Query, required: int) -> None:
+    """Change how many labels an existing query asks for, keeping the project's count.
+
+    The one way to do it (a query marked gold, made a guideline example, or no longer one).
+    The count is updated first: its UPDATE autoflushes, and the query's new value follows.
+    """
+    asked, asks = query.required_annotations > 0, required > 0
+    if asked != asks:
+        count_labelled_pairs(session, query.project_id, 1 if asks else -1)
+    query.required_annotations = required
+
+
 def count_labelled_pairs(session: Session, project_id: uuid.UUID, change: int) -> None:
     """Add ``change`` to the project's count of queries that ask for labels.
 
-    Called by :func:`insert_queries`, and when a query stops or starts again asking for labels
-    (marked gold; made a guideline example, or no longer one).
+    Called by :func:`insert_queries` and :func:`set_required_annotations`.
     """
     session.execute(
         sa.update(Project)

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from server.annotation.repository import count_labelled_pairs, segments_by_id
+from server.annotation.repository import segments_by_id, set_required_annotations
 from server.annotation.schemas import ShownSide
 from server.db.models import GuidelineExample, Project, Query, Segment
 from server.db.quality_models import GoldPair, RepeatCheck
@@ -36,9 +36,8 @@ def set_examples(session: Session, project: Project, body: ExamplesUpdate) -> No
     kept = {q.id for q in queries}
     for query_id, gone in old.items():
         if query_id not in kept:
-            session.get_one(Query, query_id).required_annotations = gone.required_annotations
-            if gone.required_annotations > 0:
-                count_labelled_pairs(session, project.id, 1)
+            back = session.get_one(Query, query_id)
+            set_required_annotations(session, back, gone.required_annotations)
             session.delete(gone)
     for position, (query, item) in enumerate(zip(queries, body.items, strict=True)):
         example = old.get(query.id)
@@ -50,9 +49,7 @@ def set_examples(session: Session, project: Project, body: ExamplesUpdate) -> No
             )
             session.add(example)
         example.position, example.answer, example.rationale = position, item.answer, item.rationale
-        if query.required_annotations > 0:  # it leaves the queue (the count's update flushes)
-            count_labelled_pairs(session, project.id, -1)
-            query.required_annotations = 0
+        set_required_annotations(session, query, 0)  # it leaves the queue while an example
     session.flush()
 
 

@@ -15,7 +15,7 @@ from datetime import datetime, timedelta
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from server.annotation.repository import count_labelled_pairs
+from server.annotation.repository import set_required_annotations
 from server.db.models import Annotation, Annotator, PresentedOrder, Project, Query
 from server.db.quality_models import GoldPair, GoldSource, ProjectQuality, RepeatCheck
 from server.errors import InvalidInput
@@ -66,9 +66,7 @@ def mark_gold(session: Session, project: Project, body: GoldPairCreate) -> GoldP
         gold = GoldPair(query_id=query.id)
         session.add(gold)
     gold.label, gold.source = GOLD_LABELS[body.answer], GoldSource.ADMIN
-    if query.required_annotations > 0:
-        count_labelled_pairs(session, project.id, -1)
-    query.required_annotations = 0
+    set_required_annotations(session, query, 0)
     session.flush()
     return gold
 
