@@ -5,7 +5,7 @@ unless --database-url is given) with one registered, active model of the product
 (state MLP 512-512, MiniLM task embedding of width 384; weights as initialised: scoring costs
 the same for any weights), then:
 
-1. N client threads (1, 8, 32) each POST one 64-step Meta-World push trajectory in a loop for
+1. N keep-alive connections (1, 8, 32; a raw asyncio HTTP/1.1 client) each POST one 64-step Meta-World push trajectory in a loop for
    ``--seconds``: requests per second and p50/p99 latency, for our endpoint with a JSON body
    and with a raw float32 body, and for the thinnest endpoint (``thin_app``: pydantic parses
    the same JSON, the same scorer runs; no auth, no database), started beside it and measured
@@ -20,11 +20,11 @@ the same for any weights), then:
 from __future__ import annotations
 
 import argparse
+import asyncio
 import io
 import json
 import os
 import tempfile
-import threading
 import time
 import uuid
 from dataclasses import dataclass
@@ -157,31 +157,58 @@ class Target:
     content: bytes
 
 
-def client_loop(target: Target, until: float, out: list[float], errors: list[int]) -> None:
-    """POST the target's body until ``until``, recording each latency in seconds."""
-    with httpx.Client(headers=target.headers, timeout=60) as http:
+def request_bytes(target: Target) -> tuple[str, int, bytes]:
+    """(host, port, the whole HTTP/1.1 request) of the target, sent as is on every request."""
+    url = httpx.URL(target.url)
+    path = url.raw_path.decode()
+    head = [f"POST {path} HTTP/1.1", f"host: {url.host}:{url.port}"]
+    head += [f"{k}: {v}" for k, v in target.headers.items()]
+    head.append(f"content-length: {len(target.content)}")
+    return url.host, int(url.port or 80), ("\r\n".join(head) + "\r\n\r\n").encode() + target.content
+
+
+async def connection_loop(
+    target: Target, until: float, out: list[float], errors: list[int]
+) -> None:
+    """One keep-alive connection POSTing the target's body until ``until`` (latencies in s).
+
+    A raw HTTP/1.1 client on asyncio streams: it costs a small fraction of a request's server
+    time, so the server, not the load generator, is what saturates (httpx clients in threads
+    did, at 8 clients on 2 cores: every endpoint then measured the same).
+    """
+    host, port, request = request_bytes(target)
+    reader, writer = await asyncio.open_connection(host, port)
+    try:
         while time.perf_counter() < until:
             t0 = time.perf_counter()
-            resp = http.post(target.url, content=target.content)
+            writer.write(request)
+            status = int((await reader.readline()).split()[1])
+            length = 0
+            while (line := await reader.readline()) not in (b"\r\n", b""):
+                name, _, value = line.partition(b":")
+                if name.strip().lower() == b"content-length":
+                    length = int(value)
+            await reader.readexactly(length)
             out.append(time.perf_counter() - t0)
-            if resp.status_code != 200:
-                errors.append(resp.status_code)
+            if status != 200:
+                errors.append(status)
+    finally:
+        writer.close()
 
 
 def run_level(target: Target, clients: int, seconds: float) -> tuple[list[float], float, int]:
-    """``clients`` threads on one target for ``seconds``: (latencies in s, wall time, errors)."""
+    """``clients`` connections on one target for ``seconds``: (latencies in s, wall, errors)."""
     latencies: list[list[float]] = [[] for _ in range(clients)]
     errors: list[int] = []
-    until = time.perf_counter() + seconds
-    threads = [
-        threading.Thread(target=client_loop, args=(target, until, latencies[i], errors))
-        for i in range(clients)
-    ]
+
+    async def level() -> None:
+        until = time.perf_counter() + seconds
+        await asyncio.gather(
+            *(connection_loop(target, until, latencies[i], errors) for i in range(clients))
+        )
+
     start = time.perf_counter()
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    asyncio.run(level())
     return [x for xs in latencies for x in xs], time.perf_counter() - start, len(errors)
 
 
@@ -208,7 +235,8 @@ def interleaved(
 
 
 def targets(ours: str, thin: str, key: str, obs: np.ndarray, act: np.ndarray) -> tuple[Target, ...]:
-    """Our endpoint with JSON and with raw float32, and the thin endpoint with the same JSON."""
+    """Our endpoint with JSON and with raw float32, our FastAPI route alone with JSON, and the
+    thin endpoint with the same JSON (last: the ratios are to it)."""
     body = json.dumps({"obs": obs.tolist(), "actions": act.tolist()}).encode()
     as_json = {"content-type": "application/json"}
     raw = {"content-type": FLOAT32_TYPE, SHAPE_HEADER: str(len(obs))}
@@ -217,6 +245,10 @@ def targets(ours: str, thin: str, key: str, obs: np.ndarray, act: np.ndarray) ->
     return (
         Target("ours, JSON", ours, {**bearer, **as_json}, body),
         Target("ours, float32", ours, {**bearer, **raw}, content),
+        # Any query string sends a request past the fast path (server/scoring/fast_path.py).
+        Target(
+            "ours, JSON, FastAPI route", f"{ours}?ensemble_std=false", {**bearer, **as_json}, body
+        ),
         Target("thin, JSON", thin, as_json, body),
     )
 
@@ -302,7 +334,7 @@ def main() -> None:
             for target in all_targets:
                 run_level(target, 2, 1.0)  # warm-up: loads the model and the encoder
             print(
-                f"same numbers as the thin endpoint: {same_numbers(all_targets[0], all_targets[2])}"
+                f"same numbers as the thin endpoint: {same_numbers(all_targets[0], all_targets[-1])}"
             )
             print(
                 f"POST /score, one {args.steps}-step Meta-World trajectory, {args.seconds:.0f} s ",

@@ -53,7 +53,7 @@ class JsonBodyLimit:
                 return
             if not message.get("more_body", False):
                 break
-        await self.app(scope, _replay(messages, receive), send)
+        await self.app(scope, replay(messages, receive), send)
 
     async def _refuse(self, scope: Scope, receive: Receive, send: Send, size: str) -> None:
         detail = f"body: {size} exceeds the JSON body limit of {self.limit} bytes"
@@ -69,7 +69,7 @@ def _content_length(scope: Scope) -> int | None:
     return None
 
 
-def _replay(messages: list[Message], receive: Receive) -> Receive:
+def replay(messages: list[Message], receive: Receive) -> Receive:
     """A ``receive`` that gives the buffered messages, then defers to the real one."""
     pending = list(messages)
 

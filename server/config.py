@@ -34,6 +34,10 @@ class Settings(BaseSettings):
         le=60,
         description="how long /score trusts a key's project and active model without the database",
     )
+    scoring_fast_path: bool = Field(
+        default=True,
+        description="answer a cached key's plain /score request below FastAPI (same answers)",
+    )
     lease_seconds: int = Field(default=600, gt=0, description="how long a served query is held")
     video_fps: int = Field(default=20, gt=0, le=120)
     render_threads: int = Field(default=1, ge=1, le=16)

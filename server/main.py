@@ -21,6 +21,7 @@ from server.projects.router import router as projects_router
 from server.quality.router import router as quality_router
 from server.registry.router import router as registry_router
 from server.rendering import make_render_job
+from server.scoring.fast_path import ScoreFastPath
 from server.scoring.grants import GrantCache
 from server.scoring.router import router as scoring_router
 from server.training.router import router as training_router
@@ -55,6 +56,8 @@ def create_app(
     app.state.scoring_grants = GrantCache(settings.scoring_cache_seconds)
     register_exception_handlers(app)
     app.add_middleware(JsonBodyLimit, limit=settings.max_json_bytes)
+    if settings.scoring_fast_path:
+        app.add_middleware(ScoreFastPath, state=app.state)  # added last: it runs first
     app.include_router(_api_router(), prefix=API_PREFIX, responses=ERROR_RESPONSES)
     if settings.web_dir.is_dir():
         app.mount("/web", StaticFiles(directory=settings.web_dir, html=True), name="web")

@@ -82,10 +82,18 @@ class RewardModel(nn.Module):
     def step_rewards(
         self, obs: torch.Tensor, act: torch.Tensor, theta: torch.Tensor | None
     ) -> torch.Tensor:
-        """Per-step rewards r_t = e_t·θ, (B, T)."""
-        emb = self.encoder.step_embeddings(obs, act)  # (B, T, D)
-        theta = self._theta(theta, emb.shape[0], emb)
-        return torch.einsum("btd,bd->bt", emb, theta)
+        """Per-step rewards r_t = e_t·θ, (B, T).
+
+        Computed as h_t·(Wᵀθ) + b·θ from the last hidden layer h_t and the head (W, b), the
+        same sum in another order: the (T, H) × (H, D) product of the head is never formed,
+        which saves about 40% of a 512-512-384 scorer's work (equal to e_t·θ up to float
+        rounding, tested).
+        """
+        h = self.encoder.hidden(obs, act)  # (B, T, H)
+        head = self.encoder.head
+        theta = self._theta(theta, h.shape[0], h)
+        w = theta @ head.weight  # (B, H)
+        return torch.einsum("bth,bh->bt", h, w) + (theta @ head.bias).unsqueeze(-1)
 
     def step_decomposition(
         self, obs: torch.Tensor, act: torch.Tensor, theta: torch.Tensor, psi: torch.Tensor

@@ -19,7 +19,6 @@ import numpy as np
 
 from server.db.models import Project
 from server.errors import InvalidInput
-from server.scoring.service import Item
 from server.trajectories.json_arrays import decode_json, parse_array
 from server.trajectories.npz import load_npz
 
@@ -47,6 +46,15 @@ class _Body(msgspec.Struct, forbid_unknown_fields=True):
 
 
 _DECODER = msgspec.json.Decoder(_Body)
+
+
+@dataclass(frozen=True)
+class Item:
+    """One trajectory to score."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rationale: str | None
 
 
 @dataclass(frozen=True)

@@ -79,19 +79,12 @@ async def score_trajectories(
     if grant is None:
         grant = await run_in_threadpool(service.grant, session, token, project_id, grants)
     content = await read_limited_body(request, settings.max_upload_bytes)
-    project = grant.project
 
     # Refused before the body is decoded: the version's members are known from the grant.
     members = service.ensemble_checkpoints(grant.version) if ensemble_std else []
 
     def work() -> bytes:
-        given = decoding.decode(content, request.headers, project, settings.max_decoded_bytes)
-        service.validate(given.items, project, settings.max_trajectory_steps)
-        reason = given.rationale or rationale
-        scores = service.score(
-            cache, grant.version, project, given.items, reason, given.task_text, members
-        )
-        return scores.model_dump_json().encode()
+        return service.answer(content, request.headers, grant, settings, cache, rationale, members)
 
     # Built by the service from the model's arrays: sent without a second validation pass.
     return Response(await run_in_threadpool(work), media_type="application/json")

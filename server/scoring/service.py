@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import uuid
 from collections import defaultdict
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -14,23 +13,17 @@ from sqlalchemy.orm import Session
 
 from recouple_core.inference import RewardScorer
 from server.annotation.active import member_checkpoints
+from server.config import Settings
 from server.db.models import Annotator, ObservationKind, Project, Role
 from server.db.training_models import ModelVersion, ScoringKey, active_version
 from server.errors import Conflict, Forbidden, InvalidInput, NotFound, Unauthorized
 from server.projects.repository import annotator_by_token_hash
+from server.scoring import decoding
 from server.scoring.cache import ScorerCache
+from server.scoring.decoding import Item
 from server.scoring.grants import Grant, GrantCache
 from server.scoring.schemas import ScoreResponse, TrajectoryScore
 from server.security import hash_token, new_token
-
-
-@dataclass(frozen=True)
-class Item:
-    """One trajectory to score."""
-
-    obs: np.ndarray
-    actions: np.ndarray
-    rationale: str | None
 
 
 def create_key(session: Session, project: Project, name: str) -> tuple[ScoringKey, str]:
@@ -87,6 +80,32 @@ def ensemble_checkpoints(version: ModelVersion) -> list[str]:
             "(train it with ensemble_size >= 2 to get the ensemble's std)",
         )
     return checkpoints
+
+
+def answer(
+    content: bytes,
+    headers: Mapping[str, str],
+    grant: Grant,
+    settings: Settings,
+    cache: ScorerCache,
+    rationale: str | None = None,
+    members: Sequence[str] = (),
+) -> bytes:
+    """The JSON answer to a ``/score`` body from a caller holding ``grant``.
+
+    Args:
+        rationale: The query's rationale, used where the body gives none.
+        members: :func:`ensemble_checkpoints` of the grant's version, for the ensemble's std.
+
+    Raises:
+        InvalidInput: Naming the field, for a malformed body or shapes that do not match.
+    """
+    project = grant.project
+    given = decoding.decode(content, headers, project, settings.max_decoded_bytes)
+    validate(given.items, project, settings.max_trajectory_steps)
+    reason = given.rationale or rationale
+    scores = score(cache, grant.version, project, given.items, reason, given.task_text, members)
+    return scores.model_dump_json().encode()
 
 
 def validate(items: list[Item], project: Project, max_steps: int) -> None:

@@ -4,13 +4,20 @@ A list of Python floats costs about 32 bytes a number, in small blocks the proce
 after the request; here a lookup table finds the text's brackets and commas, vectorised passes
 over them check the nesting is rectangular, and the numbers are parsed in C, a chunk at a
 time. Beyond the result, the transient memory is a few bytes per number, freed at once.
+
+Small arrays (at most ``SMALL_ARRAY_BYTES`` of text, about 13k numbers: one scoring request's
+trajectory) take a faster road: msgspec decodes them to nested lists of exactly the array's
+depth (booleans, strings and nulls refused by type), then numpy packs them. That costs at most
+a few MB while it lasts and is 5-6 times faster on a 64-step trajectory (bench/scoring.py).
+Whatever the fast road refuses is parsed again by the vectorised one, so that every refusal
+reads the same whatever the size.
 """
 
 from __future__ import annotations
 
 import math
 import re
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import msgspec
 import numpy as np
@@ -26,6 +33,16 @@ _WHITESPACE[list(b" \t\n\r")] = 1
 _CHUNK = 1 << 20  # bytes of number text parsed at once
 _NUMBER_TEXT = np.arange(256, dtype=np.uint8)
 _NUMBER_TEXT[[ord("["), ord("]")]] = ord(" ")  # what np.fromstring reads: numbers and commas
+SMALL_ARRAY_BYTES = 1 << 18
+_LEADING = re.compile(rb"[\s\[]*")  # the opening brackets: their count is the depth
+_MAX_SMALL_DEPTH = 6
+
+
+def _nested(depth: int) -> Any:
+    return float if depth == 0 else list[_nested(depth - 1)]  # type: ignore[misc]
+
+
+_LIST_DECODERS = {d: msgspec.json.Decoder(_nested(d)) for d in range(1, _MAX_SMALL_DEPTH + 1)}
 
 
 def parse_array(raw: bytes | memoryview, field: str) -> np.ndarray:
@@ -40,6 +57,10 @@ def parse_array(raw: bytes | memoryview, field: str) -> np.ndarray:
         InvalidInput: Naming ``field``: not an array, ragged or empty rows, or a value that is
             not a number (strings, booleans and null included).
     """
+    if len(raw) <= SMALL_ARRAY_BYTES:
+        small = _small_array(raw)
+        if small is not None:
+            return small
     codes = np.frombuffer(raw, np.uint8)
     where = _structural(codes)
     kind = _CLASSES[codes[where]]
@@ -54,6 +75,19 @@ def parse_array(raw: bytes | memoryview, field: str) -> np.ndarray:
     commas = where[kind == _COMMA]
     del where, kind, depth
     return _numbers(codes, commas, shape, field)
+
+
+def _small_array(raw: bytes | memoryview) -> np.ndarray | None:
+    """The array by msgspec and numpy, or None for anything but a non-empty rectangular one."""
+    match = _LEADING.match(raw)
+    depth = match.group().count(b"[") if match else 0
+    if not 1 <= depth <= _MAX_SMALL_DEPTH:
+        return None
+    try:
+        arr = np.array(_LIST_DECODERS[depth].decode(raw), dtype=np.float64)
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, OverflowError):
+        return None  # ragged rows, a non-number, or not one array: the slow road says which
+    return arr if arr.ndim == depth and arr.size else None
 
 
 def _structural(codes: np.ndarray) -> np.ndarray:

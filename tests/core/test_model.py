@@ -58,6 +58,27 @@ def test_per_step_rewards_sum_to_the_segment_return() -> None:
     torch.testing.assert_close(total, aligned + orth)
 
 
+@pytest.mark.parametrize("kind", ["state", "image", "scalar"])
+def test_step_rewards_fold_the_task_into_the_head(kind: str) -> None:
+    """r_t = h_t·(Wᵀθ) + b·θ is e_t·θ, for both encoders and the scalar (BT) model."""
+    torch.manual_seed(0)
+    if kind == "image":
+        enc = ImageEncoder((32, 32, 3), 2, 8, hidden=(16, 16))
+        obs = torch.randint(0, 256, (3, 4, 32, 32, 3), dtype=torch.uint8)
+    else:
+        enc = StateEncoder(5, 2, 1 if kind == "scalar" else 8, hidden=(16, 16))
+        obs = torch.randn(3, 4, 5)
+    for layer in enc.modules():
+        if isinstance(layer, torch.nn.Linear):
+            torch.nn.init.normal_(layer.bias)  # non-zero: the b·θ term counts
+    model = RewardModel(enc, conditioned=kind != "scalar")
+    act = torch.randn(3, 4, 2)
+    theta = None if kind == "scalar" else torch.randn(3, 8)
+    emb = enc.step_embeddings(obs, act)
+    expected = emb[..., 0] if theta is None else torch.einsum("btd,bd->bt", emb, theta)
+    torch.testing.assert_close(model.step_rewards(obs, act, theta), expected)
+
+
 def test_scalar_model_ignores_language() -> None:
     model = RewardModel(StateEncoder(5, 2, 1, hidden=(8, 8)), conditioned=False)
     obs, act = torch.randn(2, 3, 5), torch.randn(2, 3, 2)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import tracemalloc
 from collections.abc import Callable
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -13,9 +14,18 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from server.errors import InvalidInput
+from server.trajectories import json_arrays
 from server.trajectories.json_arrays import parse_array
 
 FLOATS = st.floats(allow_nan=False, allow_infinity=False, width=64)
+ROADS = ["small", "vectorised"]  # small arrays take msgspec's road unless it is closed
+
+
+def parse_by(road: str, text: bytes) -> np.ndarray:
+    """``parse_array(text, "obs")``, with the small-array road closed for "vectorised"."""
+    limit = json_arrays.SMALL_ARRAY_BYTES if road == "small" else -1
+    with mock.patch.object(json_arrays, "SMALL_ARRAY_BYTES", limit):
+        return parse_array(text, "obs")
 
 
 @given(
@@ -24,11 +34,12 @@ FLOATS = st.floats(allow_nan=False, allow_infinity=False, width=64)
     ),
     indent=st.sampled_from([None, 1]),
 )
+@pytest.mark.parametrize("road", ROADS)
 def test_rectangular_arrays_read_as_json_and_numpy_read_them(
-    arr: np.ndarray, indent: int | None
+    road: str, arr: np.ndarray, indent: int | None
 ) -> None:
     text = json.dumps(arr.tolist(), indent=indent)
-    out = parse_array(text.encode(), "obs")
+    out = parse_by(road, text.encode())
     np.testing.assert_array_equal(out, np.array(json.loads(text), dtype=np.float64))
 
 
@@ -51,9 +62,16 @@ def test_rectangular_arrays_read_as_json_and_numpy_read_them(
         '"[1, 2]"',
     ],
 )
-def test_anything_but_a_rectangular_array_of_numbers_names_the_field(text: str) -> None:
+@pytest.mark.parametrize("road", ROADS)
+def test_anything_but_a_rectangular_array_of_numbers_names_the_field(road: str, text: str) -> None:
     with pytest.raises(InvalidInput, match=r"^obs: "):
-        parse_array(text.encode(), "obs")
+        parse_by(road, text.encode())
+
+
+def test_a_trajectory_takes_the_small_road() -> None:
+    text = json.dumps(np.arange(64 * 39, dtype=float).reshape(64, 39).tolist()).encode()
+    with mock.patch.object(json_arrays, "_structural", side_effect=AssertionError):
+        assert parse_array(text, "obs").shape == (64, 39)
 
 
 def _peak_bytes(decode: Callable[[], np.ndarray]) -> int:

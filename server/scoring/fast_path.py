@@ -1,0 +1,127 @@
+"""The scoring hot path: a known key's plain ``/score`` request answered below FastAPI.
+
+A rollout loop POSTs one trajectory per episode, so the cost of one small request is the
+product's speed. Profiled under load (py-spy, bench/scoring.py), routing through FastAPI's
+middleware and dependency layers and two thread-pool hops cost more than decoding the body
+and the forward pass. This pure ASGI middleware answers the common case itself, with the
+route's own code (:func:`server.scoring.service.answer`), so the bytes out are the same:
+
+- ``POST /api/v1/projects/{id}/score`` with no query string (no ``rationale`` or
+  ``ensemble_std`` parameter);
+- an ``Authorization: Bearer`` key whose grant is cached (:mod:`server.scoring.grants`: the
+  key's first request in ``scoring_cache_seconds`` goes the full way and fills it, which is
+  also how a revocation or a promotion reaches this path, within that bound);
+- a declared ``Content-Length`` within ``max_upload_bytes``.
+
+Anything else, and any request this path cannot answer (a malformed body, shapes that do not
+match, an unreadable checkpoint), goes on to the full route with its body replayed: every
+refusal, its status and its wording, and the OpenAPI schema belong to the route alone.
+
+Bodies up to ``INLINE_BYTES`` (a 64-step Meta-World trajectory is 40 KB of JSON, 11 KB of
+float32) are scored on the event loop: their forward pass takes about a millisecond, less than
+a thread hop costs under load; larger ones go to a worker thread. Turn the path off with
+``RECOUPLE_SCORING_FAST_PATH=false`` (bench/scoring.py measures both).
+"""
+
+from __future__ import annotations
+
+import re
+import uuid
+
+from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import Headers, State
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from server.body_limit import replay
+from server.scoring import service
+from server.scoring.grants import Grant
+from server.security import hash_token
+
+INLINE_BYTES = 256 * 1024
+_SCORE_PATH = re.compile(r"^/api/v1/projects/([0-9a-fA-F-]{32,36})/score$")
+
+
+class ScoreFastPath:
+    """Pure ASGI middleware in front of the app (see the module's docstring).
+
+    Args:
+        app: The application behind it.
+        state: The FastAPI app's state: its settings, scoring grants and (once the first
+            ``/score`` request made it) scorer cache.
+
+    Attributes:
+        served: Requests answered here rather than by the route.
+    """
+
+    def __init__(self, app: ASGIApp, state: State) -> None:
+        self.app, self.state = app, state
+        self.served = 0
+        state.scoring_fast_path = self  # where tests and benchmarks read ``served``
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        grant = self._grant(scope)
+        if grant is None:
+            await self.app(scope, receive, send)
+            return
+        messages, body = await _read_body(receive)
+        content = None if body is None else await self._answer(scope, grant, body)
+        if content is None:
+            await self.app(scope, replay(messages, receive), send)
+            return
+        self.served += 1
+        headers = [(b"content-type", b"application/json")]
+        headers.append((b"content-length", str(len(content)).encode()))
+        await send({"type": "http.response.start", "status": 200, "headers": headers})
+        await send({"type": "http.response.body", "body": content})
+
+    def _grant(self, scope: Scope) -> Grant | None:
+        """The caller's cached grant, when the request is one this path may answer."""
+        if scope["type"] != "http" or scope["method"] != "POST" or scope["query_string"]:
+            return None
+        match = _SCORE_PATH.match(scope["path"])
+        if match is None or getattr(self.state, "scorer_cache", None) is None:
+            return None
+        headers = Headers(scope=scope)
+        length = headers.get("content-length", "")
+        if not length.isdigit() or int(length) > self.state.settings.max_upload_bytes:
+            return None
+        scheme, _, token = headers.get("authorization", "").partition(" ")
+        if scheme.lower() != "bearer" or not token.strip():
+            return None
+        try:
+            project_id = uuid.UUID(match[1])
+        except ValueError:
+            return None
+        grant: Grant | None = self.state.scoring_grants.get(hash_token(token.strip()), project_id)
+        return grant
+
+    async def _answer(self, scope: Scope, grant: Grant, body: bytes) -> bytes | None:
+        """The route's answer to ``body``, or None where the route must answer instead."""
+        headers = Headers(scope=scope)
+        settings, cache = self.state.settings, self.state.scorer_cache
+
+        def work() -> bytes:
+            return service.answer(body, headers, grant, settings, cache)
+
+        try:
+            return work() if len(body) <= INLINE_BYTES else await run_in_threadpool(work)
+        except Exception:  # the route answers, and refuses, in its own words
+            return None
+
+
+async def _read_body(receive: Receive) -> tuple[list[Message], bytes | None]:
+    """The messages received and the whole body, or None for the body on a disconnect.
+
+    The declared ``Content-Length`` was checked against the upload limit; the server (h11,
+    httptools) refuses a body longer than it declared.
+    """
+    messages: list[Message] = []
+    chunks: list[bytes] = []
+    while True:
+        message = await receive()
+        messages.append(message)
+        if message["type"] != "http.request":
+            return messages, None
+        chunks.append(message.get("body", b""))
+        if not message.get("more_body", False):
+            return messages, b"".join(chunks)
