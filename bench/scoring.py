@@ -5,12 +5,15 @@ unless --database-url is given) with one registered, active model of the product
 (state MLP 512-512, MiniLM task embedding of width 384; weights as initialised: scoring costs
 the same for any weights), then:
 
-1. N keep-alive connections (1, 8, 32; a raw asyncio HTTP/1.1 client) each POST one 64-step Meta-World push trajectory in a loop for
-   ``--seconds``: requests per second and p50/p99 latency, for our endpoint with a JSON body
-   and with a raw float32 body, and for the thinnest endpoint (``thin_app``: pydantic parses
-   the same JSON, the same scorer runs; no auth, no database), started beside it and measured
-   in alternating slices at each level (the same load drift for all); every row carries its
-   ratio to the thin endpoint's req/s. Our answers are checked equal to the thin endpoint's first;
+1. N keep-alive connections (1, 8, 32; a raw asyncio HTTP/1.1 client, cheap beside the
+   server) each POST one 64-step Meta-World push trajectory in a loop for ``--seconds``:
+   requests per second, p50/p99 latency and the server's CPU time a request, for our endpoint
+   with a JSON body and with a raw float32 body (both answered by the fast path,
+   server/scoring/fast_path.py), for our FastAPI route alone (a query string bypasses the fast
+   path) and for the thinnest endpoint (``thin_app``: pydantic parses the same JSON, the same
+   scorer runs; no auth, no database), started beside it and measured in alternating slices
+   at each level (the same load drift for all); every row carries its ratios to the thin
+   endpoint. Our answers are checked equal to the thin endpoint's first;
 2. batch scoring of ``--batch`` such trajectories as one .npz request, against the same call
    to ``RewardScorer.score`` in this process: trajectories per second, and their ratio.
 
@@ -32,6 +35,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import psutil
 import torch
 from fastapi import FastAPI
 from pydantic import BaseModel
@@ -155,6 +159,7 @@ class Target:
     url: str
     headers: dict[str, str]
     content: bytes
+    server_pid: int
 
 
 def request_bytes(target: Target) -> tuple[str, int, bytes]:
@@ -212,44 +217,62 @@ def run_level(target: Target, clients: int, seconds: float) -> tuple[list[float]
     return [x for xs in latencies for x in xs], time.perf_counter() - start, len(errors)
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process and all its children (uvicorn's workers)."""
+    proc = psutil.Process(pid)
+    total = 0.0
+    for p in [proc, *proc.children(recursive=True)]:
+        times = p.cpu_times()
+        total += times.user + times.system
+    return total
+
+
 def interleaved(
     all_targets: tuple[Target, ...], clients: int, seconds: float, rounds: int
-) -> list[tuple[float, float, float, int]]:
-    """Each target's (req/s, p50 ms, p99 ms, errors) over ``rounds`` alternating slices.
+) -> list[tuple[float, float, float, int, float]]:
+    """Each target's (req/s, p50 ms, p99 ms, errors, server CPU ms a request) over ``rounds``
+    alternating slices.
 
     On a shared machine the load drifts; slices taken in turn give every target the same mix.
+    The server's CPU time a request moves far less with the load than req/s does: where the
+    machine is shared, it is the steadier measure of what a request costs.
     """
     times: list[list[float]] = [[] for _ in all_targets]
     walls, errors = [0.0] * len(all_targets), [0] * len(all_targets)
+    cpu = [0.0] * len(all_targets)
     for r in range(rounds):
         for i in np.roll(np.arange(len(all_targets)), r):
+            before = cpu_seconds(all_targets[i].server_pid)
             lat, wall, err = run_level(all_targets[i], clients, seconds / rounds)
+            cpu[i] += cpu_seconds(all_targets[i].server_pid) - before
             times[i] += lat
             walls[i] += wall
             errors[i] += err
     out = []
-    for lat, wall, err in zip(times, walls, errors, strict=True):
+    for lat, wall, err, used in zip(times, walls, errors, cpu, strict=True):
         p50, p99 = np.percentile(np.array(lat) * 1000, [50, 99])
-        out.append((len(lat) / wall, float(p50), float(p99), err))
+        out.append((len(lat) / wall, float(p50), float(p99), err, used / len(lat) * 1000))
     return out
 
 
-def targets(ours: str, thin: str, key: str, obs: np.ndarray, act: np.ndarray) -> tuple[Target, ...]:
+def targets(
+    ours: tuple[str, int], thin: tuple[str, int], key: str, obs: np.ndarray, act: np.ndarray
+) -> tuple[Target, ...]:
     """Our endpoint with JSON and with raw float32, our FastAPI route alone with JSON, and the
-    thin endpoint with the same JSON (last: the ratios are to it)."""
+    thin endpoint with the same JSON (last: the ratios are to it); each (URL, server pid)."""
     body = json.dumps({"obs": obs.tolist(), "actions": act.tolist()}).encode()
     as_json = {"content-type": "application/json"}
     raw = {"content-type": FLOAT32_TYPE, SHAPE_HEADER: str(len(obs))}
     bearer = {"Authorization": f"Bearer {key}"}
     content = obs.astype("<f4").tobytes() + act.astype("<f4").tobytes()
+    (url, pid), (thin_url, thin_pid) = ours, thin
+    # Any query string sends a request past the fast path (server/scoring/fast_path.py).
+    route = f"{url}?ensemble_std=false"
     return (
-        Target("ours, JSON", ours, {**bearer, **as_json}, body),
-        Target("ours, float32", ours, {**bearer, **raw}, content),
-        # Any query string sends a request past the fast path (server/scoring/fast_path.py).
-        Target(
-            "ours, JSON, FastAPI route", f"{ours}?ensemble_std=false", {**bearer, **as_json}, body
-        ),
-        Target("thin, JSON", thin, as_json, body),
+        Target("ours, JSON", url, {**bearer, **as_json}, body, pid),
+        Target("ours, float32", url, {**bearer, **raw}, content, pid),
+        Target("ours, JSON, FastAPI route", route, {**bearer, **as_json}, body, pid),
+        Target("thin, JSON", thin_url, as_json, body, thin_pid),
     )
 
 
@@ -265,16 +288,18 @@ def print_levels(
     all_targets: tuple[Target, ...], levels: list[int], seconds: float, rounds: int
 ) -> None:
     """A table: each level runs every target in alternating slices; ratios are to the thin one."""
-    print("| clients | endpoint | req/s | p50 ms | p99 ms | errors | req/s vs thin |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| clients | endpoint | req/s | p50 ms | p99 ms | errors | server CPU ms/req "
+        "| req/s vs thin | thin's CPU/req over ours |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     for clients in levels:
         stats = interleaved(all_targets, clients, seconds, rounds)
-        thin_rate = stats[-1][0]
-        for target, (rate, p50, p99, errors) in zip(all_targets, stats, strict=True):
-            name = target.name
+        thin_rate, thin_cpu = stats[-1][0], stats[-1][4]
+        for target, (rate, p50, p99, errors, cpu) in zip(all_targets, stats, strict=True):
             print(
-                f"| {clients} | {name} | {rate:.1f} | {p50:.1f} | {p99:.1f} | {errors} "
-                f"| {rate / thin_rate:.2f} |",
+                f"| {clients} | {target.name} | {rate:.1f} | {p50:.1f} | {p99:.1f} | {errors} "
+                f"| {cpu:.2f} | {rate / thin_rate:.2f} | {thin_cpu / cpu:.2f} |",
                 flush=True,
             )
 
@@ -330,11 +355,13 @@ def main() -> None:
         )  # fmt: skip
         try:
             url = f"http://127.0.0.1:{port}/api/v1/projects/{project_id}/score"
-            all_targets = targets(url, f"http://127.0.0.1:{thin_port}/score", key, obs, act)
+            thin_url = f"http://127.0.0.1:{thin_port}/score"
+            all_targets = targets((url, server.pid), (thin_url, thin.pid), key, obs, act)
             for target in all_targets:
                 run_level(target, 2, 1.0)  # warm-up: loads the model and the encoder
             print(
-                f"same numbers as the thin endpoint: {same_numbers(all_targets[0], all_targets[-1])}"
+                "same numbers as the thin endpoint:",
+                same_numbers(all_targets[0], all_targets[-1]),
             )
             print(
                 f"POST /score, one {args.steps}-step Meta-World trajectory, {args.seconds:.0f} s ",

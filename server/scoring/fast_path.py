@@ -17,16 +17,23 @@ Anything else, and any request this path cannot answer (a malformed body, shapes
 match, an unreadable checkpoint), goes on to the full route with its body replayed: every
 refusal, its status and its wording, and the OpenAPI schema belong to the route alone.
 
-Bodies up to ``INLINE_BYTES`` (a 64-step Meta-World trajectory is 40 KB of JSON, 11 KB of
-float32) are scored on the event loop: their forward pass takes about a millisecond, less than
-a thread hop costs under load; larger ones go to a worker thread. Turn the path off with
-``RECOUPLE_SCORING_FAST_PATH=false`` (bench/scoring.py measures both).
+Bodies up to ``SMALL_BYTES`` (a 64-step Meta-World trajectory is 40 KB of JSON, 11 KB of
+float32) are decoded and scored in turn on one thread of their own, the scorer thread: the
+forward pass releases the GIL, so the event loop reads and parses the next requests on the
+other core meanwhile. Measured at 8 clients on 2 cores (float32 bodies, side by side in one
+run), one such thread served 392 req/s at 2.2 ms of server CPU a request; scoring on the event
+loop itself 188 req/s (3.4 ms), two threads 275 and four 294 (their GIL handoffs cost more than
+the overlap gains). Larger bodies (batches) go to the thread pool, so that they never hold up a
+rollout loop's small requests. Turn the path off with ``RECOUPLE_SCORING_FAST_PATH=false``;
+bench/scoring.py measures the route alone beside it.
 """
 
 from __future__ import annotations
 
+import asyncio
 import re
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import Headers, State
@@ -37,7 +44,7 @@ from server.scoring import service
 from server.scoring.grants import Grant
 from server.security import hash_token
 
-INLINE_BYTES = 256 * 1024
+SMALL_BYTES = 256 * 1024
 _SCORE_PATH = re.compile(r"^/api/v1/projects/([0-9a-fA-F-]{32,36})/score$")
 
 
@@ -56,6 +63,7 @@ class ScoreFastPath:
     def __init__(self, app: ASGIApp, state: State) -> None:
         self.app, self.state = app, state
         self.served = 0
+        self._scorer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="score")
         state.scoring_fast_path = self  # where tests and benchmarks read ``served``
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -104,7 +112,9 @@ class ScoreFastPath:
             return service.answer(body, headers, grant, settings, cache)
 
         try:
-            return work() if len(body) <= INLINE_BYTES else await run_in_threadpool(work)
+            if len(body) <= SMALL_BYTES:
+                return await asyncio.get_running_loop().run_in_executor(self._scorer, work)
+            return await run_in_threadpool(work)
         except Exception:  # the route answers, and refuses, in its own words
             return None
 
