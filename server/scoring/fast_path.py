@@ -21,11 +21,11 @@ Bodies up to ``SMALL_BYTES`` (a 64-step Meta-World trajectory is 40 KB of JSON, 
 float32) are decoded and scored in turn on one thread of their own, the scorer thread: the
 forward pass releases the GIL, so the event loop reads and parses the next requests on the
 other core meanwhile. Measured at 8 clients on 2 shared cores (float32 bodies, one run each,
-so noisy), one such thread served 392 req/s at 2.2 ms of server CPU a request; scoring on the event
-loop itself 188 req/s (3.4 ms), two threads 275 and four 294 (their GIL handoffs cost more than
-the overlap gains). Larger bodies (batches) go to the thread pool, so that they never hold up a
-rollout loop's small requests. Turn the path off with ``RECOUPLE_SCORING_FAST_PATH=false``;
-bench/scoring.py measures the route alone beside it.
+so noisy), one such thread served 392 req/s at 2.2 ms of server CPU a request; scoring on the
+event loop itself 188 req/s (3.4 ms), two threads 275 and four 294 (their GIL handoffs cost
+more than the overlap gains). Larger bodies (batches) go to the thread pool, so that they never
+hold up a rollout loop's small requests. Turn the path off with
+``RECOUPLE_SCORING_FAST_PATH=false``; bench/scoring.py measures the route alone beside it.
 """
 
 from __future__ import annotations
