@@ -23,6 +23,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import psutil
 
 from server.annotation.schemas import PairsCreate
 from server.annotation.service import make_pairs
@@ -101,6 +102,16 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process and all its children (uvicorn's workers)."""
+    proc = psutil.Process(pid)
+    total = 0.0
+    for p in [proc, *proc.children(recursive=True)]:
+        times = p.cpu_times()
+        total += times.user + times.system
+    return total
 
 
 def start_server(
@@ -206,7 +217,7 @@ def main() -> int:
             )
             print(
                 f"{'clients':>7} {'endpoint':>8} {'n':>5} {'p50 ms':>8} {'p99 ms':>8}"
-                f" {'labels/s':>9}"
+                f" {'labels/s':>9} {'server CPU ms/label':>14}"
             )
             offset = 0
             for n in args.clients:
@@ -218,13 +229,17 @@ def main() -> int:
                 )
                 if args.during_pairs:
                     creator.start()
-                start = time.perf_counter()
+                start, cpu = time.perf_counter(), cpu_seconds(server.pid)
                 times = run_level(base, project_id, group, args.labels)
                 rate = len(times["submit"]) / (time.perf_counter() - start)
+                per_label = (cpu_seconds(server.pid) - cpu) / len(times["submit"]) * 1000
                 for name, values in times.items():
                     ms = np.array(values) * 1000
                     p50, p99 = np.percentile(ms, 50), np.percentile(ms, 99)
-                    print(f"{n:>7} {name:>8} {len(ms):>5} {p50:>8.1f} {p99:>8.1f} {rate:>9.1f}")
+                    print(
+                        f"{n:>7} {name:>8} {len(ms):>5} {p50:>8.1f} {p99:>8.1f} {rate:>9.1f}"
+                        f" {per_label:>14.2f}"
+                    )
                 if args.during_pairs:
                     creator.join()
                     print(f"{'':>7} meanwhile {created[0]}")

@@ -35,13 +35,12 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-import psutil
 import torch
 from fastapi import FastAPI
 from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
-from bench.api_latency import free_port, start_server
+from bench.api_latency import cpu_seconds, free_port, start_server
 from recouple_core.checkpoint import load_checkpoint, save_checkpoint
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.encoders.trajectory import StateEncoder
@@ -215,16 +214,6 @@ def run_level(target: Target, clients: int, seconds: float) -> tuple[list[float]
     start = time.perf_counter()
     asyncio.run(level())
     return [x for xs in latencies for x in xs], time.perf_counter() - start, len(errors)
-
-
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU seconds of a process and all its children (uvicorn's workers)."""
-    proc = psutil.Process(pid)
-    total = 0.0
-    for p in [proc, *proc.children(recursive=True)]:
-        times = p.cpu_times()
-        total += times.user + times.system
-    return total
 
 
 def interleaved(
