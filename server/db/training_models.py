@@ -59,7 +59,7 @@ class ProjectTraining(Base):
     auto_promote: Mapped[bool] = mapped_column(sa.Boolean, nullable=False, default=True)
     default_config: Mapped[dict[str, Any]] = mapped_column(sa.JSON, nullable=False, default=dict)
     # After each successful run the worker proposes ``refill_pairs`` pairs (0: none) with this
-    # sampler, from the model active after the run.
+    # sampler, from the version the run trained, promoted or not (``worker.jobs.refill``).
     sampler: Mapped[str] = mapped_column(
         sa.String(64), nullable=False, default="uniform", server_default="uniform"
     )

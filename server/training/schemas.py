@@ -110,6 +110,6 @@ class TrainingSettings(BaseModel):
         default=0,
         ge=0,
         le=10_000,
-        description="pairs the worker proposes after each successful run, from the model "
-        "active after it (uniform while there is none), above older pairs' priority (0: off)",
+        description="pairs the worker proposes after each successful run, from the version "
+        "that run trained (promoted or not), above older pairs' priority (0: off)",
     )

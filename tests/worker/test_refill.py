@@ -15,7 +15,7 @@ from recouple_core.encoders.language import load_language_encoder
 from recouple_core.inference import EnsembleScorer
 from server.db.base import utcnow
 from server.db.models import Query, RationaleTerm, Segment
-from server.db.training_models import ModelVersion, ProjectTraining
+from server.db.training_models import ModelVersion, ProjectTraining, active_version
 from server.labels import trajectory_arrays
 from tests.worker.factories import TINY_CONFIG, labelled_project, queue_run
 from worker.jobs.training import JobContext, Outcome, run_training
@@ -81,6 +81,15 @@ def test_an_ensemble_run_stores_its_members_and_refills_the_queue_once(
 def _check_scores_are_the_members_disagreement(
     factory: sessionmaker[Session], new: list[Query], members: list[object]
 ) -> None:
+    by_id = {q.id: q.acquisition_score for q in new}
+    for query_id, expected in _members_disagreement(factory, new, members).items():
+        assert abs(by_id[query_id] - expected) < 1e-9
+
+
+def _members_disagreement(
+    factory: sessionmaker[Session], new: list[Query], members: list[object]
+) -> dict[uuid.UUID, float]:
+    """Each query's disagreement under ``members``, computed here from the checkpoints."""
     scorer = EnsembleScorer(
         [load_checkpoint(m).model for m in members],  # type: ignore[arg-type]
         load_language_encoder("hashing:16"),
@@ -95,15 +104,44 @@ def _check_scores_are_the_members_disagreement(
         ).all()
         arrays = trajectory_arrays(session, {s.trajectory_id for r in rows for s in r[1:]})
         task = "push the puck to the goal"
-        by_id = {q.id: q.acquisition_score for q in new}
+        expected = {}
         for query_id, a, b in rows:
             cut = [arrays[s.trajectory_id] for s in (a, b)]
             sa_, sb_ = (
                 scorer.score(c["obs"][s.start : s.end], c["actions"][s.start : s.end], task)
                 for c, s in zip(cut, (a, b), strict=True)
             )
-            expected = disagreement(preference_probs(sa_.returns, sb_.returns))[0]
-            assert abs(by_id[query_id] - expected) < 1e-9
+            expected[query_id] = float(disagreement(preference_probs(sa_.returns, sb_.returns))[0])
+    return expected
+
+
+def _members(factory: sessionmaker[Session], ctx: JobContext, version: int) -> list[object]:
+    with factory() as session:
+        row = session.scalars(sa.select(ModelVersion).where(ModelVersion.version == version)).one()
+        return [ctx.data_dir / p for p in row.metrics["ensemble"]["checkpoints"]]
+
+
+def test_the_refill_asks_with_the_version_just_trained_when_it_is_not_promoted(
+    factory: sessionmaker[Session], ctx: JobContext
+) -> None:
+    """Nothing held out: the worker promotes only the first version, but each run's refill
+    comes from that run's own members, not from the older active version's."""
+    seeded = labelled_project(factory, 40)
+    _set_refill(factory, seeded.project_id, "disagreement", 5)
+    for seed in (0, 1):
+        config = {**TINY_CONFIG, "seed": seed, "ensemble_size": 3}
+        run_id = queue_run(factory, seeded.project_id, config=config, holdout_fraction=0.0)
+        assert run_training(factory, run_id, ctx) is Outcome.SUCCEEDED
+    with factory() as session:
+        rows = session.scalars(sa.select(ModelVersion).order_by(ModelVersion.version)).all()
+        assert [v.version for v in rows] == [1, 2]
+        assert session.scalars(active_version(seeded.project_id)).one().version == 1
+
+    second = _queries(factory, seeded.project_id)[-5:]
+    assert {q.sampler for q in second} == {"disagreement"}
+    _check_scores_are_the_members_disagreement(factory, second, _members(factory, ctx, 2))
+    by_old = _members_disagreement(factory, second, _members(factory, ctx, 1))
+    assert any(abs(q.acquisition_score - by_old[q.id]) > 1e-6 for q in second)
 
 
 def test_without_an_ensemble_an_active_refill_falls_back_to_uniform(
