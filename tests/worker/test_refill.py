@@ -83,7 +83,8 @@ def _check_scores_are_the_members_disagreement(
 ) -> None:
     by_id = {q.id: q.acquisition_score for q in new}
     for query_id, expected in _members_disagreement(factory, new, members).items():
-        assert abs(by_id[query_id] - expected) < 1e-9
+        # float32 sums in two orders (the pool's segment embeddings, the scorer's steps)
+        assert abs(by_id[query_id] - expected) < 1e-6
 
 
 def _members_disagreement(
