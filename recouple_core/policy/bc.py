@@ -28,15 +28,16 @@ class BC:
     def __init__(self, obs_dim: int, act_dim: int, config: BCConfig) -> None:
         self.actor = DeterministicActor(obs_dim, act_dim, config.hidden, config.dropout)
         self.actor.to(torch.device(config.device))
-        self.optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
+        self.optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.lr, fused=True)
 
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One Adam step on mean ‖π(s) − a‖² over ``batch``; returns the loss."""
+    def update(self, batch: Batch, metrics: bool = False) -> dict[str, float]:
+        """One Adam step on mean ‖π(s) − a‖² over ``batch``; returns the loss with
+        ``metrics``, else ``{}``."""
         loss = (self.actor(batch.obs) - batch.actions).square().sum(-1).mean()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
-        return {"bc_loss": float(loss.detach())}
+        return {"bc_loss": float(loss.detach())} if metrics else {}
 
 
 def train_bc(

@@ -4,8 +4,8 @@ Per update, in the order of Kostrikov et al.'s reference code:
 
 1. V(s) by expectile regression (τ = 0.7) toward min_k Q̄_k(s, a) of the two target heads;
 2. the actor by advantage-weighted regression: mean of w·‖π(s) − a‖² over the batch, with
-   w = min(exp(β·(min_k Q̄_k(s, a) − V(s))), 100), β = 3;
-3. both Q heads by squared error to r + γ·V(s'), with no terminal mask;
+   w = min(exp(β·(min_k Q̄_k(s, a) − V(s))), 100), β = 3, with V as step 1 left it;
+3. both Q heads by squared error to r + γ·V(s') (the same V), with no terminal mask;
 4. the target heads by Polyak averaging, Q̄ ← (1 − 0.005)·Q̄ + 0.005·Q.
 
 Adam 3e-4 for every network, the actor's learning rate on a cosine schedule over the run.
@@ -46,57 +46,78 @@ class IQL:
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.value = ValueNet(obs_dim, config.hidden).to(device)
         self.actor = DeterministicActor(obs_dim, act_dim, config.hidden, config.dropout).to(device)
-        self.q_opt = torch.optim.Adam(self.q.parameters(), lr=config.lr)
-        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=config.lr)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.lr)
+        # Fused Adam: the same per-parameter update as the default, in one kernel per optimiser.
+        self.q_opt = torch.optim.Adam(self.q.parameters(), lr=config.lr, fused=True)
+        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=config.lr, fused=True)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.lr, fused=True)
         self.actor_schedule = (
             torch.optim.lr_scheduler.CosineAnnealingLR(self.actor_opt, T_max=config.steps)
             if config.cosine_actor_lr
             else None
         )
 
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One update of V, the actor, Q and the target heads on ``batch``; returns losses."""
+    def update(self, batch: Batch, metrics: bool = False) -> dict[str, float]:
+        """One update of V, the actor, Q and the target heads on ``batch``.
+
+        Returns:
+            With ``metrics``: the losses, V's batch mean before its step (how far the return
+            has propagated: r / (1 − γ) at most), the mean advantage weight and the advantages'
+            standard deviation. Otherwise ``{}`` (no tensor is read back).
+        """
         target_q = self.target_q(batch)  # the target heads do not change until the last step
-        metrics = self._update_value(batch, target_q)
-        metrics.update(self._update_actor(batch, target_q))
-        metrics["q_loss"] = self._update_q(batch)
+        value_loss, value = self._update_value(batch, target_q)
+        with torch.no_grad():  # the updated V at s and s', in one pass
+            new_value, next_value = self.value(torch.cat([batch.obs, batch.next_obs])).chunk(2)
+            advantage = target_q - new_value
+        actor_loss, weight = self._update_actor(batch, advantage)
+        q_loss = self._update_q(batch, next_value)
         self._update_target()
-        return metrics
+        if not metrics:
+            return {}
+        return {
+            "value_loss": float(value_loss),
+            "value_mean": float(value.mean()),
+            "actor_loss": float(actor_loss),
+            "mean_weight": float(weight.mean()),
+            "advantage_std": float(advantage.std()) if len(advantage) > 1 else 0.0,
+            "q_loss": float(q_loss),
+        }
 
     @torch.no_grad()
     def target_q(self, batch: Batch) -> torch.Tensor:
         """min_k Q̄_k(s, a) of the target heads, (B,), without gradient."""
         return self.q_target(batch.obs, batch.actions).min(0).values
 
-    def _update_value(self, batch: Batch, target_q: torch.Tensor) -> dict[str, float]:
+    def _update_value(
+        self, batch: Batch, target_q: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step of V toward the expectile of ``target_q`` (B,); the loss and V(s) (B,)
+        before the step, detached."""
         value = self.value(batch.obs)
         loss = expectile_loss(target_q - value, self.config.expectile)
         _step(self.value_opt, loss)
-        # The value's scale shows how far the return has propagated (r / (1 − γ) at most).
-        return {"value_loss": float(loss.detach()), "value_mean": float(value.detach().mean())}
+        return loss.detach(), value.detach()
 
-    def _update_actor(self, batch: Batch, target_q: torch.Tensor) -> dict[str, float]:
-        with torch.no_grad():
-            advantage = target_q - self.value(batch.obs)
-            weight = awr_weights(advantage, self.config.beta, self.config.max_weight)
+    def _update_actor(
+        self, batch: Batch, advantage: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One advantage-weighted step of the actor (``advantage``: (B,)); the loss and the
+        weights (B,), detached."""
+        weight = awr_weights(advantage, self.config.beta, self.config.max_weight)
         error = (self.actor(batch.obs) - batch.actions).square().sum(-1)  # (B,)
         loss = (weight * error).mean()
         _step(self.actor_opt, loss)
         if self.actor_schedule is not None:
             self.actor_schedule.step()
-        return {
-            "actor_loss": float(loss.detach()),
-            "mean_weight": float(weight.mean()),
-            "advantage_std": float(advantage.std()) if len(advantage) > 1 else 0.0,
-        }
+        return loss.detach(), weight
 
-    def _update_q(self, batch: Batch) -> float:
-        with torch.no_grad():
-            target = q_target(batch.rewards, self.value(batch.next_obs), self.config.discount)
+    def _update_q(self, batch: Batch, next_value: torch.Tensor) -> torch.Tensor:
+        """One step of both Q heads toward r + γ·V(s') (``next_value``: (B,), no gradient);
+        the loss (summed over the heads), detached."""
+        target = q_target(batch.rewards, next_value, self.config.discount)
         loss = (self.q(batch.obs, batch.actions) - target).square().sum(0).mean()
         _step(self.q_opt, loss)
-        return float(loss.detach())
+        return loss.detach()
 
     @torch.no_grad()
     def _update_target(self) -> None:

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import torch
@@ -43,22 +44,47 @@ def mlp(in_dim: int, out_dim: int, hidden: Sequence[int], dropout: float = 0.0) 
 
 
 class TwinQ(nn.Module):
-    """Two independent Q heads Q_k(s, a) on concat(s, a).
+    """K independent Q heads Q_k(s, a) on concat(s, a) (IQL: K = 2), computed together.
+
+    Layer l of all heads is one stacked weight (K, in, out) and bias (K, 1, out), so each layer
+    is one batched matmul over the heads and one optimiser sees every head's parameters. The
+    heads start as K separate :func:`mlp` networks would (the same draws, in the same order).
 
     Args:
         obs_dim: O.
         act_dim: A.
         hidden: Hidden widths of each head.
+        members: K.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], members: int = 2) -> None:
         super().__init__()
-        self.heads = nn.ModuleList([mlp(obs_dim + act_dim, 1, hidden) for _ in range(2)])
+        heads = [mlp(obs_dim + act_dim, 1, hidden) for _ in range(members)]
+        widths = [obs_dim + act_dim, *hidden, 1]
+        self.weights = nn.ParameterList(
+            nn.Parameter(torch.empty(members, i, o)) for i, o in itertools.pairwise(widths)
+        )
+        self.biases = nn.ParameterList(nn.Parameter(torch.empty(members, 1, o)) for o in widths[1:])
+        self.load_heads(heads)
+
+    @torch.no_grad()
+    def load_heads(self, heads: Sequence[nn.Sequential]) -> None:
+        """Copy K separate :func:`mlp` heads (no dropout) into the stacked layers."""
+        layers = [[m for m in head if isinstance(m, nn.Linear)] for head in heads]
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            for k, head in enumerate(layers):
+                weight[k].copy_(head[i].weight.T)
+                bias[k, 0].copy_(head[i].bias)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """Both heads' values, (2, B), from obs (B, O) and act (B, A)."""
-        x = torch.cat([obs, act], dim=-1)
-        return torch.stack([head(x).squeeze(-1) for head in self.heads])
+        """All heads' values, (K, B), from obs (B, O) and act (B, A)."""
+        x = torch.cat([obs, act], dim=-1).expand(len(self.weights[0]), -1, -1)  # (K, B, O + A)
+        last = len(self.weights) - 1
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = torch.baddbmm(bias, x, weight)  # (K, B, out)
+            if i < last:
+                x = x.relu()
+        return x.squeeze(-1)
 
 
 class ValueNet(nn.Module):

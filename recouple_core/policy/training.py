@@ -93,7 +93,7 @@ class PeriodicEvaluation:
 
 
 def run_updates(
-    update: Callable[[Batch], dict[str, float]],
+    update: Callable[[Batch, bool], dict[str, float]],
     data: TransitionTensors,
     *,
     steps: int,
@@ -106,6 +106,8 @@ def run_updates(
     """Call ``update`` on ``steps`` sampled minibatches, with a progress bar.
 
     Args:
+        update: One update on a batch; its second argument asks for the metrics (only on the
+            logged steps, so the others read no tensor back).
         after_update: Called with the 1-based step after each update (periodic evaluation);
             it must not draw from ``rng``, so the minibatches do not depend on it.
 
@@ -117,8 +119,9 @@ def run_updates(
     history: list[dict[str, float]] = []
     with tqdm(range(1, steps + 1), desc=desc, disable=not progress, mininterval=1.0) as bar:
         for step in bar:
-            metrics = update(data.sample(rng, batch_size))
-            if step % every == 0 or step == steps:
+            log = step % every == 0 or step == steps
+            metrics = update(data.sample(rng, batch_size), log)
+            if log:
                 history.append({"step": float(step), **metrics})
                 bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items()}, refresh=False)
             if after_update is not None:

@@ -15,6 +15,7 @@ from recouple_core.policy.checkpoint import load_policy, save_policy
 from recouple_core.policy.config import BCConfig, IQLConfig
 from recouple_core.policy.iql import IQL, train_iql
 from recouple_core.policy.losses import awr_weights, expectile_loss, q_target
+from recouple_core.policy.networks import TwinQ, mlp
 from recouple_core.policy.training import Batch, PeriodicEvaluation
 from recouple_core.seeding import seed_everything
 
@@ -49,10 +50,16 @@ def _constant_head(net: torch.nn.Sequential, value: float) -> None:
         last.bias.fill_(value)
 
 
+def _constant_q(q: TwinQ, value: float) -> None:
+    with torch.no_grad():
+        q.weights[-1].zero_()
+        q.biases[-1].fill_(value)
+
+
 def _learner(q: float, v: float, **overrides: float) -> IQL:
     learner = IQL(3, 2, IQLConfig(steps=10, hidden=(8,), **overrides))  # type: ignore[arg-type]
-    for head in (*learner.q.heads, *learner.q_target.heads):
-        _constant_head(head, q)
+    _constant_q(learner.q, q)
+    _constant_q(learner.q_target, q)
     _constant_head(learner.value.net, v)
     return learner
 
@@ -64,20 +71,45 @@ def _batch(rng: np.random.Generator, n: int = 5) -> Batch:
     return Batch(t(n, 3), t(n, 2).clamp(-1, 1), t(n), t(n, 3))
 
 
+def test_twin_q_equals_separate_heads(rng: np.random.Generator) -> None:
+    seed_everything(0)
+    heads = [mlp(5, 1, (16, 8)) for _ in range(2)]
+    q = TwinQ(3, 2, (16, 8))
+    q.load_heads(heads)
+    batch = _batch(rng, n=7)
+    x = torch.cat([batch.obs, batch.actions], dim=-1)
+    expected = torch.stack([head(x).squeeze(-1) for head in heads])
+    torch.testing.assert_close(q(batch.obs, batch.actions), expected)
+    # The gradient of each head's stacked weights is that head's own.
+    q(batch.obs, batch.actions).sum().backward()
+    expected.sum().backward()
+    for k, head in enumerate(heads):
+        torch.testing.assert_close(q.weights[0].grad[k], head[0].weight.grad.T)
+        torch.testing.assert_close(q.biases[-1].grad[k, 0], head[-1].bias.grad)
+    # Initialised as two separate heads would be, from the same draws.
+    seed_everything(1)
+    fresh = TwinQ(3, 2, (16, 8))
+    seed_everything(1)
+    q.load_heads([mlp(5, 1, (16, 8)) for _ in range(2)])
+    for a, b in zip(fresh.parameters(), q.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
 def test_iql_q_update_bootstraps_every_transition(rng: np.random.Generator) -> None:
     learner, batch = _learner(q=0.0, v=2.0, discount=0.9), _batch(rng)
     # Q ≡ 0 and V ≡ 2 before the step: each head's error is r + 0.9·2, summed over the heads.
     expected = 2 * float((batch.rewards + 0.9 * 2.0).square().mean())
-    assert learner._update_q(batch) == pytest.approx(expected, rel=1e-5)
+    next_value = learner.value(batch.next_obs).detach()
+    assert float(learner._update_q(batch, next_value)) == pytest.approx(expected, rel=1e-5)
 
 
 def test_iql_value_update_is_an_expectile_of_the_target_heads(rng: np.random.Generator) -> None:
     learner, batch = _learner(q=1.0, v=3.0), _batch(rng)
     with torch.no_grad():
-        learner.q_target.heads[1][-1].bias.fill_(-1.0)  # min(1, -1) = -1
-    metrics = learner._update_value(batch, learner.target_q(batch))
-    assert metrics["value_loss"] == pytest.approx(0.3 * 16.0, rel=1e-5)
-    assert metrics["value_mean"] == pytest.approx(3.0, rel=1e-5)  # before the step
+        learner.q_target.biases[-1][1].fill_(-1.0)  # min(1, -1) = -1
+    loss, value = learner._update_value(batch, learner.target_q(batch))
+    assert float(loss) == pytest.approx(0.3 * 16.0, rel=1e-5)
+    assert float(value.mean()) == pytest.approx(3.0, rel=1e-5)  # before the step
 
 
 @pytest.mark.parametrize(("q", "weight"), [(10.0, 100.0), (0.5, math.exp(1.5))])
@@ -85,9 +117,24 @@ def test_iql_actor_weights_are_clipped(rng: np.random.Generator, q: float, weigh
     learner, batch = _learner(q=q, v=0.0, dropout=0.0), _batch(rng)
     with torch.no_grad():
         error = (learner.actor(batch.obs) - batch.actions).square().sum(-1)
-    metrics = learner._update_actor(batch, learner.target_q(batch))
-    assert metrics["mean_weight"] == pytest.approx(weight, rel=1e-5)
-    assert metrics["actor_loss"] == pytest.approx(weight * float(error.mean()), rel=1e-5)
+        advantage = learner.target_q(batch) - learner.value(batch.obs)
+    loss, weights = learner._update_actor(batch, advantage)
+    assert float(weights.mean()) == pytest.approx(weight, rel=1e-5)
+    assert float(loss) == pytest.approx(weight * float(error.mean()), rel=1e-5)
+
+
+def test_iql_update_reports_metrics_only_when_asked(rng: np.random.Generator) -> None:
+    learner, batch = _learner(q=1.0, v=3.0, dropout=0.0), _batch(rng)
+    assert learner.update(batch) == {}
+    metrics = learner.update(batch, metrics=True)
+    assert set(metrics) == {
+        "value_loss",
+        "value_mean",
+        "actor_loss",
+        "mean_weight",
+        "advantage_std",
+        "q_loss",
+    }
 
 
 def test_iql_polyak_and_cosine_schedule(rng: np.random.Generator) -> None:
@@ -108,15 +155,22 @@ def test_iql_polyak_and_cosine_schedule(rng: np.random.Generator) -> None:
 def test_networks_are_orthogonal_relu_mlps_and_the_actor_drops_out() -> None:
     seed_everything(0)
     learner = IQL(6, 3, IQLConfig(steps=1, hidden=(32, 32)))
-    for net in (*learner.q.heads, learner.value.net, learner.actor.net):
+    stacked_q = [
+        [(w[k].T, b[k, 0]) for w, b in zip(learner.q.weights, learner.q.biases, strict=True)]
+        for k in range(2)
+    ]
+    for net in (learner.value.net, learner.actor.net):
         linears = [m for m in net if isinstance(m, torch.nn.Linear)]
         assert [m.out_features for m in linears[:-1]] == [32, 32]
         assert sum(isinstance(m, torch.nn.ReLU) for m in net) == 2
-        for layer in linears:
-            w = layer.weight.detach()
+        stacked_q.append([(m.weight, m.bias) for m in linears])
+    for layers in stacked_q:
+        assert [w.shape[0] for w, _ in layers[:-1]] == [32, 32]
+        for weight, bias in layers:
+            w = weight.detach()
             small = w @ w.T if w.shape[0] <= w.shape[1] else w.T @ w
             torch.testing.assert_close(small, torch.eye(min(w.shape)), atol=1e-5, rtol=0)
-            assert not layer.bias.any()
+            assert not bias.any()
     drops = [m.p for m in learner.actor.net if isinstance(m, torch.nn.Dropout)]
     assert drops == [0.1, 0.1]
     obs = torch.ones(4, 6)
