@@ -190,7 +190,8 @@ def main() -> None:
     parser.add_argument(
         "--only-seed",
         type=int,
-        help="run this training seed alone, into OUT/seed-N (several can run side by side)",
+        help="run this training seed alone, into OUT/seed-N (OUT/seed-N-ALGOS with --algos other "
+        "than iql,bc; several can run side by side)",
     )
     parser.add_argument(
         "--merge", action="store_true", help="only merge OUT/seed-*/results.json into OUT"
@@ -232,7 +233,8 @@ def main() -> None:
         return
     policies = args.policy_dir or Path(".recouple/policies") / args.out.name
     if args.only_seed is not None:
-        args.out = args.out / f"seed-{args.only_seed}"
+        algos = "" if args.algos == "iql,bc" else "-" + args.algos.replace(",", "-")
+        args.out = args.out / f"seed-{args.only_seed}{algos}"
         args.out.mkdir(parents=True, exist_ok=True)
     data = load_data(args)
     meta = {

@@ -187,7 +187,7 @@ def train_policy(
             observation=observation,
             max_steps=budget.max_steps,
         )
-        evaluation = PeriodicEvaluation(budget.eval_every, evaluate)
+        evaluation = PeriodicEvaluation(budget.eval_every, evaluate, echo=progress)
     rng = seed_everything(seed)
     start = time.time()
     config: IQLConfig | BCConfig

@@ -70,11 +70,13 @@ class PeriodicEvaluation:
         every: Updates between evaluations (≥ 1).
         evaluate: Maps the actor (in eval mode, no dropout) to metrics, e.g. a success rate.
         records: ``{"step": ..., **metrics}`` of each evaluation so far.
+        echo: Also print each record as it comes (beside a progress bar).
     """
 
     every: int
     evaluate: Callable[[DeterministicActor], dict[str, float]]
     records: list[dict[str, float]] = field(default_factory=list)
+    echo: bool = False
 
     def __post_init__(self) -> None:
         if self.every < 1:
@@ -88,6 +90,8 @@ class PeriodicEvaluation:
         actor.eval()
         try:
             self.records.append({"step": float(step), **self.evaluate(actor)})
+            if self.echo:
+                tqdm.write(", ".join(f"{k} {v:.4g}" for k, v in self.records[-1].items()))
         finally:
             actor.train(was_training)
 

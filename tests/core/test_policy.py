@@ -273,8 +273,10 @@ def test_periodic_evaluation_sees_the_eval_mode_actor_and_changes_no_update(
         PeriodicEvaluation(0, evaluate)
 
 
-def test_periodic_evaluation_in_bc(rng: np.random.Generator) -> None:
-    evaluation = PeriodicEvaluation(2, lambda actor: {"x": 1.0})
+def test_periodic_evaluation_in_bc_echoes_its_records(
+    rng: np.random.Generator, capsys: pytest.CaptureFixture[str]
+) -> None:
+    evaluation = PeriodicEvaluation(2, lambda actor: {"x": 1.0}, echo=True)
     train_bc(
         chain_data(rng, n=32),
         BCConfig(steps=4, hidden=(8,)),
@@ -283,3 +285,4 @@ def test_periodic_evaluation_in_bc(rng: np.random.Generator) -> None:
         evaluation=evaluation,
     )
     assert [r["step"] for r in evaluation.records] == [2.0, 4.0]
+    assert capsys.readouterr().out.splitlines() == ["step 2, x 1", "step 4, x 1"]
