@@ -91,7 +91,10 @@ class PeriodicEvaluation:
         try:
             self.records.append({"step": float(step), **self.evaluate(actor)})
             if self.echo:
-                tqdm.write(", ".join(f"{k} {v:.4g}" for k, v in self.records[-1].items()))
+                metrics = ", ".join(
+                    f"{k} {v:.4g}" for k, v in self.records[-1].items() if k != "step"
+                )
+                tqdm.write(f"step {step}: {metrics}")
         finally:
             actor.train(was_training)
 

@@ -285,4 +285,4 @@ def test_periodic_evaluation_in_bc_echoes_its_records(
         evaluation=evaluation,
     )
     assert [r["step"] for r in evaluation.records] == [2.0, 4.0]
-    assert capsys.readouterr().out.splitlines() == ["step 2, x 1", "step 4, x 1"]
+    assert capsys.readouterr().out.splitlines() == ["step 2: x 1", "step 4: x 1"]
