@@ -70,11 +70,13 @@ class PeriodicEvaluation:
         every: Updates between evaluations (≥ 1).
         evaluate: Maps the actor (in eval mode, no dropout) to metrics, e.g. a success rate.
         records: ``{"step": ..., **metrics}`` of each evaluation so far.
+        echo: Also print each record as it comes (beside a progress bar).
     """
 
     every: int
     evaluate: Callable[[DeterministicActor], dict[str, float]]
     records: list[dict[str, float]] = field(default_factory=list)
+    echo: bool = False
 
     def __post_init__(self) -> None:
         if self.every < 1:
@@ -88,12 +90,17 @@ class PeriodicEvaluation:
         actor.eval()
         try:
             self.records.append({"step": float(step), **self.evaluate(actor)})
+            if self.echo:
+                metrics = ", ".join(
+                    f"{k} {v:.4g}" for k, v in self.records[-1].items() if k != "step"
+                )
+                tqdm.write(f"step {step}: {metrics}")
         finally:
             actor.train(was_training)
 
 
 def run_updates(
-    update: Callable[[Batch], dict[str, float]],
+    update: Callable[[Batch, bool], dict[str, float]],
     data: TransitionTensors,
     *,
     steps: int,
@@ -106,6 +113,8 @@ def run_updates(
     """Call ``update`` on ``steps`` sampled minibatches, with a progress bar.
 
     Args:
+        update: One update on a batch; its second argument asks for the metrics (only on the
+            logged steps, so the others read no tensor back).
         after_update: Called with the 1-based step after each update (periodic evaluation);
             it must not draw from ``rng``, so the minibatches do not depend on it.
 
@@ -117,8 +126,9 @@ def run_updates(
     history: list[dict[str, float]] = []
     with tqdm(range(1, steps + 1), desc=desc, disable=not progress, mininterval=1.0) as bar:
         for step in bar:
-            metrics = update(data.sample(rng, batch_size))
-            if step % every == 0 or step == steps:
+            log = step % every == 0 or step == steps
+            metrics = update(data.sample(rng, batch_size), log)
+            if log:
                 history.append({"step": float(step), **metrics})
                 bar.set_postfix({k: f"{v:.3g}" for k, v in metrics.items()}, refresh=False)
             if after_update is not None:
