@@ -61,12 +61,12 @@ POLICY_BUDGETS = {
         4, (16, 16), 2, 2, 20, "tiny: 4 updates, [16, 16], 2 episodes of 20 steps (a smoke test)"
     ),
     "quick": PolicyBudget(
-        10_000,
+        40_000,
         (256, 256),
         20,
         0,
         500,
-        "quick: 10k IQL/BC updates (the release: 250k), [256, 256] (the release: [512, 512]), "
+        "quick: 40k IQL/BC updates (the release: 250k), [256, 256] (the release: [512, 512]), "
         "20 episodes of 500 steps on the final policy",
     ),
     "paper": PolicyBudget(
