@@ -48,6 +48,16 @@ def bodies(rng: np.random.Generator) -> dict[str, tuple[dict[str, str], bytes]]:
     }
 
 
+def plain_request(
+    trained: dict[str, Any],  # noqa: F811 - the fixture's value
+    rng: np.random.Generator,
+) -> tuple[str, dict[str, str], bytes]:
+    """(URL, headers with the project's key, body) of one plain JSON trajectory."""
+    headers, body = bodies(rng)["json, one"]
+    url = f"/api/v1/projects/{trained['pid']}/score"
+    return url, {**auth(trained["key"]), **headers}, body
+
+
 @pytest.mark.parametrize("kind", ["json, one", "json, batch", "float32", "npz"])
 def test_a_known_key_is_answered_below_fastapi_with_the_routes_bytes(
     client: TestClient,
@@ -111,16 +121,14 @@ def test_query_parameters_strangers_and_cookies_take_the_route(
     trained: dict[str, Any],  # noqa: F811 - the fixture
     rng: np.random.Generator,
 ) -> None:
-    headers, body = bodies(rng)["json, one"]
-    url = f"/api/v1/projects/{trained['pid']}/score"
-    key = {**auth(trained["key"]), **headers}
+    url, key, body = plain_request(trained, rng)
     assert client.post(url, content=body, headers=key).is_success
     before = served(app)
     with_reason = client.post(
         url, params={"rationale": "it gets closer"}, content=body, headers=key
     )
     assert with_reason.is_success and with_reason.json()["items"][0]["aligned"] is not None
-    stranger = client.post(url, content=body, headers={**auth("nope"), **headers})
+    stranger = client.post(url, content=body, headers={**key, **auth("nope")})
     assert stranger.status_code == 401
     other = client.post(url.replace(trained["pid"], "0" * 32), content=body, headers=key)
     assert other.status_code == 404
@@ -134,9 +142,7 @@ def test_off_by_setting_and_never_without_a_kept_grant(
     trained: dict[str, Any],  # noqa: F811 - the fixture
     rng: np.random.Generator,
 ) -> None:
-    headers, body = bodies(rng)["json, one"]
-    url = f"/api/v1/projects/{trained['pid']}/score"
-    key = {**auth(trained["key"]), **headers}
+    url, key, body = plain_request(trained, rng)
     off = build_app(settings.model_copy(update={"scoring_fast_path": False}))
     uncached = build_app(settings.model_copy(update={"scoring_cache_seconds": 0}))
     answers = []
