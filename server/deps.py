@@ -15,7 +15,7 @@ from server.db.models import Annotator, Role
 from server.db.session import unit_of_work
 from server.errors import Forbidden, Unauthorized
 from server.projects.repository import annotator_by_token_hash
-from server.security import hash_token
+from server.security import bearer_of, hash_token
 
 TOKEN_COOKIE = "recouple_token"
 
@@ -66,11 +66,7 @@ RngDep = Annotated[random.Random, Depends(get_rng)]
 
 def bearer_token(request: Request) -> str | None:
     """The token from ``Authorization: Bearer`` or, for <video> requests, the session cookie."""
-    header = request.headers.get("authorization", "")
-    scheme, _, value = header.partition(" ")
-    if scheme.lower() == "bearer" and value.strip():
-        return value.strip()
-    return request.cookies.get(TOKEN_COOKIE)
+    return bearer_of(request.headers.get("authorization", "")) or request.cookies.get(TOKEN_COOKIE)
 
 
 def get_current_annotator(request: Request, session: SessionDep) -> Annotator:

@@ -16,3 +16,9 @@ def new_token() -> str:
 def hash_token(token: str) -> str:
     """The stored form of ``token``; a plain digest suffices for 256-bit random secrets."""
     return hashlib.sha256(token.encode("utf-8")).hexdigest()
+
+
+def bearer_of(authorization: str) -> str | None:
+    """The token of an ``Authorization: Bearer <token>`` header value, or None."""
+    scheme, _, value = authorization.partition(" ")
+    return value.strip() if scheme.lower() == "bearer" and value.strip() else None

@@ -42,7 +42,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from server.body_limit import replay
 from server.scoring import service
 from server.scoring.grants import Grant
-from server.security import hash_token
+from server.security import bearer_of, hash_token
 
 SMALL_BYTES = 256 * 1024
 _SCORE_PATH = re.compile(r"^/api/v1/projects/([0-9a-fA-F-]{32,36})/score$")
@@ -67,45 +67,41 @@ class ScoreFastPath:
         state.scoring_fast_path = self  # where tests and benchmarks read ``served``
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        grant = self._grant(scope)
+        project_id = _plain_score(scope)
+        if project_id is None:
+            await self.app(scope, receive, send)
+            return
+        headers = Headers(scope=scope)
+        grant = self._grant(project_id, headers)
         if grant is None:
             await self.app(scope, receive, send)
             return
         messages, body = await _read_body(receive)
-        content = None if body is None else await self._answer(scope, grant, body)
+        content = None if body is None else await self._answer(headers, grant, body)
         if content is None:
             await self.app(scope, replay(messages, receive), send)
             return
         self.served += 1
-        headers = [(b"content-type", b"application/json")]
-        headers.append((b"content-length", str(len(content)).encode()))
-        await send({"type": "http.response.start", "status": 200, "headers": headers})
+        out = [(b"content-type", b"application/json")]
+        out.append((b"content-length", str(len(content)).encode()))
+        await send({"type": "http.response.start", "status": 200, "headers": out})
         await send({"type": "http.response.body", "body": content})
 
-    def _grant(self, scope: Scope) -> Grant | None:
+    def _grant(self, project_id: uuid.UUID, headers: Headers) -> Grant | None:
         """The caller's cached grant, when the request is one this path may answer."""
-        if scope["type"] != "http" or scope["method"] != "POST" or scope["query_string"]:
+        if getattr(self.state, "scorer_cache", None) is None:
             return None
-        match = _SCORE_PATH.match(scope["path"])
-        if match is None or getattr(self.state, "scorer_cache", None) is None:
-            return None
-        headers = Headers(scope=scope)
         length = headers.get("content-length", "")
         if not length.isdigit() or int(length) > self.state.settings.max_upload_bytes:
             return None
-        scheme, _, token = headers.get("authorization", "").partition(" ")
-        if scheme.lower() != "bearer" or not token.strip():
+        token = bearer_of(headers.get("authorization", ""))
+        if token is None:
             return None
-        try:
-            project_id = uuid.UUID(match[1])
-        except ValueError:
-            return None
-        grant: Grant | None = self.state.scoring_grants.get(hash_token(token.strip()), project_id)
+        grant: Grant | None = self.state.scoring_grants.get(hash_token(token), project_id)
         return grant
 
-    async def _answer(self, scope: Scope, grant: Grant, body: bytes) -> bytes | None:
+    async def _answer(self, headers: Headers, grant: Grant, body: bytes) -> bytes | None:
         """The route's answer to ``body``, or None where the route must answer instead."""
-        headers = Headers(scope=scope)
         settings, cache = self.state.settings, self.state.scorer_cache
 
         def work() -> bytes:
@@ -117,6 +113,17 @@ class ScoreFastPath:
             return await run_in_threadpool(work)
         except Exception:  # the route answers, and refuses, in its own words
             return None
+
+
+def _plain_score(scope: Scope) -> uuid.UUID | None:
+    """The project of ``POST /api/v1/projects/{id}/score`` over HTTP with no query string."""
+    if scope["type"] != "http" or scope["method"] != "POST" or scope["query_string"]:
+        return None
+    match = _SCORE_PATH.match(scope["path"])
+    try:
+        return None if match is None else uuid.UUID(match[1])
+    except ValueError:
+        return None
 
 
 async def _read_body(receive: Receive) -> tuple[list[Message], bytes | None]:
