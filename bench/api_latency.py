@@ -2,7 +2,8 @@
 
 Starts the service in its own process (uvicorn on 127.0.0.1, SQLite in a temporary folder
 unless --database-url is given), seeds a project with rendered trajectories and enough pairs,
-then lets N client threads label (next query, then submit) and prints p50/p99 per endpoint.
+then lets N clients (asyncio tasks on raw keep-alive connections) label (next query, then
+submit) and prints p50/p99 per endpoint.
 
     .venv/bin/python bench/api_latency.py [--labels 40] [--clients 1 20] [--open-pairs N]
         [--during-pairs 10000]   # an admin creates pairs while the annotators label
@@ -11,6 +12,8 @@ then lets N client threads label (next query, then submit) and prints p50/p99 pe
 from __future__ import annotations
 
 import argparse
+import asyncio
+import json
 import os
 import socket
 import subprocess
@@ -25,6 +28,7 @@ import httpx
 import numpy as np
 import psutil
 
+from bench.rawhttp import Connection
 from server.annotation.schemas import PairsCreate
 from server.annotation.service import make_pairs
 from server.config import Settings
@@ -143,26 +147,29 @@ def start_server(
     raise RuntimeError("the server did not start")
 
 
-def label(
+async def label(
     base: str, project_id: str, token: str, n: int, times: dict[str, list[float]], errors: list[int]
 ) -> None:
-    """Label ``n`` queries, recording each request's latency in seconds."""
-    headers = {"Authorization": f"Bearer {token}"}
-    with httpx.Client(base_url=base, headers=headers, timeout=60) as http:
+    """Label ``n`` queries on one keep-alive connection, recording each request's latency in s."""
+    headers = {"authorization": f"Bearer {token}", "content-type": "application/json"}
+    async with Connection(base) as conn:
         for i in range(n):
             t0 = time.perf_counter()
-            resp = http.post(f"/api/v1/projects/{project_id}/queries/next", json={"exclude": []})
+            status, body = await conn.post(
+                f"/api/v1/projects/{project_id}/queries/next", b'{"exclude": []}', headers
+            )
             times["next"].append(time.perf_counter() - t0)
-            query = resp.json().get("query") if resp.status_code == 200 else None
+            query = json.loads(body).get("query") if status == 200 else None
             if query is None:
-                errors.append(resp.status_code)
+                errors.append(status)
                 return
-            body = {"choice": ("left", "right", "equal")[i % 3], "rationale": f"reason {i % 7}"}
+            answer = {"choice": ("left", "right", "equal")[i % 3], "rationale": f"reason {i % 7}"}
             t0 = time.perf_counter()
-            resp = http.post(f"/api/v1/queries/{query['query_id']}/annotation", json=body)
+            path = f"/api/v1/queries/{query['query_id']}/annotation"
+            status, _ = await conn.post(path, json.dumps(answer).encode(), headers)
             times["submit"].append(time.perf_counter() - t0)
-            if resp.status_code != 201:
-                errors.append(resp.status_code)
+            if status != 201:
+                errors.append(status)
 
 
 def create_pairs(base: str, project_id: str, admin: str, n: int, out: list[str]) -> None:
@@ -175,17 +182,16 @@ def create_pairs(base: str, project_id: str, admin: str, n: int, out: list[str])
 
 
 def run_level(base: str, project_id: str, tokens: list[str], labels: int) -> dict[str, list[float]]:
-    """All clients label concurrently; returns the latencies per endpoint."""
+    """All clients label concurrently (one asyncio task each); returns the latencies per
+    endpoint. The raw client (bench/rawhttp.py) keeps the load generator's CPU small beside the
+    server's: httpx clients in threads were what saturated first."""
     times: dict[str, list[float]] = {"next": [], "submit": []}
     errors: list[int] = []
-    threads = [
-        threading.Thread(target=label, args=(base, project_id, t, labels, times, errors))
-        for t in tokens
-    ]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+
+    async def level() -> None:
+        await asyncio.gather(*(label(base, project_id, t, labels, times, errors) for t in tokens))
+
+    asyncio.run(level())
     if errors:
         raise RuntimeError(f"unexpected responses: {errors[:10]}")
     return times

@@ -41,6 +41,7 @@ from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
 from bench.api_latency import cpu_seconds, free_port, start_server
+from bench.rawhttp import Connection
 from recouple_core.checkpoint import load_checkpoint, save_checkpoint
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.encoders.trajectory import StateEncoder
@@ -161,43 +162,20 @@ class Target:
     server_pid: int
 
 
-def request_bytes(target: Target) -> tuple[str, int, bytes]:
-    """(host, port, the whole HTTP/1.1 request) of the target, sent as is on every request."""
-    url = httpx.URL(target.url)
-    path = url.raw_path.decode()
-    head = [f"POST {path} HTTP/1.1", f"host: {url.host}:{url.port}"]
-    head += [f"{k}: {v}" for k, v in target.headers.items()]
-    head.append(f"content-length: {len(target.content)}")
-    return url.host, int(url.port or 80), ("\r\n".join(head) + "\r\n\r\n").encode() + target.content
-
-
 async def connection_loop(
     target: Target, until: float, out: list[float], errors: list[int]
 ) -> None:
-    """One keep-alive connection POSTing the target's body until ``until`` (latencies in s).
-
-    A raw HTTP/1.1 client on asyncio streams: it costs a small fraction of a request's server
-    time, so the server, not the load generator, is what saturates (httpx clients in threads
-    did, at 8 clients on 2 cores: every endpoint then measured the same).
-    """
-    host, port, request = request_bytes(target)
-    reader, writer = await asyncio.open_connection(host, port)
-    try:
+    """One keep-alive connection POSTing the target's body until ``until`` (latencies in s),
+    with the raw client of bench/rawhttp.py (cheap beside the server)."""
+    url = httpx.URL(target.url)
+    async with Connection(f"{url.scheme}://{url.host}:{url.port}") as conn:
+        request = conn.request(url.raw_path.decode(), target.content, target.headers)
         while time.perf_counter() < until:
             t0 = time.perf_counter()
-            writer.write(request)
-            status = int((await reader.readline()).split()[1])
-            length = 0
-            while (line := await reader.readline()) not in (b"\r\n", b""):
-                name, _, value = line.partition(b":")
-                if name.strip().lower() == b"content-length":
-                    length = int(value)
-            await reader.readexactly(length)
+            status, _ = await conn.send(request)
             out.append(time.perf_counter() - t0)
             if status != 200:
                 errors.append(status)
-    finally:
-        writer.close()
 
 
 def run_level(target: Target, clients: int, seconds: float) -> tuple[list[float], float, int]:
