@@ -97,15 +97,41 @@ def count_labelled_pairs(session: Session, project_id: uuid.UUID, change: int) -
     )
 
 
-def _active(now: datetime) -> sa.ColumnElement[bool]:
+def _active(now: datetime | sa.BindParameter[datetime]) -> sa.ColumnElement[bool]:
     """An assignment that counts towards a query's quota: answered, or leased and unexpired."""
     return sa.or_(Annotation.choice.is_not(None), Annotation.lease_until > now)
 
 
-def active_count(session: Session, query_id: uuid.UUID, now: datetime) -> int:
-    """How many annotators hold or have answered the query."""
-    stmt = select(func.count()).where(Annotation.query_id == query_id, _active(now))
-    return int(session.scalar(stmt) or 0)
+# The serving path's statements are built once, with bound parameters, and executed with
+# values: building a statement and its cache key costs several times what SQLite then does
+# with it (a lease's quota check: 0.74-0.88 ms built per call, 0.12-0.16 ms prebuilt).
+_NOW = sa.bindparam("now", type_=Annotation.lease_until.type)
+_QUERY_ID = sa.bindparam("query_id", type_=Query.id.type)
+_ANNOTATOR_ID = sa.bindparam("annotator_id", type_=Annotation.annotator_id.type)
+_PROJECT_ID = sa.bindparam("project_id", type_=Query.project_id.type)
+_EXCLUDE = sa.bindparam("exclude", type_=Query.id.type, expanding=True)
+
+
+_MINE = sa.case((Annotation.annotator_id == _ANNOTATOR_ID, 1), else_=0)
+_ROOM_FOR = (
+    select(
+        Query.required_annotations
+        - func.coalesce(func.sum(sa.case((_active(_NOW), 1), else_=0)), 0),
+        func.sum(_MINE),
+    )
+    .select_from(Query)
+    .outerjoin(Annotation, Annotation.query_id == Query.id)
+    .where(Query.id == _QUERY_ID)
+    .group_by(Query.id)
+)
+
+
+def room_for(session: Session, query_id: uuid.UUID, annotator_id: uuid.UUID, now: datetime) -> bool:
+    """Whether the query still needs this annotator: below its quota of active assignments
+    and never served to it (one statement; the caller holds the query's row lock)."""
+    params = {"query_id": query_id, "annotator_id": annotator_id, "now": now}
+    room, mine = session.execute(_ROOM_FOR, params).one()
+    return bool(room > 0 and not mine)
 
 
 def segment_ready(
@@ -121,6 +147,30 @@ def segment_ready(
         .join(Trajectory, Trajectory.id == Segment.trajectory_id)
         .where(Segment.id == segment_id, Trajectory.render_status == RenderStatus.READY)
     )
+
+
+def _candidates(skip_locked: bool) -> sa.Select[Query]:
+    held = select(func.count()).where(Annotation.query_id == Query.id, _active(_NOW))
+    mine = select(Annotation.id).where(
+        Annotation.query_id == Query.id, Annotation.annotator_id == _ANNOTATOR_ID
+    )
+    return (
+        select(Query)
+        .where(
+            Query.project_id == _PROJECT_ID,
+            ~sa.exists(mine),
+            held.scalar_subquery() < Query.required_annotations,
+            segment_ready(Query.segment_a_id),
+            segment_ready(Query.segment_b_id),
+            Query.id.not_in(_EXCLUDE),
+        )
+        .order_by(Query.priority.desc(), Query.created_at, Query.id)
+        .limit(sa.bindparam("limit", type_=sa.Integer))
+        .with_for_update(skip_locked=skip_locked, of=Query)
+    )
+
+
+_CANDIDATES = {skip: _candidates(skip) for skip in (True, False)}
 
 
 def lock_candidates(
@@ -140,40 +190,35 @@ def lock_candidates(
     On PostgreSQL ``skip_locked`` passes over rows another request holds (``False`` waits for
     them); SQLite serialises writers instead. The caller re-checks the quota after locking.
     """
-    held = select(func.count()).where(Annotation.query_id == Query.id, _active(now))
-    mine = select(Annotation.id).where(
-        Annotation.query_id == Query.id, Annotation.annotator_id == annotator_id
+    params = {
+        "project_id": project_id,
+        "annotator_id": annotator_id,
+        "now": now,
+        "exclude": list(exclude),
+        "limit": limit,
+    }
+    return list(session.scalars(_CANDIDATES[skip_locked], params))
+
+
+_OUTSTANDING = (
+    select(Annotation)
+    .where(
+        Annotation.annotator_id == _ANNOTATOR_ID,
+        Annotation.choice.is_(None),
+        Annotation.lease_until > _NOW,
+        Annotation.query_id.not_in(_EXCLUDE),
     )
-    stmt = (
-        select(Query)
-        .where(
-            Query.project_id == project_id,
-            ~sa.exists(mine),
-            held.scalar_subquery() < Query.required_annotations,
-            segment_ready(Query.segment_a_id),
-            segment_ready(Query.segment_b_id),
-        )
-        .order_by(Query.priority.desc(), Query.created_at, Query.id)
-        .limit(limit)
-        .with_for_update(skip_locked=skip_locked, of=Query)
-    )
-    if exclude:
-        stmt = stmt.where(Query.id.not_in(exclude))
-    return list(session.scalars(stmt))
+    .order_by(Annotation.shown_at, Annotation.id)
+    .limit(1)
+)
 
 
 def outstanding_assignment(
     session: Session, annotator_id: uuid.UUID, now: datetime, exclude: Sequence[uuid.UUID]
 ) -> Annotation | None:
     """The annotator's oldest unanswered, unexpired assignment not in ``exclude``."""
-    stmt = select(Annotation).where(
-        Annotation.annotator_id == annotator_id,
-        Annotation.choice.is_(None),
-        Annotation.lease_until > now,
-    )
-    if exclude:
-        stmt = stmt.where(Annotation.query_id.not_in(exclude))
-    return session.scalars(stmt.order_by(Annotation.shown_at, Annotation.id).limit(1)).first()
+    params = {"annotator_id": annotator_id, "now": now, "exclude": list(exclude)}
+    return session.scalars(_OUTSTANDING, params).first()
 
 
 def assignment(session: Session, query_id: uuid.UUID, annotator_id: uuid.UUID) -> Annotation | None:
@@ -184,30 +229,65 @@ def assignment(session: Session, query_id: uuid.UUID, annotator_id: uuid.UUID) -
     return session.scalar(stmt)
 
 
+_ASSIGNMENT_IN_PROJECT = (
+    select(Annotation, Query.project_id)
+    .join(Query, Query.id == Annotation.query_id)
+    .where(Annotation.query_id == _QUERY_ID, Annotation.annotator_id == _ANNOTATOR_ID)
+)
+
+
+def assignment_in_project(
+    session: Session, query_id: uuid.UUID, annotator_id: uuid.UUID
+) -> tuple[Annotation, uuid.UUID] | None:
+    """The annotator's assignment to the query and the query's project, if it was served."""
+    params = {"query_id": query_id, "annotator_id": annotator_id}
+    row = session.execute(_ASSIGNMENT_IN_PROJECT, params).first()
+    return None if row is None else (row[0], row[1])
+
+
+_KEY = sa.bindparam("key", type_=Annotation.idempotency_key.type)
+_KEY_ELSEWHERE = select(Annotation.id).where(
+    Annotation.annotator_id == _ANNOTATOR_ID,
+    Annotation.idempotency_key == _KEY,
+    Annotation.query_id != _QUERY_ID,
+)
+
+
 def key_used_elsewhere(
     session: Session, annotator_id: uuid.UUID, key: str, query_id: uuid.UUID
 ) -> bool:
     """Whether the annotator already used this idempotency key for another query."""
-    stmt = select(Annotation.id).where(
-        Annotation.annotator_id == annotator_id,
-        Annotation.idempotency_key == key,
-        Annotation.query_id != query_id,
+    params = {"annotator_id": annotator_id, "key": key, "query_id": query_id}
+    return session.scalar(_KEY_ELSEWHERE, params) is not None
+
+
+ANSWER_FIELDS = ("choice", "rationale", "replays", "answered_at", "idempotency_key", "shown_at")
+"""What :func:`complete_assignment` writes, every one of them each time."""
+
+_COMPLETE = (
+    sa.update(Annotation)
+    .where(Annotation.id == sa.bindparam("assignment_id", type_=Annotation.id.type))
+    .where(Annotation.choice.is_(None))
+    .values(
+        {
+            name: sa.bindparam(f"new_{name}", type_=getattr(Annotation, name).type)
+            for name in ANSWER_FIELDS
+        }
     )
-    return session.scalar(stmt) is not None
+    .returning(Annotation)
+    .execution_options(synchronize_session=False, populate_existing=True)
+)
 
 
 def complete_assignment(
     session: Session, assignment_id: uuid.UUID, values: dict[str, object]
 ) -> bool:
-    """Record the answer unless one is already there; True when this call recorded it."""
-    stmt = (
-        sa.update(Annotation)
-        .where(Annotation.id == assignment_id, Annotation.choice.is_(None))
-        .values(**values)
-        .execution_options(synchronize_session=False)
+    """Record the answer (every field of :data:`ANSWER_FIELDS`) unless one is already there;
+    True when this call recorded it. ``RETURNING`` refreshes the loaded assignment."""
+    params = {f"new_{name}": values[name] for name in ANSWER_FIELDS}
+    return (
+        session.scalars(_COMPLETE, {"assignment_id": assignment_id, **params}).first() is not None
     )
-    result = session.execute(stmt)
-    return bool(getattr(result, "rowcount", 0))
 
 
 def last_answer_id(
@@ -243,16 +323,32 @@ def revisable_answers(
     return list(session.scalars(stmt))
 
 
+def _upsert_rationale(insert: Callable[..., Any]) -> Any:
+    uses = sa.bindparam("now", type_=RationaleTerm.last_used_at.type)
+    stmt = insert(RationaleTerm).values(
+        id=sa.bindparam("term_id", type_=RationaleTerm.id.type),
+        project_id=sa.bindparam("project_id", type_=RationaleTerm.project_id.type),
+        text=sa.bindparam("text", type_=RationaleTerm.text.type),
+        uses=1,
+        last_used_at=uses,
+    )
+    return stmt.on_conflict_do_update(
+        index_elements=["project_id", "text"],
+        set_={"uses": RationaleTerm.uses + 1, "last_used_at": uses},
+    )
+
+
+_UPSERT_RATIONALE = {
+    "postgresql": _upsert_rationale(postgresql.insert),
+    "sqlite": _upsert_rationale(sqlite.insert),
+}
+
+
 def upsert_rationale(session: Session, project_id: uuid.UUID, text: str, now: datetime) -> None:
     """Count one more use of ``text`` in the project's vocabulary (insert or increment)."""
-    stmt = _insert(session)(RationaleTerm).values(
-        id=uuid.uuid4(), project_id=project_id, text=text, uses=1, last_used_at=now
-    )
-    stmt = stmt.on_conflict_do_update(
-        index_elements=["project_id", "text"],
-        set_={"uses": RationaleTerm.uses + 1, "last_used_at": now},
-    )
-    session.execute(stmt)
+    dialect = session.get_bind().dialect.name
+    params = {"term_id": uuid.uuid4(), "project_id": project_id, "text": text, "now": now}
+    session.execute(_UPSERT_RATIONALE[dialect], params)
 
 
 def forget_rationale_use(session: Session, project_id: uuid.UUID, text: str) -> None:
@@ -288,16 +384,54 @@ def rationale_suggestions(
     return list(session.scalars(stmt.order_by(*order).limit(limit)))
 
 
+_SEGMENTS = select(Segment).where(
+    Segment.id.in_(sa.bindparam("ids", type_=Segment.id.type, expanding=True))
+)
+
+
 def segments_by_id(session: Session, ids: Sequence[uuid.UUID]) -> dict[uuid.UUID, Segment]:
     """Segments keyed by id."""
-    return {s.id: s for s in session.scalars(select(Segment).where(Segment.id.in_(ids)))}
+    return {s.id: s for s in session.scalars(_SEGMENTS, {"ids": list(ids)})}
 
 
-def _in_project(project_id: uuid.UUID) -> sa.ColumnElement[bool]:
+def _in_project(project_id: uuid.UUID | sa.BindParameter[uuid.UUID]) -> sa.ColumnElement[bool]:
     """The annotation's query belongs to the project: one primary-key lookup per annotation."""
     return sa.exists(
         select(Query.id).where(Query.id == Annotation.query_id, Query.project_id == project_id)
     )
+
+
+def _progress_statements() -> tuple[sa.Select[Any], sa.Select[Any]]:
+    """(the caller's answered and held counts, the project's count less the pairs closed to
+    the caller): :func:`annotator_progress`'s two statements."""
+    answered = func.count(Annotation.choice)
+    holding = func.sum(
+        sa.case((sa.and_(Annotation.choice.is_(None), Annotation.lease_until > _NOW), 1), else_=0)
+    )
+    mine = select(answered, func.coalesce(holding, 0)).where(
+        Annotation.annotator_id == _ANNOTATOR_ID, _in_project(_PROJECT_ID)
+    )
+    required = (
+        select(Query.required_annotations).where(Query.id == Annotation.query_id).scalar_subquery()
+    )
+    is_active = sa.case((_active(_NOW), 1), else_=0)
+    project_annotators = select(Annotator.id).where(Annotator.project_id == _PROJECT_ID)
+    closed = (
+        select(Annotation.query_id)
+        .where(Annotation.annotator_id.in_(project_annotators), _in_project(_PROJECT_ID))
+        .group_by(Annotation.query_id)
+        .having(
+            func.max(required) > 0,  # gold pairs and repeats are not in the count
+            sa.or_(func.sum(_MINE) > 0, func.sum(is_active) >= func.max(required)),
+        )
+        .subquery()
+    )
+    n_closed = select(func.count()).select_from(closed).scalar_subquery()
+    room = select(Project.labelled_pair_count - n_closed).where(Project.id == _PROJECT_ID)
+    return mine, room
+
+
+_PROGRESS_MINE, _PROGRESS_ROOM = _progress_statements()
 
 
 def annotator_progress(
@@ -312,32 +446,10 @@ def annotator_progress(
     so they are neither counted nor closed. Reading them through a join from the queries let
     SQLite's planner start from the project's queries and read the whole queue.
     """
-    mine = select(Annotation.choice.is_not(None), Annotation.lease_until > now).where(
-        Annotation.annotator_id == annotator_id, _in_project(project_id)
-    )
-    rows = session.execute(mine).all()
-    answered = sum(1 for done, _ in rows if done)
-    holding = sum(1 for done, leased in rows if not done and leased)
-    required = (
-        select(Query.required_annotations).where(Query.id == Annotation.query_id).scalar_subquery()
-    )
-    is_mine = sa.case((Annotation.annotator_id == annotator_id, 1), else_=0)
-    is_active = sa.case((_active(now), 1), else_=0)
-    project_annotators = select(Annotator.id).where(Annotator.project_id == project_id)
-    closed = (
-        select(Annotation.query_id)
-        .where(Annotation.annotator_id.in_(project_annotators), _in_project(project_id))
-        .group_by(Annotation.query_id)
-        .having(
-            func.max(required) > 0,  # gold pairs and repeats are not in the count
-            sa.or_(func.sum(is_mine) > 0, func.sum(is_active) >= func.max(required)),
-        )
-        .subquery()
-    )
-    n_closed = int(session.scalar(select(func.count()).select_from(closed)) or 0)
-    total = select(Project.labelled_pair_count).where(Project.id == project_id)
-    room = int(session.scalar(total) or 0) - n_closed
-    return answered, holding + room
+    params = {"project_id": project_id, "annotator_id": annotator_id, "now": now}
+    answered, holding = session.execute(_PROGRESS_MINE, params).one()
+    room = session.scalar(_PROGRESS_ROOM, params)
+    return int(answered), int(holding) + int(room or 0)
 
 
 def query_count(session: Session, project_id: uuid.UUID) -> int:

@@ -161,9 +161,7 @@ def next_query(
 
 def _has_room(session: Session, query: Query, annotator: Annotator, now: datetime) -> bool:
     """Re-check, under the row lock, that the query still needs this annotator."""
-    if repo.active_count(session, query.id, now) >= query.required_annotations:
-        return False
-    return repo.assignment(session, query.id, annotator.id) is None
+    return repo.room_for(session, query.id, annotator.id, now)
 
 
 def _lease(
@@ -206,9 +204,10 @@ def submit_annotation(
     now: datetime,
 ) -> tuple[Annotation, bool]:
     """Record the answer; returns (assignment, created). A repeat with the same key replays."""
-    assignment = repo.assignment(session, query_id, annotator.id)
-    if assignment is None:
+    found = repo.assignment_in_project(session, query_id, annotator.id)
+    if found is None:
         raise NotFound(f"query_id: query {query_id} was not served to you")
+    assignment, project_id = found
     key = body.idempotency_key
     rationale = normalise_rationale(body.rationale)
     if key is not None and repo.key_used_elsewhere(session, annotator.id, key, query_id):
@@ -219,16 +218,15 @@ def submit_annotation(
         "replays": body.replays,
         "answered_at": now,
         "idempotency_key": key,
+        "shown_at": assignment.shown_at,
     }
     if body.seconds_on_screen is not None:
         # A preloaded pair is leased before it is shown; the page reports when it really was.
         shown = now - timedelta(seconds=body.seconds_on_screen)
         values["shown_at"] = max(assignment.shown_at, shown)
-    if repo.complete_assignment(session, assignment.id, values):
+    if repo.complete_assignment(session, assignment.id, values):  # refreshes ``assignment``
         if rationale:
-            project_id = session.get_one(Query, query_id).project_id
             repo.upsert_rationale(session, project_id, rationale[:500], now)
-        session.refresh(assignment)
         return assignment, True
     session.refresh(assignment)
     same = assignment.choice == body.choice and assignment.rationale == rationale

@@ -1,8 +1,9 @@
 """Quality checks in the queue: settings, gold pairs, and serving gold pairs and repeats.
 
 Before a new lease, the annotator gets a gold pair with probability ``gold_rate`` and a repeat
-of an earlier answer with probability ``repeat_rate`` (when one is available); the coin is
-only drawn when a check is available, so a project without checks serves exactly as before.
+of an earlier answer with probability ``repeat_rate`` (when one is available). The coin is
+drawn first and only the pool it lands on is read, so most leases read neither; a project
+whose rates are both 0 draws no coin and serves exactly as before.
 A check is an ordinary assignment of an ordinary query: the served body cannot tell it apart.
 """
 
@@ -86,20 +87,22 @@ def serve_check(
 ) -> Annotation | None:
     """A gold pair or a repeat at the project's rates, or None for a regular query."""
     config = read_settings(session, project.id)
-    gold = repo.unserved_gold(session, project.id, annotator.id) if config.gold_rate else []
-    repeatable = (
-        repo.repeatable_answers(session, project.id, annotator.id, REPEAT_GAP)
-        if config.repeat_rate
-        else []
-    )
-    if not gold and not repeatable:
+    if not config.gold_rate and not config.repeat_rate:
         return None
+    # The coin first, then only the pool it landed on is read: most leases read neither.
+    # Each check is still served with its rate's probability whenever its pool has one.
     draw = rng.random()
-    if draw < config.gold_rate and gold:
+    if draw < config.gold_rate:
+        gold = repo.unserved_gold(session, project.id, annotator.id)
+        if not gold:
+            return None
         query = session.get_one(Query, gold[rng.randrange(len(gold))])
         order = PresentedOrder.AB if rng.random() < 0.5 else PresentedOrder.BA
         return _assign(session, query, annotator, order, now, lease)
-    if config.gold_rate <= draw < config.gold_rate + config.repeat_rate and repeatable:
+    if draw < config.gold_rate + config.repeat_rate:
+        repeatable = repo.repeatable_answers(session, project.id, annotator.id, REPEAT_GAP)
+        if not repeatable:
+            return None
         original = session.get_one(Annotation, repeatable[rng.randrange(len(repeatable))])
         return _repeat(session, original, annotator, now, lease)
     return None
