@@ -1,4 +1,9 @@
-"""FastAPI wiring: the ``Annotated`` aliases routes depend on."""
+"""FastAPI wiring: the ``Annotated`` aliases routes depend on.
+
+Dependencies that touch no database are ``async def``: FastAPI runs a plain ``def`` dependency
+in its thread pool, and each such hop cost more than the dependency itself (a next-query
+made six). Those that read the database stay ``def``, so a slow query never blocks the loop.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +25,7 @@ from server.security import bearer_of, hash_token
 TOKEN_COOKIE = "recouple_token"
 
 
-def get_app_settings(request: Request) -> Settings:
+async def get_app_settings(request: Request) -> Settings:
     """The settings the app was built with."""
     settings: Settings = request.app.state.settings
     return settings
@@ -41,13 +46,13 @@ def get_read_session(request: Request) -> Iterator[Session]:
         yield session
 
 
-def get_units_of_work(request: Request) -> Callable[[], AbstractContextManager[Session]]:
+async def get_units_of_work(request: Request) -> Callable[[], AbstractContextManager[Session]]:
     """Fresh units of work, for a request that commits in several transactions."""
     state = request.app.state
     return lambda: unit_of_work(state.sessionmaker, state.dispatcher)
 
 
-def get_rng(request: Request) -> random.Random:
+async def get_rng(request: Request) -> random.Random:
     """The app's generator for side randomisation (seeded by ``RECOUPLE_SEED`` in tests)."""
     rng: random.Random = request.app.state.rng
     return rng
@@ -92,21 +97,25 @@ def _token_holder(request: Request, session: Session) -> Annotator:
 CurrentAnnotator = Annotated[Annotator, Depends(get_current_annotator)]
 
 
-def require_admin(annotator: CurrentAnnotator) -> Annotator:
-    """The caller, who must hold an admin token."""
+def _admin_only(annotator: Annotator) -> Annotator:
     if annotator.role is not Role.ADMIN:
         raise Forbidden("this needs an admin token")
     return annotator
 
 
+async def require_admin(annotator: CurrentAnnotator) -> Annotator:
+    """The caller, who must hold an admin token."""
+    return _admin_only(annotator)
+
+
 AdminDep = Annotated[Annotator, Depends(require_admin)]
 
 
-def require_reading_admin(
+async def require_reading_admin(
     annotator: Annotated[Annotator, Depends(get_current_reader)],
 ) -> Annotator:
     """An admin caller, looked up without taking the write lock."""
-    return require_admin(annotator)
+    return _admin_only(annotator)
 
 
 ReadingAdminDep = Annotated[Annotator, Depends(require_reading_admin)]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import uuid
 
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 
 from server.db.models import Annotator, Project
@@ -23,9 +23,14 @@ def projects(session: Session, only: uuid.UUID | None = None) -> list[Project]:
     return list(session.scalars(stmt))
 
 
+_BY_TOKEN = select(Annotator).where(
+    Annotator.token_hash == bindparam("token_hash", type_=Annotator.token_hash.type)
+)  # built once: every request runs it
+
+
 def annotator_by_token_hash(session: Session, token_hash: str) -> Annotator | None:
     """The holder of the token with this digest."""
-    return session.scalar(select(Annotator).where(Annotator.token_hash == token_hash))
+    return session.scalar(_BY_TOKEN, {"token_hash": token_hash})
 
 
 def annotators_of(session: Session, project_id: uuid.UUID) -> list[Annotator]:

@@ -34,7 +34,7 @@ SCORE_DOC = {
 }
 
 
-def get_scorer_cache(request: Request, settings: SettingsDep) -> ScorerCache:
+async def get_scorer_cache(request: Request, settings: SettingsDep) -> ScorerCache:
     """The app's scorer cache (created on first use)."""
     state = request.app.state
     with _CACHE_LOCK:
@@ -44,7 +44,7 @@ def get_scorer_cache(request: Request, settings: SettingsDep) -> ScorerCache:
     return cache
 
 
-def get_grants(request: Request) -> GrantCache:
+async def get_grants(request: Request) -> GrantCache:
     """The app's scoring grants."""
     grants: GrantCache = request.app.state.scoring_grants
     return grants
