@@ -8,12 +8,17 @@ made six). Those that read the database stay ``def``, so a slow query never bloc
 from __future__ import annotations
 
 import random
+import threading
+import time
+import uuid
+from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from server.config import Settings
 from server.db.models import Annotator, Role
@@ -95,6 +100,83 @@ def _token_holder(request: Request, session: Session) -> Annotator:
 
 
 CurrentAnnotator = Annotated[Annotator, Depends(get_current_annotator)]
+
+T = TypeVar("T")
+
+
+class KnownTokens:
+    """Token digests recently found to name an annotator: digest -> annotator id, each kept
+    ``ttl`` seconds, at most ``capacity`` (the oldest go first).
+
+    Only for answering 401 before the body is validated without a database round trip:
+    :func:`as_caller` loads the annotator again in its unit of work, so a removed annotator
+    is refused there however fresh the entry.
+    """
+
+    def __init__(self, ttl: float = 30.0, capacity: int = 4096) -> None:
+        self.ttl, self.capacity = ttl, capacity
+        self._ids: OrderedDict[str, tuple[uuid.UUID, float]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, digest: str) -> uuid.UUID | None:
+        with self._lock:
+            found = self._ids.get(digest)
+            if found is None or found[1] <= time.monotonic():
+                return None
+            return found[0]
+
+    def put(self, digest: str, annotator_id: uuid.UUID) -> None:
+        with self._lock:
+            self._ids[digest] = (annotator_id, time.monotonic() + self.ttl)
+            self._ids.move_to_end(digest)
+            while len(self._ids) > self.capacity:
+                self._ids.popitem(last=False)
+
+
+async def get_caller_id(request: Request) -> uuid.UUID:
+    """The id of the token's holder; 401 without a valid token (a thread-pool hop and a
+    read-only lookup only for a token not seen in the last ``KnownTokens.ttl`` seconds)."""
+    token = bearer_token(request)
+    if not token:
+        raise Unauthorized("missing token: send 'Authorization: Bearer <token>' or sign in")
+    digest, known = hash_token(token), request.app.state.known_tokens
+    annotator_id = known.get(digest)
+    if annotator_id is None:
+
+        def lookup() -> uuid.UUID | None:
+            state = request.app.state
+            with unit_of_work(state.sessionmaker, state.dispatcher, read_only=True) as session:
+                annotator = annotator_by_token_hash(session, digest)
+                return None if annotator is None else annotator.id
+
+        annotator_id = await run_in_threadpool(lookup)
+        if annotator_id is None:
+            raise Unauthorized("unknown token")
+        known.put(digest, annotator_id)
+    return annotator_id
+
+
+CallerIdDep = Annotated[uuid.UUID, Depends(get_caller_id)]
+
+
+async def as_caller(
+    request: Request, caller_id: uuid.UUID, work: Callable[[Session, Annotator], T]
+) -> T:
+    """``work(session, caller)`` in one unit of work on one worker thread, for the routes every
+    label takes: ``SessionDep`` with ``CurrentAnnotator`` cost four thread-pool hops (the
+    session's entry and exit, the token, the route). The caller (from :func:`get_caller_id`,
+    which already answered 401 for a bad token) is loaded in the unit of work, and the commit
+    comes before the response, as with ``SessionDep``."""
+
+    def run() -> T:
+        state = request.app.state
+        with unit_of_work(state.sessionmaker, state.dispatcher) as session:
+            caller = session.get(Annotator, caller_id)
+            if caller is None:  # removed since its token was last seen
+                raise Unauthorized("unknown token")
+            return work(session, caller)
+
+    return await run_in_threadpool(run)
 
 
 def _admin_only(annotator: Annotator) -> Annotator:

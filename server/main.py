@@ -14,6 +14,7 @@ from server.annotation.router import router as annotation_router
 from server.body_limit import JsonBodyLimit
 from server.config import Settings, get_settings
 from server.db.session import engine_from_settings, make_sessionmaker
+from server.deps import KnownTokens
 from server.errors import ERROR_RESPONSES, register_exception_handlers
 from server.export.router import router as export_router
 from server.jobs import RENDER_TRAJECTORY, JobDispatcher, ThreadDispatcher
@@ -54,6 +55,7 @@ def create_app(
     app.state.dispatcher = dispatcher
     app.state.rng = random.Random(settings.seed)
     app.state.scoring_grants = GrantCache(settings.scoring_cache_seconds)
+    app.state.known_tokens = KnownTokens()
     register_exception_handlers(app)
     app.add_middleware(JsonBodyLimit, limit=settings.max_json_bytes)
     if settings.scoring_fast_path:

@@ -401,9 +401,9 @@ def _in_project(project_id: uuid.UUID | sa.BindParameter[uuid.UUID]) -> sa.Colum
     )
 
 
-def _progress_statements() -> tuple[sa.Select[Any], sa.Select[Any]]:
-    """(the caller's answered and held counts, the project's count less the pairs closed to
-    the caller): :func:`annotator_progress`'s two statements."""
+def _progress_statement() -> sa.Select[Any]:
+    """The caller's answered and held counts, and the project's count less the pairs closed
+    to the caller: :func:`annotator_progress` in one statement."""
     answered = func.count(Annotation.choice)
     holding = func.sum(
         sa.case((sa.and_(Annotation.choice.is_(None), Annotation.lease_until > _NOW), 1), else_=0)
@@ -428,10 +428,10 @@ def _progress_statements() -> tuple[sa.Select[Any], sa.Select[Any]]:
     )
     n_closed = select(func.count()).select_from(closed).scalar_subquery()
     room = select(Project.labelled_pair_count - n_closed).where(Project.id == _PROJECT_ID)
-    return mine, room
+    return mine.add_columns(room.scalar_subquery())
 
 
-_PROGRESS_MINE, _PROGRESS_ROOM = _progress_statements()
+_PROGRESS = _progress_statement()
 
 
 def annotator_progress(
@@ -447,8 +447,7 @@ def annotator_progress(
     SQLite's planner start from the project's queries and read the whole queue.
     """
     params = {"project_id": project_id, "annotator_id": annotator_id, "now": now}
-    answered, holding = session.execute(_PROGRESS_MINE, params).one()
-    room = session.scalar(_PROGRESS_ROOM, params)
+    answered, holding, room = session.execute(_PROGRESS, params).one()
     return int(answered), int(holding) + int(room or 0)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import uuid
 from datetime import timedelta
 
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, Query, Request, Response
 from sqlalchemy.orm import Session
 
 from recouple_core.encoders.language import load_language_encoder
@@ -29,8 +29,9 @@ from server.annotation.schemas import (
     ServedQuery,
 )
 from server.db.base import utcnow
-from server.db.models import Annotation, Project
+from server.db.models import Annotation, Annotator, Project
 from server.deps import (
+    CallerIdDep,
     CurrentAnnotator,
     ReadingAdminDep,
     ReadSessionDep,
@@ -38,6 +39,7 @@ from server.deps import (
     SessionDep,
     SettingsDep,
     UnitsOfWorkDep,
+    as_caller,
 )
 from server.fields import NO_NUL
 from server.projects.examples import shown_side
@@ -69,27 +71,37 @@ def create_pairs(
 
 
 @router.post("/projects/{project_id}/queries/next", response_model=NextQuery)
-def next_query(
+async def next_query(
     project_id: uuid.UUID,
     body: NextQueryRequest,
-    session: SessionDep,
+    request: Request,
+    caller_id: CallerIdDep,
     settings: SettingsDep,
     rng: RngDep,
-    caller: CurrentAnnotator,
-) -> NextQuery:
+) -> Response:
     """Lease the caller's next query, sides randomised; ``query`` is null when none is open."""
-    project = get_project(session, project_id, caller)
-    now = utcnow()
-    lease = timedelta(seconds=settings.lease_seconds)
-    assignment = service.next_query(session, project, caller, body.exclude, now, lease, rng)
-    answered, open_ = repo.annotator_progress(session, project.id, caller.id, now)
-    progress = Progress(answered=answered, open=open_)
-    if assignment is None:
-        reason = "no open queries" if open_ == 0 else "open queries are waiting for their videos"
-        return NextQuery(query=None, progress=progress, reason=reason)
-    return NextQuery(
-        query=_served(session, project, assignment, settings.video_fps), progress=progress
-    )
+
+    def work(session: Session, caller: Annotator) -> NextQuery:
+        project = get_project(session, project_id, caller)
+        now = utcnow()
+        lease = timedelta(seconds=settings.lease_seconds)
+        assignment = service.next_query(session, project, caller, body.exclude, now, lease, rng)
+        answered, open_ = repo.annotator_progress(session, project.id, caller.id, now)
+        progress = Progress(answered=answered, open=open_)
+        if assignment is None:
+            reason = (
+                "no open queries" if open_ == 0 else "open queries are waiting for their videos"
+            )
+            return NextQuery(query=None, progress=progress, reason=reason)
+        served = _served(session, project, assignment, settings.video_fps)
+        return NextQuery(query=served, progress=progress)
+
+    # Built and validated here: sent as is, not validated again against the response model.
+    return _json((await as_caller(request, caller_id, work)).model_dump_json())
+
+
+def _json(content: str, status_code: int = 200) -> Response:
+    return Response(content, status_code=status_code, media_type="application/json")
 
 
 def _served(session: Session, project: Project, assignment: Annotation, fps: int) -> ServedQuery:
@@ -149,18 +161,17 @@ def read_progress(project_id: uuid.UUID, session: SessionDep, caller: CurrentAnn
     status_code=201,
     responses={200: {"description": "an idempotent replay of an earlier submit"}},
 )
-def create_annotation(
-    query_id: uuid.UUID,
-    body: AnnotationCreate,
-    session: SessionDep,
-    caller: CurrentAnnotator,
-    response: Response,
-) -> AnnotationRead:
+async def create_annotation(
+    query_id: uuid.UUID, body: AnnotationCreate, request: Request, caller_id: CallerIdDep
+) -> Response:
     """Answer a query served to the caller; resending with the same key returns the answer."""
-    assignment, created = service.submit_annotation(session, caller, query_id, body, utcnow())
-    if not created:
-        response.status_code = 200
-    return AnnotationRead.model_validate(assignment)
+
+    def work(session: Session, caller: Annotator) -> tuple[AnnotationRead, bool]:
+        assignment, created = service.submit_annotation(session, caller, query_id, body, utcnow())
+        return AnnotationRead.model_validate(assignment), created
+
+    answer, created = await as_caller(request, caller_id, work)
+    return _json(answer.model_dump_json(), 201 if created else 200)
 
 
 @router.put("/queries/{query_id}/annotation", response_model=AnnotationRead)

@@ -181,6 +181,7 @@ def _lease(
         shown_at=now,
         lease_until=now + lease,
     )
+    assignment.query = query  # held, so the session's weak identity map keeps it loaded
     session.add(assignment)
     session.flush()
     return assignment
