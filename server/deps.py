@@ -160,17 +160,23 @@ CallerIdDep = Annotated[uuid.UUID, Depends(get_caller_id)]
 
 
 async def as_caller(
-    request: Request, caller_id: uuid.UUID, work: Callable[[Session, Annotator], T]
+    request: Request,
+    caller_id: uuid.UUID,
+    work: Callable[[Session, Annotator], T],
+    *,
+    durable: bool = True,
 ) -> T:
     """``work(session, caller)`` in one unit of work on one worker thread, for the routes every
     label takes: ``SessionDep`` with ``CurrentAnnotator`` cost four thread-pool hops (the
     session's entry and exit, the token, the route). The caller (from :func:`get_caller_id`,
     which already answered 401 for a bad token) is loaded in the unit of work, and the commit
-    comes before the response, as with ``SessionDep``."""
+    comes before the response, as with ``SessionDep``. ``durable``: see
+    :func:`server.db.session.unit_of_work`."""
 
     def run() -> T:
         state = request.app.state
-        with unit_of_work(state.sessionmaker, state.dispatcher) as session:
+        units = unit_of_work(state.sessionmaker, state.dispatcher, durable=durable)
+        with units as session:
             caller = session.get(Annotator, caller_id)
             if caller is None:  # removed since its token was last seen
                 raise Unauthorized("unknown token")

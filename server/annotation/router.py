@@ -96,8 +96,10 @@ async def next_query(
         served = _served(session, project, assignment, settings.video_fps)
         return NextQuery(query=served, progress=progress)
 
+    # A lease is not an answer: its commit need not survive a power cut (unit_of_work).
+    served = await as_caller(request, caller_id, work, durable=False)
     # Built and validated here: sent as is, not validated again against the response model.
-    return _json((await as_caller(request, caller_id, work)).model_dump_json())
+    return _json(served.model_dump_json())
 
 
 def _json(content: str, status_code: int = 200) -> Response:

@@ -18,6 +18,9 @@ log = logging.getLogger(__name__)
 
 SQLITE_GATE_TIMEOUT = 30.0
 READ_ONLY = "recouple_read_only"  # execution option: a transaction that never writes
+# Execution option: a write whose loss in a power cut harms nothing (a lease). On SQLite its
+# commit skips the fsync; see :func:`unit_of_work`.
+NOT_DURABLE = "recouple_not_durable"
 _GATE_HELD = "recouple.sqlite_gate"
 
 
@@ -56,6 +59,8 @@ def _configure_sqlite(engine: sa.Engine) -> None:
             raise TimeoutError("the SQLite database stayed busy; try again")
         conn.info[_GATE_HELD] = True
         try:
+            durable = not conn.get_execution_options().get(NOT_DURABLE)
+            conn.exec_driver_sql(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
             conn.exec_driver_sql("BEGIN IMMEDIATE")
         except BaseException:
             _release(conn)
@@ -83,14 +88,27 @@ def engine_from_settings(settings: Settings) -> sa.Engine:
 
 @contextmanager
 def unit_of_work(
-    factory: sessionmaker[Session], dispatcher: JobDispatcher, *, read_only: bool = False
+    factory: sessionmaker[Session],
+    dispatcher: JobDispatcher,
+    *,
+    read_only: bool = False,
+    durable: bool = True,
 ) -> Iterator[Session]:
     """A session committed on success (then its queued jobs are sent), rolled back on error.
 
     ``read_only`` sessions (GET requests) skip SQLite's write lock, so video and statistics
     requests never queue behind labelling writes.
+
+    ``durable=False`` is for a lease, whose loss harms nothing: on SQLite its commit skips the
+    fsync (``synchronous=NORMAL`` in WAL mode), which was half of what a label held the write
+    lock for (3.5-3.7 ms an fsync here). It still survives the server being killed, since the
+    commit is in the operating system's hands; only a power cut or an OS crash can lose it,
+    and then no acknowledged answer goes with it, since every other commit is ``FULL`` and
+    its fsync writes the whole log up to it, in order, leases included. PostgreSQL commits
+    every transaction durably.
     """
-    session = factory(execution_options={READ_ONLY: True}) if read_only else factory()
+    options = {READ_ONLY: read_only, NOT_DURABLE: not durable}
+    session = factory(execution_options={k: v for k, v in options.items() if v})
     try:
         yield session
         session.commit()

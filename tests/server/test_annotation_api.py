@@ -339,3 +339,32 @@ def test_a_seed_draws_the_same_pairs_from_the_same_data_in_any_project(
             ]
         )
     assert drawn[0] == drawn[1]
+
+
+def test_a_lease_commits_without_fsync_and_an_answer_with_it_on_sqlite(
+    client: TestClient, app: FastAPI, database_url: str
+) -> None:
+    """SQLite's ``synchronous`` at each write commit: NORMAL (no fsync) for the lease, FULL for
+    the answer, whose fsync writes the lease before it too (unit_of_work's docstring)."""
+    _, project_id, token = labelling_setup(client, app, n_pairs=2)
+    levels: list[object] = []
+    sqlite = database_url.startswith("sqlite")
+    ask = "PRAGMA synchronous" if sqlite else "SHOW synchronous_commit"
+
+    def record(connection: sa.Connection) -> None:
+        if not connection.get_execution_options().get(READ_ONLY):
+            levels.append(connection.exec_driver_sql(ask).scalar_one())
+
+    sa.event.listen(app.state.engine, "commit", record)
+    try:
+        query = next_query(client, token, project_id)["query"]
+        lease_levels = list(levels)
+        status, _ = _submit(client, token, query["query_id"], rationale="bigger")
+        answer_levels = levels[len(lease_levels) :]
+    finally:
+        sa.event.remove(app.state.engine, "commit", record)
+    assert status == 201
+    if sqlite:
+        assert (lease_levels, answer_levels) == ([1], [2])  # NORMAL, FULL
+    else:  # PostgreSQL commits every transaction durably
+        assert (lease_levels, answer_levels) == (["on"], ["on"])
