@@ -203,6 +203,7 @@ def main() -> int:
     parser.add_argument("--labels", type=int, default=40, help="labels per client")
     parser.add_argument("--clients", type=int, nargs="+", default=[1, 20])
     parser.add_argument("--database-url", default="", help="default: SQLite in a temp folder")
+    parser.add_argument("--workers", type=int, default=1, help="uvicorn worker processes")
     parser.add_argument(
         "--open-pairs", type=int, default=0, help="queue size (default: what the levels label)"
     )
@@ -215,10 +216,11 @@ def main() -> int:
         needed = max(sum(args.clients) * args.labels, args.open_pairs)
         project_id, tokens, admin = seed(settings, needed, max(args.clients) * len(args.clients))
         port = free_port()
-        server = start_server(settings, port)
+        server = start_server(settings, port, workers=args.workers)
         try:
             print(
                 f"database: {settings.resolved_database_url.split('://')[0]}, "
+                f"{args.workers} worker process(es), "
                 f"{args.labels} labels per client, {needed} open pairs"
             )
             print(
