@@ -18,12 +18,15 @@ match, an unreadable checkpoint), goes on to the full route with its body replay
 refusal, its status and its wording, and the OpenAPI schema belong to the route alone.
 
 Bodies up to ``SMALL_BYTES`` (a 64-step Meta-World trajectory is 40 KB of JSON, 11 KB of
-float32) are decoded and scored in turn on one thread of their own, the scorer thread: the
-forward pass releases the GIL, so the event loop reads and parses the next requests on the
-other core meanwhile. Measured at 8 clients on 2 shared cores (float32 bodies, one run each,
-so noisy), one such thread served 392 req/s at 2.2 ms of server CPU a request; scoring on the
-event loop itself 188 req/s (3.4 ms), two threads 275 and four 294 (their GIL handoffs cost
-more than the overlap gains). Larger bodies (batches) go to the thread pool, so that they never
+float32) are decoded and scored on one thread of their own, the scorer thread: the forward
+pass releases the GIL, so the event loop reads and parses the next requests on the other core
+meanwhile. The thread takes every body waiting when it starts a round, and scores their
+trajectories together (one forward pass per model, length and task): under load, the requests
+that arrived during one round share the next one's pass. Measured at 8 clients on 2 shared
+cores (float32 bodies, one run each, so noisy), before rounds were batched, one such thread
+served 392 req/s at 2.2 ms of server CPU a request; scoring on the event loop itself 188 req/s
+(3.4 ms), two threads 275 and four 294 (their GIL handoffs cost more than the overlap gains).
+Larger bodies (batches) go to the thread pool, so that they never
 hold up a rollout loop's small requests. Turn the path off with
 ``RECOUPLE_SCORING_FAST_PATH=false``; bench/scoring.py measures the route alone beside it.
 """
@@ -32,8 +35,10 @@ from __future__ import annotations
 
 import asyncio
 import re
+import threading
 import uuid
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import Headers, State
@@ -58,13 +63,25 @@ class ScoreFastPath:
 
     Attributes:
         served: Requests answered here rather than by the route.
+        passes: The scorer thread's rounds; the requests of one round share forward passes.
+        scorer: The scorer thread (a test can occupy it to gather a round).
     """
 
     def __init__(self, app: ASGIApp, state: State) -> None:
         self.app, self.state = app, state
         self.served = 0
-        self._scorer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="score")
+        self.passes = 0
+        self.scorer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="score")
+        self._waiting: list[_Small] = []
+        self._lock = threading.Lock()
+        self._draining = False
         state.scoring_fast_path = self  # where tests and benchmarks read ``served``
+
+    @property
+    def waiting(self) -> int:
+        """Small bodies queued for the scorer thread's next round."""
+        with self._lock:
+            return len(self._waiting)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         project_id = _plain_score(scope)
@@ -102,17 +119,66 @@ class ScoreFastPath:
 
     async def _answer(self, headers: Headers, grant: Grant, body: bytes) -> bytes | None:
         """The route's answer to ``body``, or None where the route must answer instead."""
+        if len(body) <= SMALL_BYTES:
+            return await self._answer_small(headers, grant, body)
         settings, cache = self.state.settings, self.state.scorer_cache
 
         def work() -> bytes:
             return service.answer(body, headers, grant, settings, cache)
 
         try:
-            if len(body) <= SMALL_BYTES:
-                return await asyncio.get_running_loop().run_in_executor(self._scorer, work)
             return await run_in_threadpool(work)
         except Exception:  # the route answers, and refuses, in its own words
             return None
+
+    async def _answer_small(self, headers: Headers, grant: Grant, body: bytes) -> bytes | None:
+        """Queue the body for the scorer thread, which takes all that wait in one round."""
+        loop = asyncio.get_running_loop()
+        small = _Small(body, headers, grant, loop, loop.create_future())
+        with self._lock:
+            self._waiting.append(small)
+            start, self._draining = not self._draining, True
+        if start:
+            self.scorer.submit(self._drain)
+        return await small.answer
+
+    def _drain(self) -> None:
+        """On the scorer thread: answer what waits, in rounds, until nothing does.
+
+        A round's trajectories share forward passes (:func:`service.answer_many`): under load
+        the requests that arrived during one round are scored together in the next.
+        """
+        settings, cache = self.state.settings, self.state.scorer_cache
+        while True:
+            with self._lock:
+                batch, self._waiting = self._waiting, []
+                if not batch:
+                    self._draining = False
+                    return
+            requests = [(b.body, b.headers, b.grant) for b in batch]
+            try:
+                answers = service.answer_many(requests, settings, cache)
+            except Exception:  # the route answers, and refuses, in its own words
+                answers = [None] * len(batch)
+            self.passes += 1
+            for small, content in zip(batch, answers, strict=True):
+                small.loop.call_soon_threadsafe(_settle, small.answer, content)
+
+
+@dataclass(frozen=True)
+class _Small:
+    """A small body waiting for the scorer thread, and where its answer goes."""
+
+    body: bytes
+    headers: Headers
+    grant: Grant
+    loop: asyncio.AbstractEventLoop
+    answer: asyncio.Future[bytes | None]
+
+
+def _settle(answer: asyncio.Future[bytes | None], content: bytes | None) -> None:
+    if not answer.done():  # a request whose client went away was cancelled
+        answer.set_result(content)
 
 
 def _plain_score(scope: Scope) -> uuid.UUID | None:

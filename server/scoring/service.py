@@ -5,6 +5,7 @@ from __future__ import annotations
 import uuid
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -100,12 +101,57 @@ def answer(
     Raises:
         InvalidInput: Naming the field, for a malformed body or shapes that do not match.
     """
+    job = _decoded(content, headers, grant, settings, rationale)
+    return score_many(cache, [job], members)[0].model_dump_json().encode()
+
+
+def answer_many(
+    requests: Sequence[tuple[bytes, Mapping[str, str], Grant]],
+    settings: Settings,
+    cache: ScorerCache,
+) -> list[bytes | None]:
+    """:func:`answer` to each of several plain bodies (no query rationale, no ensemble), their
+    trajectories scored together in shared forward passes (:func:`score_many`).
+
+    A body that :func:`answer` would refuse gets None, for the route to answer in its own words.
+    """
+    jobs: list[ScoreJob | None] = []
+    for content, headers, grant in requests:
+        try:
+            jobs.append(_decoded(content, headers, grant, settings, None))
+        except Exception:
+            jobs.append(None)
+    given = [job for job in jobs if job is not None]
+    try:
+        scored = iter(score_many(cache, given))
+    except Exception:  # let each request find out alone, on the route
+        return [None] * len(requests)
+    return [None if job is None else next(scored).model_dump_json().encode() for job in jobs]
+
+
+@dataclass(frozen=True)
+class ScoreJob:
+    """One request's validated trajectories, with what scores them."""
+
+    version: ModelVersion
+    project: Project
+    items: list[Item]
+    rationale: str | None  # the body's, else the query's
+    task_text: str | None
+
+
+def _decoded(
+    content: bytes,
+    headers: Mapping[str, str],
+    grant: Grant,
+    settings: Settings,
+    rationale: str | None,
+) -> ScoreJob:
     project = grant.project
     given = decoding.decode(content, headers, project, settings.max_decoded_bytes)
     validate(given.items, project, settings.max_trajectory_steps)
     reason = given.rationale or rationale
-    scores = score(cache, grant.version, project, given.items, reason, given.task_text, members)
-    return scores.model_dump_json().encode()
+    return ScoreJob(grant.version, project, given.items, reason, given.task_text)
 
 
 def validate(items: list[Item], project: Project, max_steps: int) -> None:
@@ -146,30 +192,49 @@ def score(
     the members' standard deviation (ddof 0) of every step reward and of the return; the
     rewards themselves stay the version's own model's.
     """
-    scorer = cache.get(version.id, version.checkpoint, version.encoder)
-    ensemble = cache.members(version.id, members, version.encoder) if members else []
-    image = project.observation_kind is ObservationKind.IMAGE
-    groups: dict[tuple[int, bool], list[int]] = defaultdict(list)
-    for i, item in enumerate(items):
-        groups[(item.obs.shape[0], (item.rationale or body_rationale) is not None)].append(i)
-    out: list[TrajectoryScore | None] = [None] * len(items)
-    for (_, with_reason), index in groups.items():
-        obs = np.stack([items[i].obs for i in index]).astype(np.uint8 if image else np.float32)
-        act = np.stack([items[i].actions for i in index]).astype(np.float32)
+    job = ScoreJob(version, project, items, body_rationale, task_text)
+    return score_many(cache, [job], members)[0]
+
+
+def score_many(
+    cache: ScorerCache, jobs: Sequence[ScoreJob], members: Sequence[str] = ()
+) -> list[ScoreResponse]:
+    """:func:`score` of each job, the trajectories of all of them that share a scorer, a
+    length, a task and whether a rationale is given scored in one forward pass."""
+    groups: dict[tuple[Any, ...], list[tuple[int, int]]] = defaultdict(list)
+    for j, job in enumerate(jobs):
+        task = job.task_text or job.project.task_text
+        image = job.project.observation_kind is ObservationKind.IMAGE
+        for i, item in enumerate(job.items):
+            with_reason = (item.rationale or job.rationale) is not None
+            key = (job.version.id, item.obs.shape[0], with_reason, task, image)
+            groups[key].append((j, i))
+    out: list[list[TrajectoryScore | None]] = [[None] * len(job.items) for job in jobs]
+    for (_, _, with_reason, task, image), index in groups.items():
+        version = jobs[index[0][0]].version
+        scorer = cache.get(version.id, version.checkpoint, version.encoder)
+        ensemble = cache.members(version.id, members, version.encoder) if members else []
+        items = [(jobs[j], jobs[j].items[i]) for j, i in index]
+        obs = np.stack([item.obs for _, item in items]).astype(np.uint8 if image else np.float32)
+        act = np.stack([item.actions for _, item in items]).astype(np.float32)
         reasons = (
-            [items[i].rationale or body_rationale or "" for i in index] if with_reason else None
+            [item.rationale or job.rationale or "" for job, item in items] if with_reason else None
         )
-        tasks = [task_text or project.task_text] * len(index)
+        tasks = [task] * len(index)
         result = cache.batcher.score(scorer, obs, act, tasks, reasons)
         spread = _spread(cache, ensemble, obs, act, tasks) if ensemble else None
-        for k, i in enumerate(index):
-            out[i] = _item(result, k, spread)
-    return ScoreResponse(
-        model_version=version.version,
-        model_id=version.id,
-        items=[o for o in out if o is not None],
-        ensemble_size=len(ensemble) or None,
-    )
+        for k, (j, i) in enumerate(index):
+            out[j][i] = _item(result, k, spread)
+    ensemble_size = len(members) or None
+    return [
+        ScoreResponse(
+            model_version=job.version.version,
+            model_id=job.version.id,
+            items=[o for o in scores if o is not None],
+            ensemble_size=ensemble_size,
+        )
+        for job, scores in zip(jobs, out, strict=True)
+    ]
 
 
 def _spread(

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import io
 import json
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -152,3 +155,35 @@ def test_off_by_setting_and_never_without_a_kept_grant(
     assert not hasattr(off.state, "scoring_fast_path")
     assert served(uncached) == 0
     assert len(set(answers)) == 1 and json.loads(answers[0])["items"]
+
+
+def test_requests_waiting_for_the_scorer_thread_share_one_round(
+    client: TestClient,
+    app: FastAPI,
+    trained: dict[str, Any],  # noqa: F811 - the fixture
+    rng: np.random.Generator,
+) -> None:
+    """Six plain requests queued while the scorer thread is busy are answered in one round
+    (one forward pass), each with its own trajectory's numbers, as when scored alone."""
+    url, key, _ = plain_request(trained, rng)
+    payloads = [plain_request(trained, rng)[2] for _ in range(6)]
+    alone = [client.post(url, content=body, headers=key) for body in payloads]  # route, then path
+    fast_path = app.state.scoring_fast_path
+    before, passes = served(app), fast_path.passes
+    gate = threading.Event()
+    fast_path.scorer.submit(gate.wait)  # the scorer thread is busy until the gate opens
+    with ThreadPoolExecutor(len(payloads)) as pool:
+        futures = [pool.submit(client.post, url, content=b, headers=key) for b in payloads]
+        deadline = time.monotonic() + 30
+        while fast_path.waiting < len(payloads) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert fast_path.waiting == len(payloads)
+        gate.set()
+        together = [f.result() for f in futures]
+    assert served(app) == before + len(payloads) and fast_path.passes == passes + 1
+    for one, shared in zip(alone, together, strict=True):
+        assert one.status_code == shared.status_code == 200, shared.text
+        a, b = one.json()["items"][0], shared.json()["items"][0]
+        np.testing.assert_allclose(b["step_rewards"], a["step_rewards"], rtol=1e-5, atol=1e-6)
+        assert b["total"] == pytest.approx(a["total"], rel=1e-5, abs=1e-6)
+    assert len({json.dumps(r.json()["items"][0]["step_rewards"]) for r in together}) == 6
