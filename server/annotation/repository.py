@@ -14,7 +14,6 @@ from sqlalchemy.orm import Mapped, Session
 
 from server.db.models import (
     Annotation,
-    Annotator,
     Project,
     Query,
     RationaleTerm,
@@ -81,6 +80,12 @@ def set_required_annotations(session: Session, query: Query, required: int) -> N
     asked, asks = query.required_annotations > 0, required > 0
     if asked != asks:
         count_labelled_pairs(session, query.project_id, 1 if asks else -1)
+    # The answers as they are now, the row locked so that no submit crosses the quota meanwhile.
+    session.refresh(query, ["answered_count"], with_for_update=True)
+    answered = query.answered_count
+    was_full, is_full = 0 < query.required_annotations <= answered, 0 < required <= answered
+    if was_full != is_full:
+        _count_full_pairs(session, query.project_id, 1 if is_full else -1)
     query.required_annotations = required
 
 
@@ -93,6 +98,16 @@ def count_labelled_pairs(session: Session, project_id: uuid.UUID, change: int) -
         sa.update(Project)
         .where(Project.id == project_id)
         .values(labelled_pair_count=Project.labelled_pair_count + change)
+        .execution_options(synchronize_session=False)
+    )
+
+
+def _count_full_pairs(session: Session, project_id: uuid.UUID, change: int) -> None:
+    """Add ``change`` to the project's count of pairs whose quota is answered."""
+    session.execute(
+        sa.update(Project)
+        .where(Project.id == project_id)
+        .values(full_pair_count=Project.full_pair_count + change)
         .execution_options(synchronize_session=False)
     )
 
@@ -279,15 +294,39 @@ _COMPLETE = (
 )
 
 
+_COUNT_ANSWER = (
+    sa.update(Query)
+    .where(Query.id == _QUERY_ID)
+    .values(answered_count=Query.answered_count + 1)
+    .returning(Query.answered_count, Query.required_annotations)
+    .execution_options(synchronize_session=False)
+)
+_COUNT_FULL = (
+    sa.update(Project)
+    .where(Project.id == _PROJECT_ID)
+    .values(full_pair_count=Project.full_pair_count + 1)
+    .execution_options(synchronize_session=False)
+)
+
+
 def complete_assignment(
-    session: Session, assignment_id: uuid.UUID, values: dict[str, object]
+    session: Session, assignment: Annotation, project_id: uuid.UUID, values: dict[str, object]
 ) -> bool:
     """Record the answer (every field of :data:`ANSWER_FIELDS`) unless one is already there;
-    True when this call recorded it. ``RETURNING`` refreshes the loaded assignment."""
+    True when this call recorded it. ``RETURNING`` refreshes the loaded assignment.
+
+    The query's ``answered_count`` goes up with it, and the project's ``full_pair_count`` when
+    this answer fills the query's quota; the query's row lock (PostgreSQL) or the write lock
+    (SQLite) makes exactly one answer the one that fills it.
+    """
     params = {f"new_{name}": values[name] for name in ANSWER_FIELDS}
-    return (
-        session.scalars(_COMPLETE, {"assignment_id": assignment_id, **params}).first() is not None
-    )
+    done = session.scalars(_COMPLETE, {"assignment_id": assignment.id, **params}).first()
+    if done is None:
+        return False
+    answered, required = session.execute(_COUNT_ANSWER, {"query_id": assignment.query_id}).one()
+    if answered == required > 0:
+        session.execute(_COUNT_FULL, {"project_id": project_id})
+    return True
 
 
 def last_answer_id(
@@ -402,33 +441,50 @@ def _in_project(project_id: uuid.UUID | sa.BindParameter[uuid.UUID]) -> sa.Colum
 
 
 def _progress_statement() -> sa.Select[Any]:
-    """The caller's answered and held counts, and the project's count less the pairs closed
-    to the caller: :func:`annotator_progress` in one statement."""
-    answered = func.count(Annotation.choice)
-    holding = func.sum(
-        sa.case((sa.and_(Annotation.choice.is_(None), Annotation.lease_until > _NOW), 1), else_=0)
+    """:func:`annotator_progress` in one statement: the caller's answered and held counts, its
+    pairs that ask for labels and those of them filled by answers, the project's two counts,
+    and the pairs closed by live leases, never served to the caller."""
+    in_project = sa.and_(Query.id == Annotation.query_id, Query.project_id == _PROJECT_ID)
+    asks = select(sa.case((Query.required_annotations > 0, 1), else_=0)).where(in_project)
+    filled = sa.and_(
+        Query.required_annotations > 0, Query.answered_count >= Query.required_annotations
     )
-    mine = select(answered, func.coalesce(holding, 0)).where(
-        Annotation.annotator_id == _ANNOTATOR_ID, _in_project(_PROJECT_ID)
-    )
-    required = (
-        select(Query.required_annotations).where(Query.id == Annotation.query_id).scalar_subquery()
-    )
-    is_active = sa.case((_active(_NOW), 1), else_=0)
-    project_annotators = select(Annotator.id).where(Annotator.project_id == _PROJECT_ID)
-    closed = (
-        select(Annotation.query_id)
-        .where(Annotation.annotator_id.in_(project_annotators), _in_project(_PROJECT_ID))
-        .group_by(Annotation.query_id)
-        .having(
-            func.max(required) > 0,  # gold pairs and repeats are not in the count
-            sa.or_(func.sum(_MINE) > 0, func.sum(is_active) >= func.max(required)),
+    full = select(sa.case((filled, 1), else_=0)).where(in_project)
+    live = sa.and_(Annotation.choice.is_(None), Annotation.lease_until > _NOW)
+    mine = select(
+        func.count(Annotation.choice),
+        func.coalesce(func.sum(sa.case((live, 1), else_=0)), 0),
+        func.coalesce(func.sum(asks.scalar_subquery()), 0),
+        func.coalesce(func.sum(full.scalar_subquery()), 0),
+    ).where(Annotation.annotator_id == _ANNOTATOR_ID, _in_project(_PROJECT_ID))
+    # The pairs of the project that answers have not filled, with the live leases (read through
+    # the index on the leases' end) that fill the rest of their quota.
+    short = (
+        select(Query.required_annotations - Query.answered_count)
+        .where(
+            in_project,
+            Query.required_annotations > 0,
+            Query.answered_count < Query.required_annotations,
         )
-        .subquery()
+        .scalar_subquery()
     )
-    n_closed = select(func.count()).select_from(closed).scalar_subquery()
-    room = select(Project.labelled_pair_count - n_closed).where(Project.id == _PROJECT_ID)
-    return mine.add_columns(room.scalar_subquery())
+    leases = (
+        select(Annotation.query_id.label("query_id"))
+        .where(Annotation.lease_until > _NOW, Annotation.choice.is_(None))
+        .group_by(Annotation.query_id)
+        .having(func.count() >= func.max(short))
+        .subquery("live_leases")
+    )
+    served_to_me = select(Annotation.id).where(
+        Annotation.query_id == leases.c.query_id, Annotation.annotator_id == _ANNOTATOR_ID
+    )
+    by_leases = select(func.count()).select_from(leases).where(~sa.exists(served_to_me))
+    of_project = Project.id == _PROJECT_ID
+    return mine.add_columns(
+        select(Project.labelled_pair_count).where(of_project).scalar_subquery(),
+        select(Project.full_pair_count).where(of_project).scalar_subquery(),
+        by_leases.scalar_subquery(),
+    )
 
 
 _PROGRESS = _progress_statement()
@@ -440,15 +496,20 @@ def annotator_progress(
     """(queries the annotator answered, queries open to it: held by it or with room left).
 
     Open = the project's pairs that ask for labels (``Project.labelled_pair_count``) less those
-    closed to this annotator (ever served to it, or held or answered by their quota of
-    others), read from the annotations of the project's annotators: the cost follows the
-    labels given, not the queue's size. Gold pairs and repeats ask for no label of their own,
-    so they are neither counted nor closed. Reading them through a join from the queries let
-    SQLite's planner start from the project's queries and read the whole queue.
+    closed to this annotator: ever served to it (read from its own annotations), filled by
+    answers (``Project.full_pair_count`` less those already counted as served), or filled by
+    answers and live leases (read from the live leases through ``ix_annotations_lease_until``).
+    The cost follows the caller's own labels and the leases held now, not the queue's size or
+    the project's answers. Gold pairs and repeats ask for no label of their own, so they are
+    neither counted nor closed. The caller's annotations are read by annotator, each query
+    by primary key: a join from the queries let SQLite's planner read the whole queue.
     """
     params = {"project_id": project_id, "annotator_id": annotator_id, "now": now}
-    answered, holding, room = session.execute(_PROGRESS, params).one()
-    return int(answered), int(holding) + int(room or 0)
+    row = session.execute(_PROGRESS, params).one()
+    answered, holding, served, served_full, labelled, full, by_leases = (int(v or 0) for v in row)
+    # Closed to the caller: served to it, filled by answers, or filled by answers and leases.
+    closed = served + (full - served_full) + by_leases
+    return answered, holding + labelled - closed
 
 
 def query_count(session: Session, project_id: uuid.UUID) -> int:

@@ -225,7 +225,7 @@ def submit_annotation(
         # A preloaded pair is leased before it is shown; the page reports when it really was.
         shown = now - timedelta(seconds=body.seconds_on_screen)
         values["shown_at"] = max(assignment.shown_at, shown)
-    if repo.complete_assignment(session, assignment.id, values):  # refreshes ``assignment``
+    if repo.complete_assignment(session, assignment, project_id, values):  # refreshes it
         if rationale:
             repo.upsert_rationale(session, project_id, rationale[:500], now)
         return assignment, True

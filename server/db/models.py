@@ -82,6 +82,10 @@ class Project(IDMixin, TimestampMixin, Base):
     # Pairs that ask for labels (required_annotations > 0), kept by insert_queries, so that an
     # annotator's "open" count does not count the queue on every next-query.
     labelled_pair_count: Mapped[int] = mapped_column(sa.Integer, nullable=False, server_default="0")
+    # Of those, the pairs whose answers already fill their quota (answered_count >=
+    # required_annotations), kept by the submit and by set_required_annotations: the "open"
+    # count then reads only the caller's annotations and the live leases.
+    full_pair_count: Mapped[int] = mapped_column(sa.Integer, nullable=False, server_default="0")
 
 
 class Annotator(IDMixin, TimestampMixin, Base):
@@ -158,6 +162,8 @@ class Query(IDMixin, TimestampMixin, Base):
     acquisition_score: Mapped[float | None] = mapped_column(sa.Float, nullable=True)
     priority: Mapped[int] = mapped_column(sa.Integer, nullable=False)
     required_annotations: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    # Annotations of this query with an answer (kept by the submit; answers are never removed).
+    answered_count: Mapped[int] = mapped_column(sa.Integer, nullable=False, server_default="0")
     segment_a: Mapped[Segment] = relationship(foreign_keys=[segment_a_id], lazy="raise")
     segment_b: Mapped[Segment] = relationship(foreign_keys=[segment_b_id], lazy="raise")
 
@@ -174,6 +180,8 @@ class Annotation(IDMixin, Base):
     __table_args__ = (
         sa.UniqueConstraint("query_id", "annotator_id"),
         sa.UniqueConstraint("annotator_id", "idempotency_key"),
+        # The live leases (lease_until > now) for the "open" count, without reading the rest.
+        sa.Index("ix_annotations_lease_until", "lease_until"),
     )
 
     query_id: Mapped[uuid.UUID] = mapped_column(

@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
 from server.db.base import utcnow
-from server.db.models import Annotation, Annotator, Query
+from server.db.models import Annotation, Annotator, Project, Query
 from tests.server.factories import auth, create_annotator_token, labelling_setup, make_pairs
 
 
@@ -133,3 +133,71 @@ def test_a_large_pair_creation_refreshes_postgresql_statistics(
         after = dict(conn.execute(stats).all())
     assert set(after) == {"queries", "trajectories"}
     assert all(after[t] is not None and after[t] != before.get(t) for t in after)
+
+
+def _full_by_scanning(session: Session, project_id: uuid.UUID) -> int:
+    """Pairs asking for labels whose answers fill their quota, counted from the annotations."""
+    answered = sa.select(sa.func.count()).where(
+        Annotation.query_id == Query.id, Annotation.choice.is_not(None)
+    )
+    return int(
+        session.scalar(
+            sa.select(sa.func.count()).where(
+                Query.project_id == project_id,
+                Query.required_annotations > 0,
+                answered.scalar_subquery() >= Query.required_annotations,
+            )
+        )
+        or 0
+    )
+
+
+def test_answered_pairs_that_change_quota_keep_the_counts(client: TestClient, app: FastAPI) -> None:
+    """A filled pair marked gold, made an example and given back: the project's count of filled
+    pairs and another annotator's open count follow it."""
+    admin, project_id, first = labelling_setup(client, app, n_traj=4, n_pairs=5)
+    second = create_annotator_token(client, admin, project_id, name="second")
+    pid = uuid.UUID(project_id)
+    resp = client.put(
+        f"/api/v1/projects/{project_id}/quality-settings",
+        json={"gold_rate": 0, "repeat_rate": 0},
+        headers=auth(admin),
+    )
+    assert resp.status_code == 200, resp.text
+    answered = []
+    for _ in range(2):
+        query = client.post(
+            f"/api/v1/projects/{project_id}/queries/next", json={}, headers=auth(first)
+        ).json()["query"]
+        resp = client.post(
+            f"/api/v1/queries/{query['query_id']}/annotation",
+            json={"choice": "left"},
+            headers=auth(first),
+        )
+        assert resp.status_code == 201, resp.text
+        answered.append(query["query_id"])
+
+    def check(full: int) -> None:
+        with app.state.sessionmaker() as session:
+            project = session.get_one(Project, pid)
+            assert project.full_pair_count == _full_by_scanning(session, pid) == full
+            who = session.scalar(sa.select(Annotator.id).where(Annotator.name == "second"))
+            assert who is not None
+            expected = _open_by_scanning(session, pid, who)
+        progress = client.get(f"/api/v1/projects/{project_id}/progress", headers=auth(second))
+        assert progress.json()["open"] == expected
+
+    check(2)
+    resp = client.post(
+        f"/api/v1/projects/{project_id}/gold-pairs",
+        json={"query_id": answered[0], "answer": "a"},
+        headers=auth(admin),
+    )
+    assert resp.status_code == 201, resp.text
+    check(1)
+    examples = f"/api/v1/projects/{project_id}/examples"
+    items = [{"query_id": answered[1], "answer": "a", "rationale": "closer"}]
+    assert client.put(examples, json={"items": items}, headers=auth(admin)).status_code == 200
+    check(0)
+    assert client.put(examples, json={"items": []}, headers=auth(admin)).status_code == 200
+    check(1)
