@@ -173,6 +173,9 @@ def _candidates(skip_locked: bool) -> sa.Select[Query]:
         select(Query)
         .where(
             Query.project_id == _PROJECT_ID,
+            # First, and cheap: the queue's head fills with answered pairs as the day goes on,
+            # and the scan passes them on a column test instead of two subqueries each.
+            Query.answered_count < Query.required_annotations,
             ~sa.exists(mine),
             held.scalar_subquery() < Query.required_annotations,
             segment_ready(Query.segment_a_id),
