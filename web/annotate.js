@@ -365,6 +365,13 @@ function focusPage() {
   $("app").focus({ preventScroll: true });
 }
 
+// A dialog's "close" event comes a task after it closed: a key pressed meanwhile (a choice
+// focuses the reason box) has moved on, and pulling the focus back would drop what is typed.
+function focusPageAfterDialog() {
+  if (document.activeElement?.matches("input, textarea, select")) return;
+  focusPage();
+}
+
 function bindControls() {
   $("play").onclick = () => player.toggle();
   $("restart").onclick = () => player.restart();
@@ -376,8 +383,8 @@ function bindControls() {
   $("loop").onchange = (e) => (player.loop = e.target.checked);
   $("submit").onclick = submit;
   $("help-open").onclick = showHelp;
-  $("help").addEventListener("close", focusPage);
-  $("recent").addEventListener("close", focusPage);
+  $("help").addEventListener("close", focusPageAfterDialog);
+  $("recent").addEventListener("close", focusPageAfterDialog);
   $("recent-open").onclick = showRecent;
   const all = (selector, f) => document.querySelectorAll(selector).forEach(f);
   all("[data-choice]", (b) => (b.onclick = () => pick(b.dataset.choice)));

@@ -34,6 +34,26 @@ def test_focus_leaves_the_reason_box_after_submit(studio: Studio, open_page: Ope
     assert _active(page) == "rationale"
 
 
+def test_a_late_dialog_close_leaves_the_reason_being_typed(
+    studio: Studio, open_page: OpenPage
+) -> None:
+    """A dialog's "close" event comes a task after Escape: an annotator who chose and began
+    the reason meanwhile keeps the focus and every letter (it once moved to the page)."""
+    lab = studio.labelling()
+    page = open_page(lab)
+    page.keyboard.press("?")
+    page.keyboard.press("Escape")
+    page.keyboard.press("ArrowLeft")
+    page.keyboard.type("ab")
+    for dialog in ("help", "recent"):  # as if each dialog's close event came only now
+        page.evaluate(
+            f"() => document.getElementById('{dialog}').dispatchEvent(new Event('close'))"
+        )
+    page.keyboard.type("c")
+    assert _active(page) == "rationale"
+    assert page.input_value("#rationale") == "abc"
+
+
 def test_arrow_keys_on_the_scrubber_step_frames_and_choose_nothing(
     studio: Studio, open_page: OpenPage
 ) -> None:
