@@ -13,7 +13,7 @@ all alike; the median over rounds of the wall time per update, and of the thread
 (less sensitive to other processes on a shared machine).
 
     python bench/policy_update.py [--updates 50] [--rounds 7] [--threads 1] \
-        [--out results/policy_update.md]
+        [--widths 256,512] [--out results/policy_update.md]
 """
 
 from __future__ import annotations
@@ -200,10 +200,14 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--widths", default="256,512", help="hidden widths to time (each network [w, w])"
+    )
     parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    rows = [run(algo, width, args) for algo in ("iql", "bc") for width in (256, 512)]
+    widths = [int(w) for w in args.widths.split(",")]
+    rows = [run(algo, width, args) for algo in ("iql", "bc") for width in widths]
     lines = [
         f"One update on the CPU, Meta-World shapes (O = {OBS_DIM}, A = {ACT_DIM}), "
         f"{args.threads} thread(s), torch {torch.__version__}; median over {args.rounds} "

@@ -76,6 +76,22 @@ def _add_bench_paper(bench: Any) -> None:
         help="policy tables: what the policy observes (the reward models always see the goal "
         "hidden; docs/offline_rl.md)",
     )
+    p.add_argument(
+        "--only-seed",
+        type=int,
+        help="policy tables: run this training seed alone, as one part written to OUT/parts/ "
+        "(several parts can run side by side; then --merge)",
+    )
+    p.add_argument(
+        "--methods",
+        help="policy tables: only these rows, comma-separated (bc, iql-env, iql-bt-multi, "
+        "iql-rfp, iql-recouple-ec, iql-recouple-ic), as one part written to OUT/parts/",
+    )
+    p.add_argument(
+        "--merge",
+        action="store_true",
+        help="policy tables: only write the report of OUT/parts/*.json into OUT",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     add_encoder_args(p)
@@ -112,21 +128,41 @@ def run_bench_confound(args: argparse.Namespace) -> int:
 
 def run_bench_paper(args: argparse.Namespace) -> int:
     """``recouple bench paper``."""
-    from experiments.paper.policy_table import POLICY_TABLES, run_policy_table
+    from experiments.paper.policy_table import (
+        METHODS,
+        POLICY_TABLES,
+        merge_policy_parts,
+        run_policy_table,
+    )
     from experiments.paper.tables import check_data_profile, run_table
 
     command = "recouple " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
+    split = args.only_seed is not None or args.methods is not None
     if args.table in POLICY_TABLES:
         if args.max_updates is not None or args.data_profile is not None:
             return fail(f"--max-updates and --data-profile do not apply to {args.table}")
+        if args.merge:
+            if split:
+                return fail("--merge takes no --only-seed or --methods")
+            paths = merge_policy_parts(args.out, command=command)
+            print(paths["md"].read_text())
+            return 0
+        methods = None if args.methods is None else args.methods.split(",")
+        if methods is not None and (unknown := sorted(set(methods) - set(METHODS))):
+            return fail(f"--methods: unknown {', '.join(unknown)}; known: {', '.join(METHODS)}")
+        if args.only_seed is not None and args.only_seed < 0:
+            return fail("--only-seed must be >= 0")
+    elif split or args.merge:
+        return fail("--only-seed, --methods and --merge apply to the policy tables only")
     else:
         try:
             check_data_profile(args.table, args.data_profile)
         except ValueError as exc:
             return fail(str(exc))
+    seeds = [args.only_seed] if args.only_seed is not None else range(args.seeds)
     common = {
         "profile": args.profile,
-        "seeds": range(args.seeds),
+        "seeds": seeds,
         "out_dir": args.out,
         "cache_dir": args.data_dir,
         "encoder": load_language_encoder(args.encoder, cache_dir=args.cache_dir),
@@ -135,7 +171,16 @@ def run_bench_paper(args: argparse.Namespace) -> int:
         "command": command,
     }
     if args.table in POLICY_TABLES:
-        paths = run_policy_table(args.table, observation=args.policy_observation, **common)
+        paths = run_policy_table(
+            args.table,
+            observation=args.policy_observation,
+            methods=methods,
+            part=split,
+            **common,
+        )
+        if split:
+            print(f"part written to {paths['part']}; then --merge")
+            return 0
     else:
         paths = run_table(
             args.table, max_updates=args.max_updates, data_profile=args.data_profile, **common

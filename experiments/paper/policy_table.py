@@ -25,6 +25,7 @@ budgets and the reward table's paper budget (for a GPU); ``tiny`` is a smoke tes
 from __future__ import annotations
 
 import csv
+import json
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -50,6 +51,8 @@ from recouple_core.training.fit import evaluate, fit
 POLICY_TABLES = ("policy-metaworld",)
 BASELINES = ("bc", "iql-env")
 """BC of the play data, and IQL with the environment's reward (the ceiling)."""
+METHODS = (*BASELINES, *(f"iql-{m}" for m in MULTI_TASK_METHODS))
+"""Every row of the table, in its order."""
 PAPER_PEARSON = 0.924
 """The paper's Pearson correlation of OOD reward accuracy and success on Meta-World."""
 
@@ -86,8 +89,10 @@ def run_seed(
     policy_dir: Path,
     workers: int,
     bar: Any,
+    methods: Sequence[str] = METHODS,
 ) -> list[dict[str, Any]]:
-    """Every method's policy for training seed ``seed``: rows of success and reward accuracy."""
+    """The policies of ``methods`` (default: every row) for training seed ``seed``: rows of
+    success and reward accuracy. A reward model is trained only where its row is asked for."""
     from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
 
     rows = []
@@ -119,9 +124,13 @@ def run_seed(
             bar.write(f"{method} seed {seed}: success {run['success']:.2f}{acc}", file=bar.fp)
         bar.update()
 
-    policy("bc", play, "bc", None)
-    policy("iql-env", play, "iql", None)
+    if "bc" in methods:
+        policy("bc", play, "bc", None)
+    if "iql-env" in methods:
+        policy("iql-env", play, "iql", None)
     for method in MULTI_TASK_METHODS:
+        if f"iql-{method}" not in methods:
+            continue
         scorer, accuracy = reward_models(suite, method, seed, reward_updates, encoder, device)
         relabelled = relabel(scorer, play, source=f"{method} seed {seed}")
         policy(f"iql-{method}", relabelled, "iql", accuracy)
@@ -245,10 +254,47 @@ def _plot_scatter(rows: Sequence[Mapping[str, Any]], corr: Mapping[str, float], 
         f"({corr['n_runs']:.0f} runs)",
         fontsize=9,
     )
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _notes(
+    *,
+    budget: PolicyBudget,
+    reward_description: str,
+    seeds: Sequence[int],
+    play: Mapping[str, Any],
+    observation: str,
+    command: str,
+    timing: str,
+    partial: str = "",
+) -> list[str]:
+    """The report's lines above the table."""
+    from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
+
+    composition = ", ".join(f"{k} {v}" for k, v in play["composition"].items())
+    notes = [
+        partial,
+        f"Command: `{command}`" if command else "",
+        f"Policy budget: {budget.description}. Reward models: {reward_description}.",
+        f"Seeds: {list(seeds)} (reward model and policy seed; data seed 0); evaluation "
+        "episodes seeded 1000 + seed, the same for every method; final policies, nothing "
+        "selected on evaluation episodes.",
+        f"Play data: {NOVEL_TASK}'s {play['segments']} segments of T = "
+        f"{play['segment_length']} ({composition} by source episode); policy "
+        f"observation {observation} (the reward models see the goal hidden).",
+        timing,
+    ]
+    return [n for n in notes if n]
+
+
+def part_name(seeds: Sequence[int], methods: Sequence[str]) -> str:
+    """The file name of one part of a split run (``--only-seed`` / ``--methods``)."""
+    which = "all" if list(methods) == list(METHODS) else "-".join(methods)
+    return f"seed-{'-'.join(str(s) for s in seeds)}-{which}.json"
 
 
 def run_policy_table(
@@ -265,18 +311,32 @@ def run_policy_table(
     observation: str = "goal-visible",
     policy_dir: Path | None = None,
     workers: int = 2,
+    methods: Sequence[str] | None = None,
+    part: bool = False,
 ) -> dict[str, Path]:
     """Build the data, train the reward models and the policies, write the report.
 
     The report is rewritten after every seed (a stopped run keeps its finished seeds, marked
     partial).
+
+    Args:
+        methods: The rows to run (default :data:`METHODS`, all of them).
+        part: Run one part of a split table: write its rows, timings and settings to
+            ``out_dir/parts/`` (:func:`part_name`) instead of the report, for
+            :func:`merge_policy_parts` (several parts can run side by side).
     """
     from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
 
     if name not in POLICY_TABLES:
         raise ValueError(f"unknown policy table {name!r}; known: {', '.join(POLICY_TABLES)}")
+    methods = list(METHODS if methods is None else methods)
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown or not methods:
+        raise ValueError(f"methods: unknown {unknown}; known: {', '.join(METHODS)}")
+    methods = [m for m in METHODS if m in methods]
     budget, reward_budget = POLICY_BUDGETS[profile], BUDGETS[profile]
     ctx = TableContext(cache_dir, profile, reward_budget, progress, device)
+    started = time.time()
     start = time.perf_counter()
     suite = metaworld_suite(ctx)
     play = play_transitions(
@@ -287,12 +347,11 @@ def run_policy_table(
         observation=observation,
     )
     data_seconds = time.perf_counter() - start
+    play_meta = {k: play.meta[k] for k in ("segments", "segment_length", "composition")}
     policy_dir = policy_dir or cache_dir / "policies" / f"{name}-{profile}"
-    methods = len(BASELINES) + len(MULTI_TASK_METHODS)
-    bar = tqdm(total=methods * len(seeds), desc=f"{name} policies", disable=not progress)
+    bar = tqdm(total=len(methods) * len(seeds), desc=f"{name} policies", disable=not progress)
     rows: list[dict[str, Any]] = []
     paths: dict[str, Path] = {}
-    composition = ", ".join(f"{k} {v}" for k, v in play.meta["composition"].items())
     for done, seed in enumerate(seeds, 1):
         rows += run_seed(
             suite,
@@ -305,23 +364,106 @@ def run_policy_table(
             policy_dir=policy_dir,
             workers=workers,
             bar=bar,
+            methods=methods,
         )
         seconds = time.perf_counter() - start
-        notes = [
+        if part:
+            record = {
+                "table": name,
+                "profile": profile,
+                "observation": observation,
+                "seeds": list(seeds[:done]),
+                "methods": methods,
+                "finished": done == len(seeds),
+                "command": command,
+                "play": play_meta,
+                "started": started,
+                "ended": time.time(),
+                "wall_s": round(seconds, 1),
+                "data_s": round(data_seconds, 1),
+                "rows": rows,
+            }
+            target = out_dir / "parts" / part_name(seeds, methods)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_text(json.dumps(record, indent=1, default=float))
+            paths = {"part": target}
+            continue
+        partial = (
             f"Partial: seeds {list(seeds[:done])} of {list(seeds)} finished."
             if done < len(seeds)
-            else "",
-            f"Command: `{command}`" if command else "",
-            f"Policy budget: {budget.description}. Reward models: {reward_budget.description}.",
-            f"Seeds: {list(seeds)} (reward model and policy seed; data seed 0); evaluation "
-            "episodes seeded 1000 + seed, the same for every method; final policies, nothing "
-            "selected on evaluation episodes.",
-            f"Play data: {NOVEL_TASK}'s {play.meta['segments']} segments of T = "
-            f"{play.meta['segment_length']} ({composition} by source episode); policy "
-            f"observation {observation} (the reward models see the goal hidden).",
+            else ""
+        )
+        timing = (
             f"Wall time: {seconds / 60:.1f} min ({data_seconds / 60:.1f} min building/loading "
-            "data).",
-        ]
-        paths = write_policy_report(rows, out_dir, [n for n in notes if n])
+            "data)."
+        )
+        notes = _notes(
+            budget=budget,
+            reward_description=reward_budget.description,
+            seeds=seeds,
+            play=play_meta,
+            observation=observation,
+            command=command,
+            timing=timing,
+            partial=partial,
+        )
+        paths = write_policy_report(rows, out_dir, notes)
     bar.close()
     return paths
+
+
+def merge_policy_parts(out_dir: Path, *, command: str = "") -> dict[str, Path]:
+    """The report of a split run: every ``out_dir/parts/*.json`` of :func:`run_policy_table`.
+
+    Rows are ordered by seed, then as :data:`METHODS`; a (method, seed) found in two parts is
+    an error. The wall time is the span from the first part's start to the last part's end
+    (parts side by side), beside the sum of the parts' own wall times.
+    """
+    files = sorted((out_dir / "parts").glob("*.json"))
+    if not files:
+        raise FileNotFoundError(f"no {out_dir / 'parts'}/*.json to merge")
+    parts = [json.loads(f.read_text()) for f in files]
+    settings = {(p["table"], p["profile"], p["observation"]) for p in parts}
+    if len(settings) != 1:
+        raise ValueError(f"parts of different tables, profiles or observations: {settings}")
+    ((_, profile, observation),) = settings
+    rows = [r for p in parts for r in p["rows"]]
+    keys = [(r["method"], r["seed"]) for r in rows]
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"a (method, seed) appears in two parts: {sorted(keys)}")
+    rows.sort(key=lambda r: (r["seed"], METHODS.index(r["method"])))
+    seeds = sorted({r["seed"] for r in rows})
+    missing = [(m, s) for s in seeds for m in METHODS if (m, s) not in set(keys)]
+    unfinished = [f.name for f, p in zip(files, parts, strict=True) if not p["finished"]]
+    partial = ""
+    if missing or unfinished:
+        partial = "Partial: " + "; ".join(
+            x
+            for x in (
+                "missing " + ", ".join(f"{m} seed {s}" for m, s in missing) if missing else "",
+                "unfinished parts " + ", ".join(unfinished) if unfinished else "",
+            )
+            if x
+        )
+        partial += "."
+    span = max(p["ended"] for p in parts) - min(p["started"] for p in parts)
+    timing = (
+        f"Wall time: {span / 60:.1f} min from the first part's start to the last part's end, "
+        f"{len(parts)} parts side by side (their own wall times: "
+        + ", ".join(f"{f.stem} {p['wall_s'] / 60:.1f}" for f, p in zip(files, parts, strict=True))
+        + " min)."
+    )
+    part_commands = "; ".join(f"`{p['command']}`" for p in parts if p["command"])
+    notes = _notes(
+        budget=POLICY_BUDGETS[profile],
+        reward_description=BUDGETS[profile].description,
+        seeds=seeds,
+        play=parts[0]["play"],
+        observation=observation,
+        command=command,
+        timing=timing,
+        partial=partial,
+    )
+    if part_commands:
+        notes.insert(1 if partial else 0, f"Parts: {part_commands}.")
+    return write_policy_report(rows, out_dir, notes)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from experiments.paper import policy_table
-from experiments.paper.policy_table import correlations, run_policy_table
+from experiments.paper.policy_table import correlations, merge_policy_parts, run_policy_table
 from experiments.paper.tables import TableContext
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.simulators.metaworld import TrajectoryCounts
@@ -76,6 +77,63 @@ def test_the_policy_table_trains_every_method_and_reports_its_runs(
     assert returns != [float(r["mean_return"]) for r in again]
     accuracies = [r["ood_accuracy"] for r in rows if r["ood_accuracy"]]
     assert accuracies != [r["ood_accuracy"] for r in again if r["ood_accuracy"]]
+
+    # Split into parts (as two processes side by side would run them) and merged: the same rows
+    # as the run in one process, and the report of both seeds.
+    split = tmp_path / "split"
+    parts = [
+        ([0], ["iql-rfp", "bc"]),
+        ([0], ["iql-env", "iql-bt-multi", "iql-recouple-ec", "iql-recouple-ic"]),
+        ([1], METHODS),
+    ]
+    for seeds, methods in parts:
+        part = run_policy_table(
+            "policy-metaworld", seeds=seeds, out_dir=split, methods=methods, part=True, **kwargs
+        )
+        assert part["part"].parent == split / "parts" and not (split / "results.md").exists()
+    merged = merge_policy_parts(split, command="merged")
+    together = _rows(merged["csv"])
+    assert [(r["method"], r["seed"]) for r in together] == [(m, s) for s in "01" for m in METHODS]
+    fields = ("success", "mean_return", "ood_accuracy")
+    assert [[r[f] for f in fields] for r in together] == [
+        [r[f] for f in fields] for r in rows + again
+    ]
+    md = merged["md"].read_text()
+    assert "3 parts side by side" in md and "Partial" not in md and "Command: `merged`" in md
+
+
+def test_a_merge_names_what_is_missing_and_refuses_duplicates(tmp_path: Path) -> None:
+    def part(name: str, rows: list[tuple[str, int]], finished: bool = True) -> None:
+        record = {
+            "table": "policy-metaworld",
+            "profile": "tiny",
+            "observation": "goal-visible",
+            "finished": finished,
+            "command": "",
+            "play": {"segments": 10, "segment_length": 32, "composition": {"expert": 10}},
+            "started": 0.0,
+            "ended": 60.0,
+            "wall_s": 60.0,
+            "rows": [
+                {"method": m, "seed": s, "success": 0.5, "mean_return": 1.0, "ood_accuracy": None}
+                for m, s in rows
+            ],
+        }
+        (tmp_path / "parts").mkdir(exist_ok=True)
+        (tmp_path / "parts" / name).write_text(json.dumps(record))
+
+    with pytest.raises(FileNotFoundError):
+        merge_policy_parts(tmp_path)
+    part("a.json", [("bc", 0), ("iql-env", 0)])
+    part("b.json", [("iql-rfp", 0)], finished=False)
+    md = merge_policy_parts(tmp_path)["md"].read_text()
+    assert (
+        "Partial: missing iql-bt-multi seed 0, iql-recouple-ec seed 0, iql-recouple-ic seed 0" in md
+    )
+    assert "unfinished parts b.json" in md and "Wall time: 1.0 min" in md
+    part("c.json", [("bc", 0)])
+    with pytest.raises(ValueError, match="two parts"):
+        merge_policy_parts(tmp_path)
 
 
 def test_correlations_by_hand() -> None:
