@@ -62,12 +62,12 @@ POLICY_BUDGETS = {
     ),
     "quick": PolicyBudget(
         40_000,
-        (256, 256),
+        (128, 128),
         20,
         0,
         500,
-        "quick: 40k IQL/BC updates (the release: 250k), [256, 256] (the release: [512, 512]), "
-        "20 episodes of 500 steps on the final policy",
+        "quick: 40k IQL/BC updates (the release: 250k), [128, 128] networks (the release: "
+        "[512, 512]), 20 episodes of 500 steps on the final policy",
     ),
     "paper": PolicyBudget(
         250_000,

@@ -17,7 +17,7 @@ OOD reward accuracy), results.png (success per method) and scatter.png (OOD rewa
 against success of the IQL-with-reward-model runs, Pearson and Spearman over the runs and over
 the method means; the paper reports Pearson 0.924 on Meta-World).
 
-Budgets (``POLICY_BUDGETS``): ``quick`` cuts IQL/BC to 40k updates of [256, 256] networks (the
+Budgets (``POLICY_BUDGETS``): ``quick`` cuts IQL/BC to 40k updates of [128, 128] networks (the
 release: 250k, [512, 512]) with the reward table's quick budget; ``paper`` uses the release's
 budgets and the reward table's paper budget (for a GPU); ``tiny`` is a smoke test.
 """
