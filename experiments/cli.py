@@ -88,6 +88,13 @@ def _add_bench_paper(bench: Any) -> None:
         "iql-rfp, iql-recouple-ec, iql-recouple-ic), as one part written to OUT/parts/",
     )
     p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="policy tables: processes for the evaluation rollouts (1 where parts run side by "
+        "side on 2 cores)",
+    )
+    p.add_argument(
         "--merge",
         action="store_true",
         help="policy tables: only write the report of OUT/parts/*.json into OUT",
@@ -176,6 +183,7 @@ def run_bench_paper(args: argparse.Namespace) -> int:
             observation=args.policy_observation,
             methods=methods,
             part=split,
+            workers=args.workers,
             **common,
         )
         if split:
