@@ -77,6 +77,36 @@ def reward_models(
     return RewardScorer(result.models[None].model, encoder), float(accuracy)
 
 
+def reward_diagnostics(data: Any) -> dict[str, float]:
+    """How a (relabelled) reward on the play data relates to the environment's there.
+
+    Training-side numbers only (no evaluation episode): the normalised reward's mean and std
+    (its scale sets the size of IQL's values, about mean / (1 - 0.99)), and the Spearman rank
+    correlation with the environment reward per transition and per play segment (its return).
+    """
+    from scipy.stats import spearmanr
+
+    rewards = np.asarray(data.rewards, dtype=np.float64)
+    env = np.asarray(data.env_rewards, dtype=np.float64)
+    episodes = np.asarray(data.episode)
+    segment = np.bincount(episodes, weights=rewards)
+    segment_env = np.bincount(episodes, weights=env)
+
+    def rank_corr(x: np.ndarray, y: np.ndarray) -> float:
+        ok = float(np.ptp(x)) > 0 and float(np.ptp(y)) > 0
+        return float(spearmanr(x, y).statistic) if ok else float("nan")
+
+    return {
+        "reward_mean": float(rewards.mean()),
+        "reward_std": float(rewards.std()),
+        "step_spearman_env": rank_corr(rewards, env),
+        "segment_spearman_env": rank_corr(segment, segment_env),
+    }
+
+
+DIAGNOSTICS = ("reward_mean", "reward_std", "step_spearman_env", "segment_spearman_env")
+
+
 def run_seed(
     suite: Any,
     play: Any,
@@ -117,6 +147,7 @@ def run_seed(
                 "train_s": run["train_s"],
                 "eval_s": run["eval_s"],
                 "curve": run["curve"],
+                **(reward_diagnostics(data) if algo == "iql" else {}),
             }
         )
         if not bar.disable:
@@ -180,12 +211,16 @@ def write_policy_report(
     paths = {k: out_dir / f"results.{k}" for k in ("csv", "md", "png")}
     paths["scatter"] = out_dir / "scatter.png"
     columns = ["method", "seed", "success", "mean_return", "ood_accuracy", "train_s", "eval_s"]
+    columns += list(DIAGNOSTICS)
     with paths["csv"].open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
         for r in rows:
             acc = r["ood_accuracy"]
-            writer.writerow({**r, "ood_accuracy": "" if acc is None else f"{acc:.4f}"})
+            diagnostics = {k: f"{r[k]:.4f}" if k in r else "" for k in DIAGNOSTICS}
+            writer.writerow(
+                {**r, "ood_accuracy": "" if acc is None else f"{acc:.4f}", **diagnostics}
+            )
     corr = correlations(rows)
     lines = [
         "| method | success (mean ± std) | per seed | OOD reward accuracy (mean ± std) |",
@@ -208,7 +243,24 @@ def write_policy_report(
         f"{corr['spearman_means']:.3f} over {corr['n_means']:.0f} method means "
         f"(the paper: Pearson {PAPER_PEARSON}). scatter.png"
     )
-    text = ["# Paper table: policy-metaworld", "", *notes, "", *lines, "", corr_line]
+    diag = [
+        "Each IQL run's reward on the play data (training side; mean over seeds): the "
+        "normalised reward's mean and std, and its Spearman correlation with the environment "
+        "reward per transition and per segment return.",
+        "",
+        "| method | reward mean | reward std | Spearman with env, per step | per segment |",
+        "|---|---|---|---|---|",
+    ]
+    for method in _method_order(rows):
+        runs = [r for r in rows if r["method"] == method and "reward_mean" in r]
+        if runs:
+            diag.append(
+                f"| {method} | "
+                + " | ".join(f"{np.mean([r[k] for r in runs]):.3f}" for k in DIAGNOSTICS)
+                + " |"
+            )
+    text = ["# Paper table: policy-metaworld", "", *notes, "", *lines, "", corr_line, ""]
+    text += diag
     paths["md"].write_text("\n".join(text) + "\n")
     _plot_success(rows, paths["png"])
     _plot_scatter(rows, corr, paths["scatter"])

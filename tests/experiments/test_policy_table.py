@@ -62,6 +62,12 @@ def test_the_policy_table_trains_every_method_and_reports_its_runs(
         assert 0.0 <= float(r["success"]) <= 1.0 and float(r["train_s"]) > 0
         # OOD reward accuracy exactly for the IQL runs on a reward model's relabelling
         assert (r["ood_accuracy"] == "") == (r["method"] in ("bc", "iql-env"))
+        # the reward diagnostics for every IQL run; the environment's own reward ranks as itself
+        assert (r["reward_mean"] == "") == (r["method"] == "bc")
+    env = next(r for r in rows if r["method"] == "iql-env")
+    assert float(env["step_spearman_env"]) == pytest.approx(1.0)
+    assert float(env["segment_spearman_env"]) == pytest.approx(1.0)
+    assert 0.0 <= float(env["reward_mean"]) <= 1.0
     md = paths["md"].read_text()
     assert all(f"| {m} |" in md for m in METHODS) and "Pearson" in md
     # Every policy was evaluated (in tiny, a curve point every 2 updates, the last the final).
