@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -505,7 +506,15 @@ def merge_policy_parts(out_dir: Path, *, command: str = "") -> dict[str, Path]:
         + ", ".join(f"{f.stem} {p['wall_s'] / 60:.1f}" for f, p in zip(files, parts, strict=True))
         + " min)."
     )
-    part_commands = "; ".join(f"`{p['command']}`" for p in parts if p["command"])
+    commands = [p["command"] for p in parts if p["command"]]
+    templates = {
+        re.sub(r"--methods \S+", "--methods M", re.sub(r"--only-seed \S+", "--only-seed S", c))
+        for c in commands
+    }
+    if len(templates) == 1 and len(commands) > 1:
+        part_commands = f"{len(commands)} of `{templates.pop()}`, S and M as the parts' names"
+    else:
+        part_commands = "; ".join(f"`{c}`" for c in commands)
     notes = _notes(
         budget=POLICY_BUDGETS[profile],
         reward_description=BUDGETS[profile].description,

@@ -110,12 +110,13 @@ def test_the_policy_table_trains_every_method_and_reports_its_runs(
 
 def test_a_merge_names_what_is_missing_and_refuses_duplicates(tmp_path: Path) -> None:
     def part(name: str, rows: list[tuple[str, int]], finished: bool = True) -> None:
+        seed, method = rows[0][1], ",".join(m for m, _ in rows)
         record = {
             "table": "policy-metaworld",
             "profile": "tiny",
             "observation": "goal-visible",
             "finished": finished,
-            "command": "",
+            "command": f"recouple bench paper --only-seed {seed} --methods {method} --out o",
             "play": {"segments": 10, "segment_length": 32, "composition": {"expert": 10}},
             "started": 0.0,
             "ended": 60.0,
@@ -137,6 +138,7 @@ def test_a_merge_names_what_is_missing_and_refuses_duplicates(tmp_path: Path) ->
         "Partial: missing iql-bt-multi seed 0, iql-recouple-ec seed 0, iql-recouple-ic seed 0" in md
     )
     assert "unfinished parts b.json" in md and "Wall time: 1.0 min" in md
+    assert "2 of `recouple bench paper --only-seed S --methods M --out o`" in md
     part("c.json", [("bc", 0)])
     with pytest.raises(ValueError, match="two parts"):
         merge_policy_parts(tmp_path)
