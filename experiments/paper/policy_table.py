@@ -29,6 +29,7 @@ import json
 import re
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -108,6 +109,25 @@ def reward_diagnostics(data: Any) -> dict[str, float]:
 DIAGNOSTICS = ("reward_mean", "reward_std", "step_spearman_env", "segment_spearman_env")
 
 
+def reward_model_view(data: Any) -> Any:
+    """``data`` as the reward models saw their training pairs: the goal slots zeroed.
+
+    The Meta-World suite stores observations with the goal hidden and the reward models are
+    trained on those; a goal-visible policy's play data fills the slots, which the models'
+    z-scoring (std 0 there, clamped at 1e-6) would blow up to ~1e5 and let dominate the reward.
+    """
+    from recouple_core.simulators.metaworld.episode import GOAL_SLICE
+
+    if str(data.meta.get("observation", "goal-hidden")) == "goal-hidden":
+        return data
+    obs, next_obs = data.obs.copy(), data.next_obs.copy()
+    obs[:, GOAL_SLICE] = 0.0
+    next_obs[:, GOAL_SLICE] = 0.0
+    return replace(
+        data, obs=obs, next_obs=next_obs, meta={**data.meta, "observation": "goal-hidden"}
+    )
+
+
 def run_seed(
     suite: Any,
     play: Any,
@@ -164,7 +184,10 @@ def run_seed(
         if f"iql-{method}" not in methods:
             continue
         scorer, accuracy = reward_models(suite, method, seed, reward_updates, encoder, device)
-        relabelled = relabel(scorer, play, source=f"{method} seed {seed}")
+        # The model scores the observations it was trained on (goal hidden); the policy
+        # learns from the same transitions as it observes them.
+        scored = relabel(scorer, reward_model_view(play), source=f"{method} seed {seed}")
+        relabelled = play.with_rewards(scored.rewards, relabelled=scored.meta["relabelled"])
         policy(f"iql-{method}", relabelled, "iql", accuracy)
     return rows
 

@@ -48,7 +48,32 @@ def test_the_policy_table_trains_every_method_and_reports_its_runs(
     encoder = load_language_encoder("hashing:16")
     kwargs = {"profile": "tiny", "cache_dir": tmp_path / "cache", "encoder": encoder}
     kwargs |= {"progress": False, "workers": 1}
+    scored: list[object] = []
+    trained: list[object] = []
+    relabel, train_policy = policy_table.relabel, policy_table.train_policy
+
+    def spy_relabel(scorer: object, data: object, **kw: object) -> object:
+        out = relabel(scorer, data, **kw)  # type: ignore[arg-type]
+        scored.append(out)
+        return out
+
+    def spy_train(data: object, *args: object, **kw: object) -> object:
+        trained.append(data)
+        return train_policy(data, *args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(policy_table, "relabel", spy_relabel)
+    monkeypatch.setattr(policy_table, "train_policy", spy_train)
     paths = run_policy_table("policy-metaworld", seeds=[0], out_dir=tmp_path / "a", **kwargs)
+    # The reward models score the observations they were trained on (goal slots zeroed); the
+    # goal-visible policies learn from the same transitions with the goal in, and those rewards.
+    assert len(scored) == 4 and len(trained) == 6
+    for relabelled, data in zip(scored, trained[2:], strict=True):
+        assert np.all(relabelled.obs[:, 36:39] == 0)  # type: ignore[attr-defined]
+        assert np.any(data.obs[:, 36:39] != 0)  # type: ignore[attr-defined]
+        assert np.array_equal(data.rewards, relabelled.rewards)  # type: ignore[attr-defined]
+        assert np.array_equal(data.actions, relabelled.actions)  # type: ignore[attr-defined]
+    monkeypatch.setattr(policy_table, "relabel", relabel)
+    monkeypatch.setattr(policy_table, "train_policy", train_policy)
     assert {p.name for p in paths.values()} == {
         "results.csv",
         "results.md",
