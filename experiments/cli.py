@@ -151,7 +151,10 @@ def run_bench_paper(args: argparse.Namespace) -> int:
         if args.merge:
             if split:
                 return fail("--merge takes no --only-seed or --methods")
-            paths = merge_policy_parts(args.out, command=command)
+            try:
+                paths = merge_policy_parts(args.out, command=command)
+            except (FileNotFoundError, ValueError) as exc:
+                return fail(str(exc))
             print(paths["md"].read_text())
             return 0
         methods = None if args.methods is None else args.methods.split(",")

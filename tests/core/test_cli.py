@@ -115,6 +115,13 @@ def test_bad_input_gives_a_clear_error(files: dict[str, Path]) -> None:
     policy = recouple(*args[:4], "--table", "policy-metaworld", "--max-updates", "5")
     assert policy.returncode == 2 and "Traceback" not in policy.stderr
     assert "--max-updates and --data-profile do not apply to policy-metaworld" in policy.stderr
+    out = ("bench", "paper", "--out", files["dir"] / "p")
+    split = recouple(*out, "--table", "metaworld", "--only-seed", "0")
+    assert split.returncode == 2 and "apply to the policy tables only" in split.stderr
+    methods = recouple(*out, "--table", "policy-metaworld", "--methods", "bc,iql-nope")
+    assert methods.returncode == 2 and "--methods: unknown iql-nope" in methods.stderr
+    merge = recouple(*out, "--table", "policy-metaworld", "--merge")
+    assert merge.returncode == 2 and "to merge" in merge.stderr and "Traceback" not in merge.stderr
 
 
 def test_help_lists_the_commands() -> None:
