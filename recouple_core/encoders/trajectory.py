@@ -93,9 +93,15 @@ class StateEncoder(nn.Module):
         self.precision = precision
 
     def set_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
-        """Store z-scoring statistics, each of shape (O,); std is clamped at 1e-6."""
+        """Store z-scoring statistics, each of shape (O,).
+
+        A feature that was constant in training (std below 1e-6) is centred but not scaled:
+        clamping its std at 1e-6 multiplied any later change of it by a million (a goal slot
+        zeroed in training and filled at inference then decided the reward alone). In
+        training such a feature is at its mean either way, so training is unchanged.
+        """
         self.obs_mean.copy_(mean)
-        self.obs_std.copy_(std.clamp_min(1e-6))
+        self.obs_std.copy_(torch.where(std < 1e-6, torch.ones_like(std), std))
 
     def hidden(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Last hidden layer, (B, T, H), from obs (B, T, O) and act (B, T, A)."""

@@ -35,6 +35,17 @@ def test_sum_before_last_layer_equals_plain_sum(discount: float) -> None:
     torch.testing.assert_close(enc.segment_embedding(obs, act, discount), plain)
 
 
+def test_a_feature_constant_in_training_is_centred_not_scaled() -> None:
+    enc = StateEncoder(3, 1, 4, hidden=(8,))
+    enc.set_normalization(torch.tensor([1.0, 2.0, 0.0]), torch.tensor([2.0, 0.0, 1e-9]))
+    torch.testing.assert_close(enc.obs_std, torch.tensor([2.0, 1.0, 1.0]))
+    seen = torch.tensor([[[3.0, 2.0, 0.0]]])  # the constant slots at their training values
+    moved = torch.tensor([[[3.0, 2.5, 0.7]]])  # filled at inference
+    act = torch.zeros(1, 1, 1)
+    gap = (enc.hidden(moved, act) - enc.hidden(seen, act)).abs().max()
+    assert float(gap) < 10  # a 1e-6 clamp made it about a million times the slots' change
+
+
 def test_image_encoder_shapes_and_fast_path() -> None:
     torch.manual_seed(0)
     enc = ImageEncoder((32, 32, 3), 4, 8, hidden=(16, 16))
