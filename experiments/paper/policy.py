@@ -16,7 +16,7 @@ collection's seeds, and the same for every method, so methods are compared on th
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,6 +79,32 @@ POLICY_BUDGETS = {
         "(the final policy reported)",
     ),
 }
+
+
+MANISKILL_POLICY_BUDGETS = {
+    "tiny": PolicyBudget(
+        4, (16, 16), 2, 2, 10, "tiny: 4 updates, [16, 16], 2 episodes of 10 steps (a smoke test)"
+    ),
+    "quick": PolicyBudget(
+        20_000,
+        (128, 128),
+        20,
+        0,
+        50,
+        "quick: 20k IQL/BC updates (the release: 150k), [128, 128] networks (the release: "
+        "[512, 512]), 20 episodes of 50 steps on the final policy",
+    ),
+    "paper": PolicyBudget(
+        150_000,
+        (512, 512),
+        20,
+        2000,
+        50,
+        "paper: the release's 150k updates, [512, 512], 20 episodes every 2000 updates "
+        "(the final policy reported)",
+    ),
+}
+"""The ManiSkill policy table's budgets (episodes of 50 steps, as the suite's)."""
 
 
 def play_transitions(
@@ -159,9 +185,13 @@ def train_policy(
     task: str,
     workers: int = 2,
     progress: bool = False,
+    suite: str = "metaworld",
 ) -> dict[str, Any]:
     """Train one policy of ``algo`` (``iql`` or ``bc``) on ``data``, save it to ``out`` and
     evaluate the final policy on ``budget.episodes`` episodes seeded ``EVAL_SEED + seed``.
+
+    ``suite`` says where: ``metaworld`` (``task`` there, the observation the data records) or
+    ``maniskill`` (the colour-swapped ``task``, :mod:`recouple_core.simulators.maniskill.play`).
 
     Returns:
         ``algo, seed, success, mean_return, train_s, eval_s`` and ``curve`` (the periodic
@@ -169,24 +199,12 @@ def train_policy(
         policy, which is then not evaluated a second time; ``train_s`` includes the curve's
         evaluations).
     """
-    from recouple_core.simulators.metaworld.policy_rollout import (
-        evaluate_policy,
-        metaworld_evaluator,
-    )
-
     observation = str(data.meta.get("observation", "goal-hidden"))
     eval_seed = EVAL_SEED + seed
+    evaluate_final, evaluator = _evaluation(suite, task, budget, eval_seed, workers, observation)
     evaluation = None
     if budget.eval_every:
-        evaluate = metaworld_evaluator(
-            task,
-            out.parent / f".{out.name}-snapshot",
-            episodes=budget.episodes,
-            seed=eval_seed,
-            workers=workers,
-            observation=observation,
-            max_steps=budget.max_steps,
-        )
+        evaluate = evaluator(out.parent / f".{out.name}-snapshot")
         evaluation = PeriodicEvaluation(budget.eval_every, evaluate, echo=progress)
     rng = seed_everything(seed)
     start = time.time()
@@ -220,14 +238,7 @@ def train_policy(
         # The curve's last point is this policy on the same episodes: no second evaluation.
         final, eval_s = curve[-1], 0.0
     else:
-        result = evaluate_policy(
-            path,
-            task,
-            episodes=budget.episodes,
-            seed=eval_seed,
-            workers=workers,
-            max_steps=budget.max_steps,
-        )
+        result = evaluate_final(path)
         final = {"success_rate": result.success_rate, "mean_return": float(result.returns.mean())}
         eval_s = result.wall_s
     return {
@@ -239,6 +250,32 @@ def train_policy(
         "eval_s": round(eval_s, 1),
         "curve": curve,
     }
+
+
+def _evaluation(
+    suite: str, task: str, budget: PolicyBudget, seed: int, workers: int, observation: str
+) -> tuple[Callable[[Path], Any], Callable[[Path], Callable[[Any], dict[str, float]]]]:
+    """The suite's final evaluation of a checkpoint, and its periodic evaluator's factory (of
+    the scratch directory), both on ``budget.episodes`` episodes seeded ``seed``."""
+    common: dict[str, Any] = {"episodes": budget.episodes, "seed": seed, "workers": workers}
+    common["max_steps"] = budget.max_steps
+    if suite == "metaworld":
+        from recouple_core.simulators.metaworld import policy_rollout as metaworld
+
+        return (
+            lambda path: metaworld.evaluate_policy(path, task, **common),
+            lambda scratch: metaworld.metaworld_evaluator(
+                task, scratch, observation=observation, **common
+            ),
+        )
+    if suite == "maniskill":
+        from recouple_core.simulators.maniskill import play as maniskill
+
+        return (
+            lambda path: maniskill.evaluate_policy(path, task, **common),
+            lambda scratch: maniskill.maniskill_evaluator(task, scratch, **common),
+        )
+    raise ValueError(f"suite: expected 'metaworld' or 'maniskill', got {suite!r}")
 
 
 def expert_success(task: str, episodes: int, seed: int, *, sighted: bool) -> float:

@@ -1,25 +1,37 @@
-"""``recouple bench paper --table policy-metaworld``: the paper's downstream policy results.
+"""``recouple bench paper --table policy-metaworld|policy-maniskill``: the paper's downstream
+policy results.
 
-Per training seed s, on the Meta-World suite of ``--table metaworld`` (data seed 0, the same
-cache):
+Per training seed s:
 
 1. each reward method of the reward table (BT-Multi, RFP, ReCouPLe-EC, ReCouPLe-IC) is trained
    by the reward table's own code path (:func:`experiments.paper.tables.run_experiment`'s
    configuration: the profile's budget, final weights) with seed s, and its reward accuracy on
-   the novel task's validation pairs (pick-place: OOD) is measured;
-2. the novel Pick-Place's 4000 play segments are relabelled with each model's per-step reward,
-   min-max normalised (``recouple_core.offline.relabel``), and IQL trains a policy with seed s;
+   each policy task's OOD validation pairs is measured;
+2. each policy task's play data is relabelled with each model's per-step reward, min-max
+   normalised (``recouple_core.offline.relabel``), and IQL trains a policy with seed s;
 3. the baselines on the same play data: BC, and IQL with the environment reward (the ceiling);
 4. every final policy is evaluated on the same 20 seeded episodes (seed 1000 + s).
 
-Outputs: results.csv (one row per method and seed), results.md (success mean ± std over seeds,
-OOD reward accuracy), results.png (success per method) and scatter.png (OOD reward accuracy
-against success of the IQL-with-reward-model runs, Pearson and Spearman over the runs and over
-the method means; the paper reports Pearson 0.924 on Meta-World).
+The tables (:data:`POLICY_TABLES`):
 
-Budgets (``POLICY_BUDGETS``): ``quick`` cuts IQL/BC to 40k updates of [128, 128] networks (the
-release: 250k, [512, 512]) with the reward table's quick budget; ``paper`` uses the release's
-budgets and the reward table's paper budget (for a GPU); ``tiny`` is a smoke test.
+- ``policy-metaworld``: the Meta-World suite of ``--table metaworld`` (data seed 0, the same
+  cache); the novel Pick-Place's 4000 play segments; its OOD pairs are pick-place's validation
+  pairs; policies observe the goal (``observation``) while the models see it hidden.
+- ``policy-maniskill``: the 4-task ManiSkill state suite of ``--table maniskill`` (data seed 0,
+  the same cache) trains the models; the policy tasks are the colour-swapped Pick and Pull
+  (``recouple_core.simulators.maniskill.play``: oracle play data at four levels of
+  optimality, 250 episodes each); the OOD pairs are the swapped validation pairs of each task.
+
+Outputs: results.csv (one row per task, method and seed), results.md (success mean ± std over
+seeds, OOD reward accuracy), results.png (success per method) and scatter.png (OOD reward
+accuracy against success of the IQL-with-reward-model runs, Pearson and Spearman over the runs
+and over the method means, per task and over all; the paper reports Pearson 0.924 on
+Meta-World).
+
+Budgets (``POLICY_BUDGETS``, ``MANISKILL_POLICY_BUDGETS``): ``quick`` cuts IQL/BC to 40k
+(Meta-World) or 20k (ManiSkill) updates of [128, 128] networks (the release: 250k / 150k,
+[512, 512]) with the reward table's quick budget; ``paper`` uses the release's budgets and the
+reward table's paper budget (for a GPU); ``tiny`` is a smoke test.
 """
 
 from __future__ import annotations
@@ -29,7 +41,7 @@ import json
 import re
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,8 +51,10 @@ from tqdm.auto import tqdm
 from experiments.paper.policy import POLICY_BUDGETS, PolicyBudget, play_transitions, train_policy
 from experiments.paper.tables import (
     BUDGETS,
+    FOUR_TASK,
     MULTI_TASK_METHODS,
     TableContext,
+    _maniskill_pairs,
     metaworld_suite,
 )
 from recouple_core.config import TrainConfig
@@ -50,7 +64,7 @@ from recouple_core.inference import RewardScorer
 from recouple_core.offline.relabel import relabel
 from recouple_core.training.fit import evaluate, fit
 
-POLICY_TABLES = ("policy-metaworld",)
+POLICY_TABLES = ("policy-metaworld", "policy-maniskill")
 BASELINES = ("bc", "iql-env")
 """BC of the play data, and IQL with the environment's reward (the ceiling)."""
 METHODS = (*BASELINES, *(f"iql-{m}" for m in MULTI_TASK_METHODS))
@@ -59,24 +73,58 @@ PAPER_PEARSON = 0.924
 """The paper's Pearson correlation of OOD reward accuracy and success on Meta-World."""
 
 
-def reward_models(
-    suite: Any, method: str, seed: int, updates: int, encoder: LanguageEncoder, device: str
-) -> tuple[RewardScorer, float]:
-    """Train ``method`` as the reward table does; its scorer and novel-task reward accuracy."""
-    from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
+@dataclass(frozen=True)
+class PolicySetting:
+    """What a policy table trains on: the reward models' pairs and each policy task's play data.
 
-    val = concat_preferences([suite.val[t] for t in suite.val])
+    Attributes:
+        table: The table's name.
+        suite: ``metaworld`` or ``maniskill`` (where the policies are evaluated).
+        train: The reward models' training pairs.
+        val: Validation pairs holding each policy task's OOD pairs (accuracy per task).
+        updates: Updates per reward model.
+        plays: Each policy task's play data, the environment reward min-max normalised.
+        budget: The policies' budget.
+        observation: What the policies observe.
+    """
+
+    table: str
+    suite: str
+    train: Any
+    val: Any
+    updates: int
+    plays: Mapping[str, Any]
+    budget: PolicyBudget
+    observation: str
+
+    @property
+    def tasks(self) -> list[str]:
+        """The policy tasks, in the table's order."""
+        return list(self.plays)
+
+    def policy_name(self, task: str, method: str, seed: int) -> str:
+        """The policy checkpoint's folder name (the task named when the table has several)."""
+        name = f"{method}-seed{seed}"
+        return name if len(self.plays) == 1 else f"{task}-{name}"
+
+
+def reward_models(
+    setting: PolicySetting, method: str, seed: int, encoder: LanguageEncoder, device: str
+) -> tuple[RewardScorer, dict[str, float]]:
+    """Train ``method`` as the reward table does; its scorer and each policy task's OOD reward
+    accuracy."""
     config = TrainConfig(
         method=method,
-        max_updates=updates,
+        max_updates=setting.updates,
         seed=seed,
-        eval_every=updates,
+        eval_every=setting.updates,
         select="final",
         device=device,
     )
-    result = fit(suite.train, {"val": val}, config, encoder, progress=False)
-    accuracy = evaluate(result, {"val": val}, encoder)["val"][NOVEL_TASK]
-    return RewardScorer(result.models[None].model, encoder), float(accuracy)
+    result = fit(setting.train, {"val": setting.val}, config, encoder, progress=False)
+    accuracy = evaluate(result, {"val": setting.val}, encoder)["val"]
+    scorer = RewardScorer(result.models[None].model, encoder)
+    return scorer, {task: float(accuracy[task]) for task in setting.tasks}
 
 
 def reward_diagnostics(data: Any) -> dict[str, float]:
@@ -129,12 +177,9 @@ def reward_model_view(data: Any) -> Any:
 
 
 def run_seed(
-    suite: Any,
-    play: Any,
+    setting: PolicySetting,
     seed: int,
     *,
-    budget: PolicyBudget,
-    reward_updates: int,
     encoder: LanguageEncoder,
     device: str,
     policy_dir: Path,
@@ -142,24 +187,25 @@ def run_seed(
     bar: Any,
     methods: Sequence[str] = METHODS,
 ) -> list[dict[str, Any]]:
-    """The policies of ``methods`` (default: every row) for training seed ``seed``: rows of
-    success and reward accuracy. A reward model is trained only where its row is asked for."""
-    from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
-
+    """The policies of ``methods`` (default: every row) for training seed ``seed`` on every
+    policy task: rows of success and reward accuracy. A reward model is trained only where one
+    of its rows is asked for, once for all the tasks."""
     rows = []
 
-    def policy(method: str, data: Any, algo: str, accuracy: float | None) -> None:
+    def policy(task: str, method: str, data: Any, algo: str, accuracy: float | None) -> None:
         run = train_policy(
             data,
             algo,
             seed,
-            budget,
-            policy_dir / f"{method}-seed{seed}",
-            task=NOVEL_TASK,
+            setting.budget,
+            policy_dir / setting.policy_name(task, method, seed),
+            task=task,
             workers=workers,
+            suite=setting.suite,
         )
         rows.append(
             {
+                "task": task,
                 "method": method,
                 "seed": seed,
                 "success": run["success"],
@@ -173,22 +219,27 @@ def run_seed(
         )
         if not bar.disable:
             acc = "" if accuracy is None else f", OOD reward accuracy {accuracy:.3f}"
-            bar.write(f"{method} seed {seed}: success {run['success']:.2f}{acc}", file=bar.fp)
+            bar.write(
+                f"{task} {method} seed {seed}: success {run['success']:.2f}{acc}", file=bar.fp
+            )
         bar.update()
 
-    if "bc" in methods:
-        policy("bc", play, "bc", None)
-    if "iql-env" in methods:
-        policy("iql-env", play, "iql", None)
+    for task, play in setting.plays.items():
+        if "bc" in methods:
+            policy(task, "bc", play, "bc", None)
+        if "iql-env" in methods:
+            policy(task, "iql-env", play, "iql", None)
     for method in MULTI_TASK_METHODS:
         if f"iql-{method}" not in methods:
             continue
-        scorer, accuracy = reward_models(suite, method, seed, reward_updates, encoder, device)
-        # The model scores the observations it was trained on (goal hidden); the policy
-        # learns from the same transitions as it observes them.
-        scored = relabel(scorer, reward_model_view(play), source=f"{method} seed {seed}")
-        relabelled = play.with_rewards(scored.rewards, relabelled=scored.meta["relabelled"])
-        policy(f"iql-{method}", relabelled, "iql", accuracy)
+        scorer, accuracies = reward_models(setting, method, seed, encoder, device)
+        for task, play in setting.plays.items():
+            # The model scores the observations it was trained on (Meta-World: the goal
+            # hidden); the policy learns from the same transitions as it observes them.
+            seen = reward_model_view(play) if setting.suite == "metaworld" else play
+            scored = relabel(scorer, seen, source=f"{method} seed {seed}")
+            relabelled = play.with_rewards(scored.rewards, relabelled=scored.meta["relabelled"])
+            policy(task, f"iql-{method}", relabelled, "iql", accuracies[task])
     return rows
 
 
@@ -227,15 +278,31 @@ def _method_order(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     return list(seen)
 
 
+def _task_order(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    seen: dict[str, None] = {}
+    for r in rows:
+        seen.setdefault(r["task"], None)
+    return list(seen)
+
+
+def _correlation_line(corr: Mapping[str, float], where: str) -> str:
+    return (
+        f"OOD reward accuracy vs success (IQL with a reward model{where}): Pearson "
+        f"{corr['pearson_runs']:.3f}, Spearman {corr['spearman_runs']:.3f} over "
+        f"{corr['n_runs']:.0f} runs; Pearson {corr['pearson_means']:.3f}, Spearman "
+        f"{corr['spearman_means']:.3f} over {corr['n_means']:.0f} method means"
+    )
+
+
 def write_policy_report(
-    rows: Sequence[Mapping[str, Any]], out_dir: Path, notes: Sequence[str]
+    rows: Sequence[Mapping[str, Any]], out_dir: Path, notes: Sequence[str], table: str
 ) -> dict[str, Path]:
-    """OUT/results.{csv,md,png} and OUT/scatter.png of the policy table."""
+    """OUT/results.{csv,md,png} and OUT/scatter.png of the policy table ``table``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {k: out_dir / f"results.{k}" for k in ("csv", "md", "png")}
     paths["scatter"] = out_dir / "scatter.png"
-    columns = ["method", "seed", "success", "mean_return", "ood_accuracy", "train_s", "eval_s"]
-    columns += list(DIAGNOSTICS)
+    columns = ["task", "method", "seed", "success", "mean_return", "ood_accuracy", "train_s"]
+    columns += ["eval_s", *DIAGNOSTICS]
     with paths["csv"].open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
@@ -245,45 +312,59 @@ def write_policy_report(
             writer.writerow(
                 {**r, "ood_accuracy": "" if acc is None else f"{acc:.4f}", **diagnostics}
             )
-    corr = correlations(rows)
+    tasks = _task_order(rows)
     lines = [
-        "| method | success (mean ± std) | per seed | OOD reward accuracy (mean ± std) |",
-        "|---|---|---|---|",
+        "| task | method | success (mean ± std) | per seed | OOD reward accuracy (mean ± std) |",
+        "|---|---|---|---|---|",
     ]
-    for method in _method_order(rows):
-        runs = [r for r in rows if r["method"] == method]
-        rates = [r["success"] for r in runs]
-        accs = [r["ood_accuracy"] for r in runs if r["ood_accuracy"] is not None]
-        acc = f"{np.mean(accs):.3f} ± {np.std(accs):.3f}" if accs else "–"
-        lines.append(
-            f"| {method} | {np.mean(rates):.3f} ± {np.std(rates):.3f} | "
-            + ", ".join(f"{v:.2f}" for v in rates)
-            + f" | {acc} |"
+    for task in tasks:
+        for method in _method_order(rows):
+            runs = [r for r in rows if r["method"] == method and r["task"] == task]
+            if not runs:
+                continue
+            rates = [r["success"] for r in runs]
+            accs = [r["ood_accuracy"] for r in runs if r["ood_accuracy"] is not None]
+            acc = f"{np.mean(accs):.3f} ± {np.std(accs):.3f}" if accs else "–"
+            lines.append(
+                f"| {task} | {method} | {np.mean(rates):.3f} ± {np.std(rates):.3f} | "
+                + ", ".join(f"{v:.2f}" for v in rates)
+                + f" | {acc} |"
+            )
+    corr = correlations(rows)
+    corr_lines = []
+    if len(tasks) > 1:
+        for task in tasks:
+            line = _correlation_line(correlations([r for r in rows if r["task"] == task]), "")
+            corr_lines.append(line.replace("model):", f"model, {task}):") + ".")
+        corr_lines.append(_correlation_line(corr, ", every task").rstrip() + ". scatter.png")
+    else:
+        corr_lines.append(
+            _correlation_line(corr, "") + f" (the paper: Pearson {PAPER_PEARSON}). scatter.png"
         )
-    corr_line = (
-        f"OOD reward accuracy vs success (IQL with a reward model): Pearson "
-        f"{corr['pearson_runs']:.3f}, Spearman {corr['spearman_runs']:.3f} over "
-        f"{corr['n_runs']:.0f} runs; Pearson {corr['pearson_means']:.3f}, Spearman "
-        f"{corr['spearman_means']:.3f} over {corr['n_means']:.0f} method means "
-        f"(the paper: Pearson {PAPER_PEARSON}). scatter.png"
-    )
     diag = [
         "Each IQL run's reward on the play data (training side; mean over seeds): the "
         "normalised reward's mean and std, and its Spearman correlation with the environment "
         "reward per transition and per segment return.",
         "",
-        "| method | reward mean | reward std | Spearman with env, per step | per segment |",
-        "|---|---|---|---|---|",
+        "| task | method | reward mean | reward std | Spearman with env, per step | per segment |",
+        "|---|---|---|---|---|---|",
     ]
-    for method in _method_order(rows):
-        runs = [r for r in rows if r["method"] == method and "reward_mean" in r]
-        if runs:
-            diag.append(
-                f"| {method} | "
-                + " | ".join(f"{np.mean([r[k] for r in runs]):.3f}" for k in DIAGNOSTICS)
-                + " |"
-            )
-    text = ["# Paper table: policy-metaworld", "", *notes, "", *lines, "", corr_line, ""]
+    for task in tasks:
+        for method in _method_order(rows):
+            runs = [
+                r
+                for r in rows
+                if r["method"] == method and r["task"] == task and "reward_mean" in r
+            ]
+            if runs:
+                diag.append(
+                    f"| {task} | {method} | "
+                    + " | ".join(f"{np.mean([r[k] for r in runs]):.3f}" for k in DIAGNOSTICS)
+                    + " |"
+                )
+    text = [f"# Paper table: {table}", "", *notes, "", *lines, ""]
+    for line in corr_lines:
+        text += [line, ""]
     text += diag
     paths["md"].write_text("\n".join(text) + "\n")
     _plot_success(rows, paths["png"])
@@ -297,14 +378,24 @@ def _plot_success(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    methods = _method_order(rows)
-    rates = [[r["success"] for r in rows if r["method"] == m] for m in methods]
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(methods)), 3.5))
-    ax.bar(methods, [np.mean(v) for v in rates], yerr=[np.std(v) for v in rates], capsize=3)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success rate (Pick-Place)")
-    ax.set_title("final policies, mean ± std over seeds", fontsize=9)
-    ax.tick_params(axis="x", labelsize=8)
+    methods, tasks = _method_order(rows), _task_order(rows)
+    fig, axes = plt.subplots(
+        1, len(tasks), figsize=(max(5.0, 1.1 * len(methods)) * len(tasks), 3.5), squeeze=False
+    )
+    for ax, task in zip(axes[0], tasks, strict=True):
+        rates = [
+            [r["success"] for r in rows if r["method"] == m and r["task"] == task] for m in methods
+        ]
+        ax.bar(
+            methods,
+            [np.mean(v) if v else 0.0 for v in rates],
+            yerr=[np.std(v) if v else 0.0 for v in rates],
+            capsize=3,
+        )
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel(f"success rate ({task})")
+        ax.set_title("final policies, mean ± std over seeds", fontsize=9)
+        ax.tick_params(axis="x", labelsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -317,13 +408,25 @@ def _plot_scatter(rows: Sequence[Mapping[str, Any]], corr: Mapping[str, float], 
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 4))
-    for method in _method_order(rows):
-        runs = [r for r in rows if r["method"] == method and r["ood_accuracy"] is not None]
-        if runs:
-            ax.scatter(
-                [r["ood_accuracy"] for r in runs], [r["success"] for r in runs], label=method
-            )
-    ax.set_xlabel("OOD reward accuracy (pick-place validation pairs)")
+    tasks = _task_order(rows)
+    markers = dict(zip(tasks, "osD^v", strict=False))
+    colours = {m: f"C{i}" for i, m in enumerate(_method_order(rows))}
+    for task in tasks:
+        for method in _method_order(rows):
+            runs = [
+                r
+                for r in rows
+                if r["method"] == method and r["task"] == task and r["ood_accuracy"] is not None
+            ]
+            if runs:
+                ax.scatter(
+                    [r["ood_accuracy"] for r in runs],
+                    [r["success"] for r in runs],
+                    label=method if len(tasks) == 1 else f"{task} {method}",
+                    color=colours[method],
+                    marker=markers.get(task, "o"),
+                )
+    ax.set_xlabel("OOD reward accuracy (the task's validation pairs)")
     ax.set_ylabel("IQL success rate")
     ax.set_title(
         f"Pearson {corr['pearson_runs']:.2f}, Spearman {corr['spearman_runs']:.2f} "
@@ -331,7 +434,7 @@ def _plot_scatter(rows: Sequence[Mapping[str, Any]], corr: Mapping[str, float], 
         fontsize=9,
     )
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -339,19 +442,15 @@ def _plot_scatter(rows: Sequence[Mapping[str, Any]], corr: Mapping[str, float], 
 
 def _notes(
     *,
+    setting_line: str,
     budget: PolicyBudget,
     reward_description: str,
     seeds: Sequence[int],
-    play: Mapping[str, Any],
-    observation: str,
     command: str,
     timing: str,
     partial: str = "",
 ) -> list[str]:
     """The report's lines above the table."""
-    from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
-
-    composition = ", ".join(f"{k} {v}" for k, v in play["composition"].items())
     notes = [
         partial,
         f"Command: `{command}`" if command else "",
@@ -359,18 +458,120 @@ def _notes(
         f"Seeds: {list(seeds)} (reward model and policy seed; data seed 0); evaluation "
         "episodes seeded 1000 + seed, the same for every method; final policies, nothing "
         "selected on evaluation episodes.",
-        f"Play data: {NOVEL_TASK}'s {play['segments']} segments of T = "
-        f"{play['segment_length']} ({composition} by source episode); policy "
-        f"observation {observation} (the reward models see the goal hidden).",
+        setting_line,
         timing,
     ]
     return [n for n in notes if n]
+
+
+def play_line(table: str, play: Mapping[str, Any], observation: str) -> str:
+    """The report's line on the play data (``play``: task -> its meta entries)."""
+    if table == "policy-metaworld":
+        ((task, meta),) = play.items()
+        composition = ", ".join(f"{k} {v}" for k, v in meta["composition"].items())
+        return (
+            f"Play data: {task}'s {meta['segments']} segments of T = {meta['segment_length']} "
+            f"({composition} by source episode); policy observation {observation} (the "
+            "reward models see the goal hidden)."
+        )
+    parts = []
+    for task, meta in play.items():
+        composition = ", ".join(
+            f"{k} {v} ({meta['source_success'][k]:.0%} succeed)"
+            for k, v in meta["composition"].items()
+        )
+        parts.append(
+            f"{task}: {meta['segments']} episodes of T = {meta['segment_length']}, {composition}"
+        )
+    return (
+        "Play data in the colour-swapped tasks (policies and reward models see the 52-d state; "
+        "the environment reward is the larger cube's sparse success): " + "; ".join(parts) + "."
+    )
 
 
 def part_name(seeds: Sequence[int], methods: Sequence[str]) -> str:
     """The file name of one part of a split run (``--only-seed`` / ``--methods``)."""
     which = "all" if list(methods) == list(METHODS) else "-".join(methods)
     return f"seed-{'-'.join(str(s) for s in seeds)}-{which}.json"
+
+
+PLAY_EPISODES = {"tiny": 2, "quick": 250, "paper": 250}
+"""ManiSkill play episodes per source and task, per profile."""
+
+
+def policy_setting(
+    name: str, ctx: TableContext, *, observation: str, workers: int
+) -> PolicySetting:
+    """Build (or load from the cache) what the table ``name`` trains on."""
+    from experiments.paper.policy import MANISKILL_POLICY_BUDGETS
+
+    reward_budget = BUDGETS[ctx.profile]
+    if name == "policy-metaworld":
+        from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
+
+        suite = metaworld_suite(ctx)
+        play = play_transitions(
+            suite.episodes[(NOVEL_TASK, "train")],
+            NOVEL_TASK,
+            segments=len(suite.play[NOVEL_TASK]),
+            suite_seed=int(suite.manifest["seed"]),
+            observation=observation,
+        )
+        return PolicySetting(
+            name,
+            "metaworld",
+            suite.train,
+            concat_preferences([suite.val[t] for t in suite.val]),
+            reward_budget.metaworld,
+            {NOVEL_TASK: play},
+            POLICY_BUDGETS[ctx.profile],
+            observation,
+        )
+    if name == "policy-maniskill":
+        from recouple_core.offline.relabel import minmax_normalise
+        from recouple_core.simulators.maniskill import play as maniskill_play
+
+        pairs = _maniskill_pairs(ctx, FOUR_TASK)
+        plays = {}
+        for task in maniskill_play.POLICY_TASKS:
+            data = maniskill_play.play_transitions(
+                task,
+                episodes_per_source=PLAY_EPISODES[ctx.profile],
+                seed=0,
+                cache_dir=ctx.cache_dir / "maniskill-play",
+                workers=workers,
+                progress=ctx.progress,
+            )
+            plays[task] = data.with_rewards(
+                minmax_normalise(data.env_rewards), reward="environment, min-max"
+            )
+        return PolicySetting(
+            name,
+            "maniskill",
+            pairs.train,
+            pairs.ood,
+            reward_budget.maniskill,
+            plays,
+            MANISKILL_POLICY_BUDGETS[ctx.profile],
+            "state",
+        )
+    raise ValueError(f"unknown policy table {name!r}; known: {', '.join(POLICY_TABLES)}")
+
+
+PLAY_KEYS = ("segments", "segment_length", "composition", "source_success")
+
+
+def _play_meta(setting: PolicySetting) -> dict[str, Any]:
+    return {
+        task: {k: play.meta[k] for k in PLAY_KEYS if k in play.meta}
+        for task, play in setting.plays.items()
+    }
+
+
+def _budget(table: str, profile: str) -> PolicyBudget:
+    from experiments.paper.policy import MANISKILL_POLICY_BUDGETS
+
+    return (MANISKILL_POLICY_BUDGETS if table == "policy-maniskill" else POLICY_BUDGETS)[profile]
 
 
 def run_policy_table(
@@ -396,13 +597,12 @@ def run_policy_table(
     partial).
 
     Args:
+        observation: What a Meta-World policy observes (ManiSkill policies: the state).
         methods: The rows to run (default :data:`METHODS`, all of them).
         part: Run one part of a split table: write its rows, timings and settings to
             ``out_dir/parts/`` (:func:`part_name`) instead of the report, for
             :func:`merge_policy_parts` (several parts can run side by side).
     """
-    from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
-
     if name not in POLICY_TABLES:
         raise ValueError(f"unknown policy table {name!r}; known: {', '.join(POLICY_TABLES)}")
     methods = list(METHODS if methods is None else methods)
@@ -410,31 +610,22 @@ def run_policy_table(
     if unknown or not methods:
         raise ValueError(f"methods: unknown {unknown}; known: {', '.join(METHODS)}")
     methods = [m for m in METHODS if m in methods]
-    budget, reward_budget = POLICY_BUDGETS[profile], BUDGETS[profile]
+    reward_budget = BUDGETS[profile]
     ctx = TableContext(cache_dir, profile, reward_budget, progress, device)
     started = time.time()
     start = time.perf_counter()
-    suite = metaworld_suite(ctx)
-    play = play_transitions(
-        suite.episodes[(NOVEL_TASK, "train")],
-        NOVEL_TASK,
-        segments=len(suite.play[NOVEL_TASK]),
-        suite_seed=int(suite.manifest["seed"]),
-        observation=observation,
-    )
+    setting = policy_setting(name, ctx, observation=observation, workers=workers)
     data_seconds = time.perf_counter() - start
-    play_meta = {k: play.meta[k] for k in ("segments", "segment_length", "composition")}
+    play_meta = _play_meta(setting)
     policy_dir = policy_dir or cache_dir / "policies" / f"{name}-{profile}"
-    bar = tqdm(total=len(methods) * len(seeds), desc=f"{name} policies", disable=not progress)
+    total = len(methods) * len(seeds) * len(setting.plays)
+    bar = tqdm(total=total, desc=f"{name} policies", disable=not progress)
     rows: list[dict[str, Any]] = []
     paths: dict[str, Path] = {}
     for done, seed in enumerate(seeds, 1):
         rows += run_seed(
-            suite,
-            play,
+            setting,
             seed,
-            budget=budget,
-            reward_updates=reward_budget.metaworld,
             encoder=encoder,
             device=device,
             policy_dir=policy_dir,
@@ -447,7 +638,7 @@ def run_policy_table(
             record = {
                 "table": name,
                 "profile": profile,
-                "observation": observation,
+                "observation": setting.observation,
                 "seeds": list(seeds[:done]),
                 "methods": methods,
                 "finished": done == len(seeds),
@@ -474,49 +665,64 @@ def run_policy_table(
             "data)."
         )
         notes = _notes(
-            budget=budget,
+            setting_line=play_line(name, play_meta, setting.observation),
+            budget=setting.budget,
             reward_description=reward_budget.description,
             seeds=seeds,
-            play=play_meta,
-            observation=observation,
             command=command,
             timing=timing,
             partial=partial,
         )
-        paths = write_policy_report(rows, out_dir, notes)
+        paths = write_policy_report(rows, out_dir, notes, name)
     bar.close()
     return paths
+
+
+def _old_part(part: dict[str, Any]) -> dict[str, Any]:
+    """A part written before the tables named their tasks: Meta-World's pick-place alone."""
+    if "composition" not in part["play"]:
+        return part
+    from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
+
+    rows = [{"task": NOVEL_TASK, **r} for r in part["rows"]]
+    return {**part, "play": {NOVEL_TASK: part["play"]}, "rows": rows}
 
 
 def merge_policy_parts(out_dir: Path, *, command: str = "") -> dict[str, Path]:
     """The report of a split run: every ``out_dir/parts/*.json`` of :func:`run_policy_table`.
 
-    Rows are ordered by seed, then as :data:`METHODS`; a (method, seed) found in two parts is
-    an error. The wall time is the span from the first part's start to the last part's end
-    (parts side by side), beside the sum of the parts' own wall times.
+    Rows are ordered by seed, then task, then as :data:`METHODS`; a (task, method, seed) found
+    in two parts is an error. The wall time is the span from the first part's start to the last
+    part's end (parts side by side), beside the sum of the parts' own wall times.
     """
     files = sorted((out_dir / "parts").glob("*.json"))
     if not files:
         raise FileNotFoundError(f"no {out_dir / 'parts'}/*.json to merge")
-    parts = [json.loads(f.read_text()) for f in files]
+    parts = [_old_part(json.loads(f.read_text())) for f in files]
     settings = {(p["table"], p["profile"], p["observation"]) for p in parts}
     if len(settings) != 1:
         raise ValueError(f"parts of different tables, profiles or observations: {settings}")
-    ((_, profile, observation),) = settings
+    ((table, profile, observation),) = settings
     rows = [r for p in parts for r in p["rows"]]
-    keys = [(r["method"], r["seed"]) for r in rows]
+    keys = [(r["task"], r["method"], r["seed"]) for r in rows]
     if len(set(keys)) != len(keys):
-        raise ValueError(f"a (method, seed) appears in two parts: {sorted(keys)}")
-    rows.sort(key=lambda r: (r["seed"], METHODS.index(r["method"])))
+        raise ValueError(f"a (task, method, seed) appears in two parts: {sorted(keys)}")
+    tasks = list(parts[0]["play"])
+    rows.sort(key=lambda r: (r["seed"], tasks.index(r["task"]), METHODS.index(r["method"])))
     seeds = sorted({r["seed"] for r in rows})
-    missing = [(m, s) for s in seeds for m in METHODS if (m, s) not in set(keys)]
+    missing = [
+        (t, m, s) for s in seeds for t in tasks for m in METHODS if (t, m, s) not in set(keys)
+    ]
     unfinished = [f.name for f, p in zip(files, parts, strict=True) if not p["finished"]]
     partial = ""
     if missing or unfinished:
+        where = (lambda t: "") if len(tasks) == 1 else (lambda t: f"{t} ")
         partial = "Partial: " + "; ".join(
             x
             for x in (
-                "missing " + ", ".join(f"{m} seed {s}" for m, s in missing) if missing else "",
+                "missing " + ", ".join(f"{where(t)}{m} seed {s}" for t, m, s in missing)
+                if missing
+                else "",
                 "unfinished parts " + ", ".join(unfinished) if unfinished else "",
             )
             if x
@@ -539,15 +745,14 @@ def merge_policy_parts(out_dir: Path, *, command: str = "") -> dict[str, Path]:
     else:
         part_commands = "; ".join(f"`{c}`" for c in commands)
     notes = _notes(
-        budget=POLICY_BUDGETS[profile],
+        setting_line=play_line(table, parts[0]["play"], observation),
+        budget=_budget(table, profile),
         reward_description=BUDGETS[profile].description,
         seeds=seeds,
-        play=parts[0]["play"],
-        observation=observation,
         command=command,
         timing=timing,
         partial=partial,
     )
     if part_commands:
         notes.insert(1 if partial else 0, f"Parts: {part_commands}.")
-    return write_policy_report(rows, out_dir, notes)
+    return write_policy_report(rows, out_dir, notes, table)

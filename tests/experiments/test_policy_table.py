@@ -19,7 +19,12 @@ from experiments.paper.tables import TableContext
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.simulators.metaworld import TrajectoryCounts
 
-pytestmark = [pytest.mark.sim, pytest.mark.slow]
+pytestmark = [
+    pytest.mark.sim,
+    pytest.mark.slow,
+    # ManiSkill 3.0.1 calls np.isnan on torch tensors every step (NumPy 2 deprecation, not ours).
+    pytest.mark.filterwarnings("ignore:__array_wrap__ must accept:DeprecationWarning"),
+]
 
 METHODS = ["bc", "iql-env", "iql-bt-multi", "iql-rfp", "iql-recouple-ec", "iql-recouple-ic"]
 
@@ -193,10 +198,74 @@ def test_correlations_by_hand() -> None:
     assert np.isnan(few["pearson_runs"]) and few["n_runs"] == 2
 
 
+def test_the_maniskill_policy_table_relabels_both_swapped_tasks_with_one_model_a_seed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    encoder = load_language_encoder("hashing:16")
+    fits: list[object] = []
+    trained: list[tuple[str, object]] = []
+    fit, train_policy = policy_table.fit, policy_table.train_policy
+
+    def spy_fit(*args: object, **kw: object) -> object:
+        fits.append(args[2])
+        return fit(*args, **kw)  # type: ignore[arg-type]
+
+    def spy_train(data: object, *args: object, **kw: object) -> object:
+        trained.append((str(kw["task"]), data))
+        assert kw["suite"] == "maniskill"
+        return train_policy(data, *args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(policy_table, "fit", spy_fit)
+    monkeypatch.setattr(policy_table, "train_policy", spy_train)
+    paths = run_policy_table(
+        "policy-maniskill",
+        profile="tiny",
+        seeds=[0],
+        out_dir=tmp_path / "out",
+        cache_dir=tmp_path / "cache",
+        encoder=encoder,
+        progress=False,
+        workers=1,
+    )
+    # one reward model per method and seed serves both tasks; 6 policies per task
+    assert len(fits) == 4
+    assert [t for t, _ in trained] == ["pick"] * 2 + ["pull"] * 2 + ["pick", "pull"] * 4
+    play = {t: d for t, d in trained[:4:2]}
+    for task, data in trained[4:]:
+        # the model scores the state as it is: the same transitions, its own rewards
+        assert np.array_equal(data.obs, play[task].obs)  # type: ignore[attr-defined]
+        assert not np.array_equal(data.rewards, play[task].rewards)  # type: ignore[attr-defined]
+        assert data.rewards.min() >= 0.0 and data.rewards.max() == 1.0  # type: ignore[attr-defined]
+    assert play["pick"].meta["composition"] == {  # type: ignore[attr-defined]
+        "intended": 2,
+        "other-cube": 2,
+        "noisy": 2,
+        "random": 2,
+    }
+    rows = _rows(paths["csv"])
+    assert [(r["task"], r["method"]) for r in rows] == [
+        *((t, m) for t in ("pick", "pull") for m in METHODS[:2]),
+        *((t, m) for m in METHODS[2:] for t in ("pick", "pull")),
+    ]
+    for r in rows:
+        assert (r["ood_accuracy"] == "") == (r["method"] in ("bc", "iql-env"))
+    # each task's accuracy is measured on its own validation pairs
+    by_task = {t: [r["ood_accuracy"] for r in rows if r["task"] == t] for t in ("pick", "pull")}
+    assert by_task["pick"] != by_task["pull"]
+    md = paths["md"].read_text()
+    assert "# Paper table: policy-maniskill" in md and "| pull | iql-recouple-ec |" in md
+    assert "model, pick)" in md and "model, pull)" in md and "every task" in md
+    assert "colour-swapped" in md and "intended 2 (" in md
+    policies = tmp_path / "cache" / "policies" / "policy-maniskill-tiny"
+    assert sorted(p.name for p in policies.iterdir() if not p.name.startswith(".")) == sorted(
+        f"{t}-{m}-seed0" for t in ("pick", "pull") for m in METHODS
+    )
+
+
 def test_unknown_policy_table(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown policy table"):
         policy_table.run_policy_table(
-            "policy-maniskill",
+            "policy-robosuite",
             profile="tiny",
             seeds=[0],
             out_dir=tmp_path,

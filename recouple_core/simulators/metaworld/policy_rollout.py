@@ -14,13 +14,13 @@ from __future__ import annotations
 import multiprocessing as mp
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from recouple_core.policy.checkpoint import Policy, load_policy, save_policy
 from recouple_core.policy.networks import DeterministicActor
+from recouple_core.simulators.evaluation import EvalResult, episode_seeds
 from recouple_core.simulators.metaworld.episode import (
     ACT_DIM,
     GOAL_SLICE,
@@ -31,41 +31,7 @@ from recouple_core.simulators.metaworld.episode import (
 from recouple_core.simulators.metaworld.goals import check_observation
 from recouple_core.simulators.metaworld.tasks import task_spec
 
-EVAL_STREAM = 7  # keeps evaluation seeds apart from the collection's
 OBS_DIM = 39
-
-
-@dataclass(frozen=True)
-class EvalResult:
-    """Outcome of E evaluation episodes.
-
-    Attributes:
-        successes: (E,) bool, success reached within the episode.
-        returns: (E,) environment return of each episode.
-        seeds: (E,) the episodes' initialisation seeds.
-        wall_s: Wall-clock seconds of the evaluation.
-    """
-
-    successes: np.ndarray
-    returns: np.ndarray
-    seeds: np.ndarray
-    wall_s: float
-
-    @property
-    def success_rate(self) -> float:
-        """Share of successful episodes."""
-        return float(self.successes.mean())
-
-
-def episode_seeds(seed: int, episodes: int) -> np.ndarray:
-    """(E,) initialisation seeds of an evaluation's episodes."""
-    return np.array(
-        [
-            np.random.SeedSequence([seed, EVAL_STREAM, i]).generate_state(1)[0] >> 1
-            for i in range(episodes)
-        ],
-        dtype=np.int64,
-    )
 
 
 def rollout(
