@@ -72,6 +72,11 @@ def _add_train(commands: Any) -> None:
         help="also evaluate the policy in Meta-World every --eval-every updates (a learning "
         "curve in config.json's 'evaluations'; the saved policy is the final one)",
     )
+    p.add_argument(
+        "--eval-maniskill",
+        metavar="TASK",
+        help="the same in the colour-swapped ManiSkill TASK (pick, place, push, pull; 50 steps)",
+    )
     p.add_argument("--eval-every", type=int, default=2000, help="updates between evaluations")
     p.add_argument("--eval-episodes", type=int, default=20, help="episodes per evaluation")
     p.add_argument("--eval-seed", type=int, default=0, help="evaluation seed")
@@ -82,16 +87,22 @@ def _add_train(commands: Any) -> None:
 def _add_eval(commands: Any) -> None:
     p = commands.add_parser(
         "eval",
-        help="a policy's success rate in Meta-World, or its actions against a transition file",
+        help="a policy's success rate in Meta-World or ManiSkill, or its actions against a "
+        "transition file",
         description="With --metaworld TASK: seeded rollouts of 500 steps (success: any success "
         "within the episode; the policy observes the goal as its training data did: hidden, as "
         "the play data is stored, unless it was trained on goal-visible data). With "
+        "--maniskill TASK: seeded 50-step rollouts in the colour-swapped task (success: the "
+        "larger cube meets the task's test at any step). With "
         "DATA: the mean squared action error to the data's actions, overall and on the "
         "transitions of the highest reward decile.",
     )
     p.add_argument("policy", type=Path, help="policy checkpoint (recouple policy train)")
     p.add_argument("data", type=Path, nargs="?", help="transition .npz file")
     p.add_argument("--metaworld", metavar="TASK", help="e.g. pick-place (needs the [sim] extra)")
+    p.add_argument(
+        "--maniskill", metavar="TASK", help="pick, place, push or pull, colours swapped ([sim])"
+    )
     p.add_argument("--episodes", type=int, default=20, help="evaluation episodes")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed")
     p.add_argument("--workers", type=int, default=2, help="rollout processes")
@@ -144,20 +155,24 @@ def _periodic_evaluation(args: argparse.Namespace, observation: str) -> Periodic
     Raises:
         ValueError: On an unknown task or a bad count.
     """
-    if args.eval_metaworld is None:
+    if args.eval_metaworld is None and args.eval_maniskill is None:
         return None
-    from recouple_core.simulators.metaworld.policy_rollout import metaworld_evaluator
-
+    if args.eval_metaworld is not None and args.eval_maniskill is not None:
+        raise ValueError("give --eval-metaworld or --eval-maniskill, not both")
     if args.eval_episodes < 1:
         raise ValueError(f"eval_episodes must be at least 1, got {args.eval_episodes}")
-    evaluate = metaworld_evaluator(
-        args.eval_metaworld,
-        args.out.parent / f".{args.out.name}-snapshot",
-        episodes=args.eval_episodes,
-        seed=args.eval_seed,
-        workers=args.workers,
-        observation=observation,
-    )
+    scratch = args.out.parent / f".{args.out.name}-snapshot"
+    common = {"episodes": args.eval_episodes, "seed": args.eval_seed, "workers": args.workers}
+    if args.eval_maniskill is not None:
+        from recouple_core.simulators.maniskill.play import maniskill_evaluator
+
+        evaluate = maniskill_evaluator(args.eval_maniskill, scratch, **common)
+    else:
+        from recouple_core.simulators.metaworld.policy_rollout import metaworld_evaluator
+
+        evaluate = metaworld_evaluator(
+            args.eval_metaworld, scratch, observation=observation, **common
+        )
     return PeriodicEvaluation(args.eval_every, evaluate)
 
 
@@ -226,11 +241,15 @@ def offline_metrics(policy: Policy, data: TransitionData) -> dict[str, float]:
 
 
 def _rollout_metrics(args: argparse.Namespace) -> dict[str, float]:
-    from recouple_core.simulators.metaworld.policy_rollout import evaluate_policy
+    common = {"episodes": args.episodes, "seed": args.seed, "workers": args.workers}
+    if args.maniskill is not None:
+        from recouple_core.simulators.maniskill.play import evaluate_policy as maniskill
 
-    result = evaluate_policy(
-        args.policy, args.metaworld, episodes=args.episodes, seed=args.seed, workers=args.workers
-    )
+        result = maniskill(args.policy, args.maniskill, **common)
+    else:
+        from recouple_core.simulators.metaworld.policy_rollout import evaluate_policy
+
+        result = evaluate_policy(args.policy, args.metaworld, **common)
     return {
         "episodes": float(args.episodes),
         "success_rate": result.success_rate,
@@ -240,13 +259,15 @@ def _rollout_metrics(args: argparse.Namespace) -> dict[str, float]:
 
 def run_eval(args: argparse.Namespace) -> int:
     """``recouple policy eval``."""
-    if args.data is None and args.metaworld is None:
-        return _fail("give a transition file DATA or --metaworld TASK")
+    if args.data is None and args.metaworld is None and args.maniskill is None:
+        return _fail("give a transition file DATA, --metaworld TASK or --maniskill TASK")
+    if args.metaworld is not None and args.maniskill is not None:
+        return _fail("give --metaworld or --maniskill, not both")
     try:
         metrics: dict[str, float] = {}
         if args.data is not None:
             metrics.update(offline_metrics(load_policy(args.policy), load_transitions(args.data)))
-        if args.metaworld is not None:
+        if args.metaworld is not None or args.maniskill is not None:
             metrics.update(_rollout_metrics(args))
     except ValueError as exc:
         return _fail(str(exc))

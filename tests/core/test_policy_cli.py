@@ -115,13 +115,20 @@ def test_bad_input_gives_a_clear_error(
     )
     assert status == 2 and "invalid choice" in err
     status, _, err = run(capsys, "policy", "eval", files["dir"] / "bc")
-    assert status == 2 and "give a transition file DATA or --metaworld TASK" in err
+    assert status == 2 and "give a transition file DATA, --metaworld TASK or --maniskill" in err
     policy = files["dir"] / "p"
     save_policy(policy, DeterministicActor(4, 2, (8,)), algorithm="bc", extra={})
     status, _, err = run(capsys, "policy", "eval", policy, "--metaworld", "pick-place")
     assert status == 2 and "Meta-World needs 39 → 4" in err
     status, _, err = run(capsys, "policy", "eval", policy, "--metaworld", "open-door")
     assert status == 2 and "unknown Meta-World task 'open-door'" in err
+    status, _, err = run(capsys, "policy", "eval", policy, "--maniskill", "pick")
+    assert status == 2 and "the ManiSkill state needs 52 → 7" in err
+    status, _, err = run(capsys, "policy", "eval", policy, "--maniskill", "stack")
+    assert status == 2 and "unknown ManiSkill task 'stack'" in err
+    both = ("--maniskill", "pick", "--metaworld", "pick-place")
+    status, _, err = run(capsys, "policy", "eval", policy, *both)
+    assert status == 2 and "not both" in err
     status, helped, _ = run(capsys, "--help")
     assert status == 0 and "policy" in helped and "relabel" in helped
 
@@ -136,4 +143,6 @@ def test_train_with_a_bad_periodic_evaluation_is_a_clear_error(
     assert status == 2 and "unknown Meta-World task 'open-door'" in err
     status, _, err = run(capsys, *base, "--eval-metaworld", "pick-place", "--eval-episodes", "0")
     assert status == 2 and "eval_episodes must be at least 1" in err
+    status, _, err = run(capsys, *base, "--eval-maniskill", "stack")
+    assert status == 2 and "unknown ManiSkill task 'stack'" in err
     assert not (files["dir"] / "p").exists()

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from recouple.cli import main
 from recouple_core.policy.checkpoint import save_policy
 from recouple_core.policy.networks import DeterministicActor
 from recouple_core.seeding import seed_everything
@@ -86,7 +88,9 @@ def test_play_transitions_record_their_composition_and_are_cached(tmp_path: Path
         play_episodes("pick", "expert", [0], seed=0)
 
 
-def test_evaluation_detects_success_and_does_not_depend_on_workers(tmp_path: Path) -> None:
+def test_evaluation_detects_success_and_does_not_depend_on_workers(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     env = evaluation_env("pick")
     oracle = ScriptedOracle("pick")
     try:
@@ -104,6 +108,14 @@ def test_evaluation_detects_success_and_does_not_depend_on_workers(tmp_path: Pat
     assert np.array_equal(one.seeds, two.seeds) and np.array_equal(one.seeds, episode_seeds(5, 3))
     assert np.array_equal(one.successes, two.successes)
     assert np.array_equal(one.returns, one.successes.astype(float))
+    # the same through the command line
+    status = main(
+        [*("policy", "eval", str(path), "--maniskill", "pull", "--episodes", "2"), "--json"]
+        + ["--seed", "5", "--workers", "1"]
+    )
+    assert status == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["episodes"] == 2 and 0.0 <= out["success_rate"] <= 1.0
     wrong = save_policy(
         tmp_path / "wrong", DeterministicActor(39, 4, (8,)), algorithm="bc", extra={}
     )

@@ -336,7 +336,13 @@ def maniskill_evaluator(
     max_steps: int = STATE_EPISODE_STEPS,
 ) -> Callable[[DeterministicActor], dict[str, float]]:
     """An ``evaluate`` for :class:`recouple_core.policy.training.PeriodicEvaluation`: the actor
-    saved to ``scratch`` and evaluated on the same seeded episodes at each call."""
+    saved to ``scratch`` and evaluated on the same seeded episodes at each call.
+
+    Raises:
+        ValueError: For an unknown task.
+    """
+    if task not in TASK_TEXTS:
+        raise ValueError(f"unknown ManiSkill task {task!r}; known: {', '.join(TASK_TEXTS)}")
 
     def evaluate(actor: DeterministicActor) -> dict[str, float]:
         path = save_policy(scratch, actor, algorithm="snapshot", extra={"observation": "state"})
