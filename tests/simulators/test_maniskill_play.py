@@ -109,10 +109,8 @@ def test_evaluation_detects_success_and_does_not_depend_on_workers(
     assert np.array_equal(one.successes, two.successes)
     assert np.array_equal(one.returns, one.successes.astype(float))
     # the same through the command line
-    status = main(
-        [*("policy", "eval", str(path), "--maniskill", "pull", "--episodes", "2"), "--json"]
-        + ["--seed", "5", "--workers", "1"]
-    )
+    args = "policy eval POLICY --maniskill pull --episodes 2 --seed 5 --workers 1 --json"
+    status = main([str(path) if a == "POLICY" else a for a in args.split()])
     assert status == 0
     out = json.loads(capsys.readouterr().out)
     assert out["episodes"] == 2 and 0.0 <= out["success_rate"] <= 1.0
