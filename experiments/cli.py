@@ -88,6 +88,11 @@ def _add_bench_paper(bench: Any) -> None:
         "iql-rfp, iql-recouple-ec, iql-recouple-ic), as one part written to OUT/parts/",
     )
     p.add_argument(
+        "--tasks",
+        help="policy-maniskill: only these swapped tasks, comma-separated (pick, pull; "
+        "default both)",
+    )
+    p.add_argument(
         "--workers",
         type=int,
         default=2,
@@ -162,8 +167,16 @@ def run_bench_paper(args: argparse.Namespace) -> int:
             return fail(f"--methods: unknown {', '.join(unknown)}; known: {', '.join(METHODS)}")
         if args.only_seed is not None and args.only_seed < 0:
             return fail("--only-seed must be >= 0")
-    elif split or args.merge:
-        return fail("--only-seed, --methods and --merge apply to the policy tables only")
+        tasks = None if args.tasks is None else args.tasks.split(",")
+        if tasks is not None:
+            from recouple_core.simulators.maniskill.play import POLICY_TASKS
+
+            if args.table != "policy-maniskill":
+                return fail("--tasks applies to --table policy-maniskill only")
+            if not tasks or set(tasks) - set(POLICY_TASKS):
+                return fail(f"--tasks: expected some of {', '.join(POLICY_TASKS)}")
+    elif split or args.merge or args.tasks is not None:
+        return fail("--only-seed, --methods, --tasks and --merge apply to the policy tables only")
     else:
         try:
             check_data_profile(args.table, args.data_profile)
@@ -185,6 +198,7 @@ def run_bench_paper(args: argparse.Namespace) -> int:
             args.table,
             observation=args.policy_observation,
             methods=methods,
+            tasks=tasks,
             part=split,
             workers=args.workers,
             **common,

@@ -37,10 +37,11 @@ reward table's paper budget (for a GPU); ``tiny`` is a smoke test.
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import re
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -80,8 +81,9 @@ class PolicySetting:
     Attributes:
         table: The table's name.
         suite: ``metaworld`` or ``maniskill`` (where the policies are evaluated).
-        train: The reward models' training pairs.
-        val: Validation pairs holding each policy task's OOD pairs (accuracy per task).
+        pairs: Gives the reward models' training pairs and the validation pairs holding each
+            policy task's OOD pairs (accuracy per task); called only when a reward model is
+            trained (a part of baselines alone does not build the reward suite).
         updates: Updates per reward model.
         plays: Each policy task's play data, the environment reward min-max normalised.
         budget: The policies' budget.
@@ -90,8 +92,7 @@ class PolicySetting:
 
     table: str
     suite: str
-    train: Any
-    val: Any
+    pairs: Callable[[], tuple[Any, Any]]
     updates: int
     plays: Mapping[str, Any]
     budget: PolicyBudget
@@ -121,8 +122,9 @@ def reward_models(
         select="final",
         device=device,
     )
-    result = fit(setting.train, {"val": setting.val}, config, encoder, progress=False)
-    accuracy = evaluate(result, {"val": setting.val}, encoder)["val"]
+    train, val = setting.pairs()
+    result = fit(train, {"val": val}, config, encoder, progress=False)
+    accuracy = evaluate(result, {"val": val}, encoder)["val"]
     scorer = RewardScorer(result.models[None].model, encoder)
     return scorer, {task: float(accuracy[task]) for task in setting.tasks}
 
@@ -500,15 +502,25 @@ PLAY_EPISODES = {"tiny": 2, "quick": 250, "paper": 250}
 
 
 def policy_setting(
-    name: str, ctx: TableContext, *, observation: str, workers: int
+    name: str,
+    ctx: TableContext,
+    *,
+    observation: str,
+    workers: int,
+    tasks: Sequence[str] | None = None,
 ) -> PolicySetting:
-    """Build (or load from the cache) what the table ``name`` trains on."""
+    """Build (or load from the cache) what the table ``name`` trains on.
+
+    ``tasks``: the ManiSkill policy tasks to run (default both, ``POLICY_TASKS``).
+    """
     from experiments.paper.policy import MANISKILL_POLICY_BUDGETS
 
     reward_budget = BUDGETS[ctx.profile]
     if name == "policy-metaworld":
         from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
 
+        if tasks is not None and list(tasks) != [NOVEL_TASK]:
+            raise ValueError(f"tasks: {name} has one policy task, {NOVEL_TASK}")
         suite = metaworld_suite(ctx)
         play = play_transitions(
             suite.episodes[(NOVEL_TASK, "train")],
@@ -520,8 +532,7 @@ def policy_setting(
         return PolicySetting(
             name,
             "metaworld",
-            suite.train,
-            concat_preferences([suite.val[t] for t in suite.val]),
+            lambda: (suite.train, concat_preferences([suite.val[t] for t in suite.val])),
             reward_budget.metaworld,
             {NOVEL_TASK: play},
             POLICY_BUDGETS[ctx.profile],
@@ -531,9 +542,18 @@ def policy_setting(
         from recouple_core.offline.relabel import minmax_normalise
         from recouple_core.simulators.maniskill import play as maniskill_play
 
-        pairs = _maniskill_pairs(ctx, FOUR_TASK)
+        @functools.cache
+        def pairs() -> tuple[Any, Any]:
+            four = _maniskill_pairs(ctx, FOUR_TASK)
+            return four.train, four.ood
+
         plays = {}
-        for task in maniskill_play.POLICY_TASKS:
+        chosen = list(maniskill_play.POLICY_TASKS if tasks is None else tasks)
+        if not chosen or set(chosen) - set(maniskill_play.POLICY_TASKS):
+            raise ValueError(
+                f"tasks: expected some of {', '.join(maniskill_play.POLICY_TASKS)}, got {chosen}"
+            )
+        for task in (t for t in maniskill_play.POLICY_TASKS if t in chosen):
             data = maniskill_play.play_transitions(
                 task,
                 episodes_per_source=PLAY_EPISODES[ctx.profile],
@@ -548,8 +568,7 @@ def policy_setting(
         return PolicySetting(
             name,
             "maniskill",
-            pairs.train,
-            pairs.ood,
+            pairs,
             reward_budget.maniskill,
             plays,
             MANISKILL_POLICY_BUDGETS[ctx.profile],
@@ -590,6 +609,7 @@ def run_policy_table(
     workers: int = 2,
     methods: Sequence[str] | None = None,
     part: bool = False,
+    tasks: Sequence[str] | None = None,
 ) -> dict[str, Path]:
     """Build the data, train the reward models and the policies, write the report.
 
@@ -599,6 +619,7 @@ def run_policy_table(
     Args:
         observation: What a Meta-World policy observes (ManiSkill policies: the state).
         methods: The rows to run (default :data:`METHODS`, all of them).
+        tasks: The policy tasks to run (ManiSkill: pick and/or pull; default all).
         part: Run one part of a split table: write its rows, timings and settings to
             ``out_dir/parts/`` (:func:`part_name`) instead of the report, for
             :func:`merge_policy_parts` (several parts can run side by side).
@@ -614,7 +635,7 @@ def run_policy_table(
     ctx = TableContext(cache_dir, profile, reward_budget, progress, device)
     started = time.time()
     start = time.perf_counter()
-    setting = policy_setting(name, ctx, observation=observation, workers=workers)
+    setting = policy_setting(name, ctx, observation=observation, workers=workers, tasks=tasks)
     data_seconds = time.perf_counter() - start
     play_meta = _play_meta(setting)
     policy_dir = policy_dir or cache_dir / "policies" / f"{name}-{profile}"

@@ -120,6 +120,10 @@ def test_bad_input_gives_a_clear_error(files: dict[str, Path]) -> None:
     assert split.returncode == 2 and "apply to the policy tables only" in split.stderr
     methods = recouple(*out, "--table", "policy-metaworld", "--methods", "bc,iql-nope")
     assert methods.returncode == 2 and "--methods: unknown iql-nope" in methods.stderr
+    tasks = recouple(*out, "--table", "policy-maniskill", "--tasks", "pick,stack")
+    assert tasks.returncode == 2 and "--tasks: expected some of pick, pull" in tasks.stderr
+    tasks = recouple(*out, "--table", "policy-metaworld", "--tasks", "pick")
+    assert tasks.returncode == 2 and "policy-maniskill only" in tasks.stderr
     merge = recouple(*out, "--table", "policy-metaworld", "--merge")
     assert merge.returncode == 2 and "to merge" in merge.stderr and "Traceback" not in merge.stderr
 

@@ -261,6 +261,26 @@ def test_the_maniskill_policy_table_relabels_both_swapped_tasks_with_one_model_a
         f"{t}-{m}-seed0" for t in ("pick", "pull") for m in METHODS
     )
 
+    # A part of baselines alone needs the play data, not the reward models' suite.
+    def no_suite(*args: object, **kw: object) -> object:
+        raise AssertionError("the reward suite was built")
+
+    monkeypatch.setattr(policy_table, "_maniskill_pairs", no_suite)
+    part = run_policy_table(
+        "policy-maniskill",
+        profile="tiny",
+        seeds=[1],
+        out_dir=tmp_path / "parts",
+        cache_dir=tmp_path / "cache",
+        encoder=encoder,
+        progress=False,
+        workers=1,
+        methods=["bc"],
+        part=True,
+    )
+    record = json.loads(part["part"].read_text())
+    assert [(r["task"], r["method"]) for r in record["rows"]] == [("pick", "bc"), ("pull", "bc")]
+
 
 def test_unknown_policy_table(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown policy table"):
