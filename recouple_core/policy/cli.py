@@ -21,12 +21,52 @@ from recouple_core.seeding import seed_everything
 
 
 def register(subparsers: Any) -> None:
-    """Add ``relabel`` and ``policy`` (``train``, ``eval``) to the ``recouple`` parser."""
+    """Add ``relabel`` and ``policy`` (``play``, ``train``, ``eval``) to the ``recouple``
+    parser."""
     _add_relabel(subparsers)
     policy = subparsers.add_parser("policy", help="offline RL on (relabelled) play data")
     commands = policy.add_subparsers(dest="policy", required=True, metavar="ACTION")
+    _add_play(commands)
     _add_train(commands)
     _add_eval(commands)
+
+
+def _add_play(commands: Any) -> None:
+    p = commands.add_parser(
+        "play",
+        help="ManiSkill play data of a colour-swapped task as a transition file",
+        description="Oracle episodes of 50 steps in the colour-swapped ManiSkill TASK, the same "
+        "number from each source: the oracle on the larger cube, on the smaller cube, with "
+        "action noise, and random actions (docs/offline_rl.md). The reward is the larger "
+        "cube's sparse success. Needs the [sim] extra.",
+    )
+    p.add_argument("--maniskill", metavar="TASK", required=True, help="pick, place, push or pull")
+    p.add_argument("--out", type=Path, required=True, help="transition .npz file")
+    p.add_argument("--episodes-per-source", type=int, default=250)
+    p.add_argument("--seed", type=int, default=0, help="play data seed")
+    p.add_argument("--workers", type=int, default=2, help="simulation processes")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=run_play)
+
+
+def run_play(args: argparse.Namespace) -> int:
+    """``recouple policy play``."""
+    from recouple_core.simulators.maniskill.play import play_transitions
+
+    try:
+        data = play_transitions(
+            args.maniskill,
+            episodes_per_source=args.episodes_per_source,
+            seed=args.seed,
+            workers=args.workers,
+            progress=not args.quiet,
+        )
+    except ValueError as exc:
+        return _fail(str(exc))
+    path = data.save(args.out)
+    success = ", ".join(f"{k} {v:.0%}" for k, v in data.meta["source_success"].items())
+    print(f"{path}: {data.n_transitions} transitions; episodes succeeding: {success}")
+    return 0
 
 
 def _add_relabel(subparsers: Any) -> None:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from recouple.cli import main
+from recouple_core.offline.transitions import load_transitions
 from recouple_core.policy.checkpoint import save_policy
 from recouple_core.policy.networks import DeterministicActor
 from recouple_core.seeding import seed_everything
@@ -119,3 +120,17 @@ def test_evaluation_detects_success_and_does_not_depend_on_workers(
     )
     with pytest.raises(ValueError, match="52 → 7"):
         evaluate_policy(wrong, "pull", episodes=1)
+
+
+def test_the_play_command_writes_a_transition_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "play.npz"
+    args = f"policy play --maniskill pull --episodes-per-source 1 --workers 1 --quiet --out {out}"
+    assert main(args.split()) == 0
+    assert "200 transitions" in capsys.readouterr().out
+    data = load_transitions(out)
+    assert data.meta["composition"] == {s: 1 for s in SOURCES} and data.obs_dim == 52
+    bad = f"policy play --maniskill stack --episodes-per-source 1 --out {out}"
+    assert main(bad.split()) == 2
+    assert "unknown ManiSkill task 'stack'" in capsys.readouterr().err
