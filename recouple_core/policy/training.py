@@ -64,7 +64,8 @@ class PeriodicEvaluation:
     episodes every 2000 steps).
 
     The records are a learning curve only: training selects nothing on them, and the policy a
-    run returns is the final one.
+    run returns is the final one. An evaluation leaves torch's global generator as it found it,
+    so a run's updates are the same with and without evaluations.
 
     Attributes:
         every: Updates between evaluations (≥ 1).
@@ -89,12 +90,15 @@ class PeriodicEvaluation:
         was_training = actor.training
         actor.eval()
         try:
-            self.records.append({"step": float(step), **self.evaluate(actor)})
+            # The evaluation may draw from torch's global generator (an in-process rollout
+            # loads a checkpoint, whose network is initialised first); training's dropout
+            # draws from it too, so the evaluation runs on a copy of its state.
+            with torch.random.fork_rng(devices=[]):
+                metrics = self.evaluate(actor)
+            self.records.append({"step": float(step), **metrics})
             if self.echo:
-                metrics = ", ".join(
-                    f"{k} {v:.4g}" for k, v in self.records[-1].items() if k != "step"
-                )
-                tqdm.write(f"step {step}: {metrics}")
+                line = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items())
+                tqdm.write(f"step {step}: {line}")
         finally:
             actor.train(was_training)
 

@@ -253,6 +253,9 @@ def test_periodic_evaluation_sees_the_eval_mode_actor_and_changes_no_update(
 
     def evaluate(actor: torch.nn.Module) -> dict[str, float]:
         seen.append((actor.training, float(next(actor.parameters()).detach().sum())))
+        # An in-process evaluation builds a network (loading a checkpoint initialises one
+        # first): it draws from torch's global generator, which dropout also draws from.
+        torch.nn.Linear(4, 4)
         return {"success_rate": len(seen) / 10}
 
     evaluation = PeriodicEvaluation(3, evaluate)
