@@ -340,9 +340,8 @@ def write_policy_report(
             corr_lines.append(line.replace("model):", f"model, {task}):") + ".")
         corr_lines.append(_correlation_line(corr, ", every task").rstrip() + ". scatter.png")
     else:
-        corr_lines.append(
-            _correlation_line(corr, "") + f" (the paper: Pearson {PAPER_PEARSON}). scatter.png"
-        )
+        paper = f" (the paper: Pearson {PAPER_PEARSON})" if table == "policy-metaworld" else ""
+        corr_lines.append(_correlation_line(corr, "") + f"{paper}. scatter.png")
     diag = [
         "Each IQL run's reward on the play data (training side; mean over seeds): the "
         "normalised reward's mean and std, and its Spearman correlation with the environment "
