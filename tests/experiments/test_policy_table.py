@@ -217,16 +217,9 @@ def test_the_maniskill_policy_table_relabels_both_swapped_tasks_with_one_model_a
 
     monkeypatch.setattr(policy_table, "fit", spy_fit)
     monkeypatch.setattr(policy_table, "train_policy", spy_train)
-    paths = run_policy_table(
-        "policy-maniskill",
-        profile="tiny",
-        seeds=[0],
-        out_dir=tmp_path / "out",
-        cache_dir=tmp_path / "cache",
-        encoder=encoder,
-        progress=False,
-        workers=1,
-    )
+    common = {"profile": "tiny", "cache_dir": tmp_path / "cache", "encoder": encoder}
+    common |= {"progress": False, "workers": 1}
+    paths = run_policy_table("policy-maniskill", seeds=[0], out_dir=tmp_path / "out", **common)
     # one reward model per method and seed serves both tasks; 6 policies per task
     assert len(fits) == 4
     assert [t for t, _ in trained] == ["pick"] * 2 + ["pull"] * 2 + ["pick", "pull"] * 4
@@ -268,15 +261,11 @@ def test_the_maniskill_policy_table_relabels_both_swapped_tasks_with_one_model_a
     monkeypatch.setattr(policy_table, "_maniskill_pairs", no_suite)
     part = run_policy_table(
         "policy-maniskill",
-        profile="tiny",
         seeds=[1],
         out_dir=tmp_path / "parts",
-        cache_dir=tmp_path / "cache",
-        encoder=encoder,
-        progress=False,
-        workers=1,
         methods=["bc"],
         part=True,
+        **common,
     )
     record = json.loads(part["part"].read_text())
     assert [(r["task"], r["method"]) for r in record["rows"]] == [("pick", "bc"), ("pull", "bc")]

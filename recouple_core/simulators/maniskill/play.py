@@ -41,9 +41,14 @@ from typing import Any
 import numpy as np
 
 from recouple_core.offline.transitions import TransitionData, load_transitions
-from recouple_core.policy.checkpoint import Policy, load_policy, save_policy
+from recouple_core.policy.checkpoint import load_policy, save_policy
 from recouple_core.policy.networks import DeterministicActor
-from recouple_core.simulators.evaluation import EvalResult, episode_seeds
+from recouple_core.simulators.evaluation import (
+    EvalResult,
+    episode_seeds,
+    map_with_policy,
+    worker_policy,
+)
 from recouple_core.simulators.maniskill.collection import (
     STATE_EPISODE_STEPS,
     package_versions,
@@ -267,19 +272,9 @@ def evaluation_env(task: str, steps: int = STATE_EPISODE_STEPS) -> Any:
     return make_env(task, "larger", swap_colors=True, episode_steps=steps)
 
 
-_POLICY: Policy | None = None
-
-
-def _init_policy_worker(path: str) -> None:
-    global _POLICY
-    _init_worker()
-    _POLICY = load_policy(path)
-
-
 def _eval_job(job: tuple[str, int, int]) -> bool:
-    assert _POLICY is not None, "worker not initialised"
     task, seed, steps = job
-    return rollout(_POLICY.act, task, seed, steps)
+    return rollout(worker_policy().act, task, seed, steps)
 
 
 def evaluate_policy(
@@ -310,13 +305,7 @@ def evaluate_policy(
     start = time.time()
     seeds = episode_seeds(seed, episodes)
     jobs = [(task, int(s), max_steps) for s in seeds]
-    if workers <= 1:
-        _init_policy_worker(str(path))
-        outcomes = list(map(_eval_job, jobs))
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_init_policy_worker, initargs=(str(path),)) as pool:
-            outcomes = pool.map(_eval_job, jobs)
+    outcomes = map_with_policy(path, _eval_job, jobs, workers)
     successes = np.array(outcomes, dtype=bool)
     return EvalResult(
         successes=successes,

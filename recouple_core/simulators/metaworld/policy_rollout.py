@@ -11,7 +11,6 @@ Workers are spawned (torch is loaded in the parent) and each loads the policy on
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,7 +19,12 @@ import numpy as np
 
 from recouple_core.policy.checkpoint import Policy, load_policy, save_policy
 from recouple_core.policy.networks import DeterministicActor
-from recouple_core.simulators.evaluation import EvalResult, episode_seeds
+from recouple_core.simulators.evaluation import (
+    EvalResult,
+    episode_seeds,
+    map_with_policy,
+    worker_policy,
+)
 from recouple_core.simulators.metaworld.episode import (
     ACT_DIM,
     GOAL_SLICE,
@@ -69,26 +73,14 @@ def rollout(
         env.close()
 
 
-_POLICY: Policy | None = None
-
-
 def policy_observation(policy: Policy) -> str:
     """The observation a policy checkpoint was trained on (``goal-hidden`` if it says none)."""
     return check_observation(str(policy.config.get("observation", "goal-hidden")))
 
 
-def _init_worker(path: str) -> None:
-    import torch
-
-    global _POLICY
-    torch.set_num_threads(1)
-    _POLICY = load_policy(path)
-
-
 def _run(job: tuple[str, int, int, str]) -> tuple[bool, float]:
-    assert _POLICY is not None, "worker not initialised"
     task, seed, max_steps, observation = job
-    return rollout(_POLICY.act, task, seed, max_steps, observation)
+    return rollout(worker_policy().act, task, seed, max_steps, observation)
 
 
 def evaluate_policy(
@@ -128,13 +120,7 @@ def evaluate_policy(
     start = time.time()
     seeds = episode_seeds(seed, episodes)
     jobs = [(task, int(s), max_steps, observation) for s in seeds]
-    if workers <= 1:
-        _init_worker(str(path))
-        outcomes = list(map(_run, jobs))
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(str(path),)) as pool:
-            outcomes = pool.map(_run, jobs)
+    outcomes = map_with_policy(path, _run, jobs, workers)
     return EvalResult(
         successes=np.array([ok for ok, _ in outcomes]),
         returns=np.array([ret for _, ret in outcomes]),
