@@ -1,5 +1,10 @@
 """A project's labels frozen for one run: the pairs, their ids and hash, the held-out split.
 
+The pairs are in content order (:data:`LABEL_ORDER`: the segments' trajectory contents and
+spans, then when the answer was given), never in the order of random ids, so the same labels
+make the same training set, and a seeded run the same model, whatever ids the rows drew and
+whatever order the queries were served in.
+
 The held-out split is a pure function of each annotation's id, so every run of a project
 holds out the same labels (those it has): a new model and the active one are compared on
 labels neither was trained on.
@@ -19,7 +24,7 @@ from sqlalchemy.orm import Session, aliased
 
 from recouple_core.dataset import PreferenceData
 from server.config import get_settings
-from server.db.models import Annotation, Choice, Project, Query, Segment
+from server.db.models import Annotation, Choice, Project, Query, Segment, Trajectory
 from server.db.quality_models import RepeatCheck
 from server.labels import labelled_dataset, trajectory_arrays
 from server.quality.exclusion import label_filter
@@ -76,15 +81,37 @@ def count_labels(session: Session, project_id: uuid.UUID, fps: int | None = None
     return int(session.scalar(stmt) or 0)
 
 
+_SEG_A, _SEG_B = aliased(Segment), aliased(Segment)
+_TRAJ_A, _TRAJ_B = aliased(Trajectory), aliased(Trajectory)
+
+LABEL_ORDER = (
+    # the pair's content: each segment's trajectory (its content hash) and span, A then B
+    _TRAJ_A.content_hash,
+    _SEG_A.start,
+    _SEG_A.end,
+    _TRAJ_B.content_hash,
+    _SEG_B.start,
+    _SEG_B.end,
+    # one pair answered more than once (several annotators): by time, then the answer itself
+    Annotation.answered_at,
+    Query.created_at,
+    Annotation.choice,
+    Annotation.rationale,
+    Annotation.id,  # only rows equal in everything above: the same training pair
+)
+"""The order of a snapshot's labels: by content and time, the random ids last."""
+
+
 def _label_rows(session: Session, project_id: uuid.UUID) -> list[Any]:
-    seg_a, seg_b = aliased(Segment), aliased(Segment)
     stmt = (
-        sa.select(Annotation, seg_a, seg_b)
+        sa.select(Annotation, _SEG_A, _SEG_B)
         .join(Query, Query.id == Annotation.query_id)
-        .join(seg_a, seg_a.id == Query.segment_a_id)
-        .join(seg_b, seg_b.id == Query.segment_b_id)
+        .join(_SEG_A, _SEG_A.id == Query.segment_a_id)
+        .join(_SEG_B, _SEG_B.id == Query.segment_b_id)
+        .join(_TRAJ_A, _TRAJ_A.id == _SEG_A.trajectory_id)
+        .join(_TRAJ_B, _TRAJ_B.id == _SEG_B.trajectory_id)
         .where(Query.project_id == project_id, Annotation.choice.in_(LABELLED))
-        .order_by(Annotation.id)
+        .order_by(*LABEL_ORDER)
     )
     return list(session.execute(stmt).all())
 
