@@ -30,7 +30,7 @@ import time
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -154,6 +154,26 @@ def judge_pair(
     return judged
 
 
+def next_query(
+    api: Api, pid: str, token: str, timeout: float = 1800.0, poll: float = 0.5
+) -> dict[str, Any] | None:
+    """The annotator's next query; None only when none is open. Queries whose videos are still
+    being rendered are waited for (a loaded machine renders the uploads' placeholder videos
+    late, and a round must not end short of its budget because of it).
+
+    Raises:
+        RuntimeError: If open queries stay unserved for ``timeout`` seconds.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        reply = api.call("POST", f"/projects/{pid}/queries/next", token, json={})
+        if reply["query"] is not None or not reply["progress"]["open"]:
+            return cast(dict[str, Any] | None, reply["query"])
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"project {pid}: {reply.get('reason')} after {timeout:.0f} s")
+        time.sleep(poll)
+
+
 def answer_all(
     api: Api, pid: str, token: str, by_id: dict[str, Trajectory], data: TaskData, seed: int
 ) -> int:
@@ -171,7 +191,7 @@ def answer_all(
         start, steps = round(served["start_time"] * fps), int(served["steps"])
         return f"{digests[traj_id]}:{start}:{steps}", traj.truth(start, steps)
 
-    while query := api.call("POST", f"/projects/{pid}/queries/next", token, json={})["query"]:
+    while query := next_query(api, pid, token):
         fps = float(query["fps"])
         judged = judge_pair(annotator, side(query["left"], fps), side(query["right"], fps), seed)
         body = {"choice": CHOICES[judged.choice], "rationale": judged.rationale}

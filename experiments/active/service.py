@@ -83,7 +83,7 @@ def local_service(log_path: Path, seed: int = 0, keep_dir: Path | None = None) -
         serve = [*cli, "serve", "--worker", "--no-migrate", "--port", str(port)]
         proc = subprocess.Popen(serve, env=env, stdout=log, stderr=subprocess.STDOUT)
         try:
-            _wait_healthy(url, proc, 120)
+            _wait_healthy(url, proc, 900)  # a loaded machine starts it slowly
             yield Service(url, token)
         finally:
             proc.terminate()
