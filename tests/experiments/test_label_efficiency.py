@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 from fastapi.testclient import TestClient
 
-from experiments.active.loop import Point, Training, run_project
+from experiments.active.loop import Point, Training, answer_all, run_project
 from experiments.active.report import (
     Reach,
     curves,
@@ -18,9 +20,13 @@ from experiments.active.report import (
     write_report,
 )
 from experiments.active.suites import TaskData, Trajectory
-from experiments.simulation.http_loop import Api
+from experiments.simulation.http_loop import Api, score_http
 from recouple_core.dataset import PreferenceData
-from recouple_core.synthetic.annotator import FixedRationale, SimulatedAnnotator
+from recouple_core.synthetic.annotator import (
+    FeatureRationale,
+    FixedRationale,
+    SimulatedAnnotator,
+)
 from tests.experiments.test_simulation import inline_app
 
 STEPS, SEGMENT, OBS, ACT = 24, 6, 4, 2
@@ -33,7 +39,8 @@ def toy_task(seed: int = 0) -> TaskData:
     def trajectory(i: int) -> Trajectory:
         obs = rng.normal(size=(STEPS, OBS)).astype(np.float32)
         act = rng.uniform(-1, 1, size=(STEPS, ACT)).astype(np.float32)
-        return Trajectory(obs, act, obs[:, 0].astype(np.float64), {}, f"toy:{i}")
+        features = {"x": obs[:, 0].astype(np.float64), "y": obs[:, 1].astype(np.float64)}
+        return Trajectory(obs, act, obs[:, 0].astype(np.float64), features, f"toy:{i}")
 
     val_trajs = [trajectory(100 + i) for i in range(6)]
     a, b = [], []
@@ -61,6 +68,12 @@ def toy_task(seed: int = 0) -> TaskData:
         val,
         "val",
     )
+
+
+def noisy_annotator() -> SimulatedAnnotator:
+    """A teacher whose answers draw random numbers: B-Pref mistakes and a drawn reason."""
+    reasons = FeatureRationale({"x": "x is higher", "y": "y is higher"}, temperature=1.0)
+    return SimulatedAnnotator(mistake_rate=0.3, rationale=reasons)
 
 
 TOY = Training(max_updates=30, hidden=(16, 16), batch_size=8, ensemble_size=2, encoder="hashing:16")
@@ -138,3 +151,96 @@ def test_the_report_reads_labels_to_reach_uniforms_final_accuracy(tmp_path: Path
     text = paths["md"].read_text()
     assert "| metaworld | disagreement | 0.750 | 300 | 40% | 2 of 2 |" in text
     assert paths["png"].stat().st_size > 1000 and markdown(points, budgets, tasks, []).count("\n")
+
+
+class ServedQueue:
+    """A stand-in for the service's ``/queries/next`` and ``/annotation``: serves the given
+    queries in order and keeps each answer."""
+
+    def __init__(self, queries: list[dict[str, Any]]) -> None:
+        self.queue = list(queries)
+        self.answers: dict[str, dict[str, Any]] = {}
+
+    def call(self, method: str, path: str, token: str | None = None, **kwargs: Any) -> Any:
+        if path.endswith("/queries/next"):
+            query = self.queue.pop(0) if self.queue else None
+            return {"query": query, "progress": {"answered": 0, "open": len(self.queue)}}
+        self.answers[path.split("/")[2]] = kwargs["json"]
+        return {}
+
+
+def _served(tid: str, start: int, fps: float = 10.0) -> dict[str, Any]:
+    return {"video_url": f"/trajectories/{tid}/video", "start_time": start / fps, "steps": SEGMENT}
+
+
+def test_each_answer_depends_on_its_pair_not_on_the_serving_order() -> None:
+    """Two projects serve the same pairs in opposite orders, with other trajectory ids and
+    some pairs' sides swapped: every pair gets the same answer (the mistakes and reasons are
+    drawn per pair), a different run seed other answers."""
+    data = replace(toy_task(), annotator=noisy_annotator)
+    rng = np.random.default_rng(5)
+    pairs = [
+        (
+            (int(rng.integers(6)), int(rng.integers(STEPS - SEGMENT + 1))),
+            (int(rng.integers(6)), int(rng.integers(STEPS - SEGMENT + 1))),
+        )
+        for _ in range(40)
+    ]
+
+    def answers(prefix: str, order: list[int], swap: set[int], seed: int) -> list[tuple[str, str]]:
+        ids = {f"{prefix}{i}": t for i, t in enumerate(data.trajectories)}
+        queries = []
+        for k in order:
+            (ta, sa_), (tb, sb) = pairs[k]
+            left, right = _served(f"{prefix}{ta}", sa_), _served(f"{prefix}{tb}", sb)
+            if k in swap:
+                left, right = right, left
+            queries.append({"query_id": f"q{k}", "fps": 10.0, "left": left, "right": right})
+        served = ServedQueue(queries)
+        answer_all(cast(Api, served), "p", "t", ids, data, seed)
+        out = []
+        for k in range(len(pairs)):  # back to (A, B) orientation
+            body = served.answers[f"q{k}"]
+            choice = body["choice"]
+            if k in swap and choice in ("left", "right"):
+                choice = "right" if choice == "left" else "left"
+            out.append((choice, body["rationale"]))
+        return out
+
+    forward = answers("one-", list(range(40)), set(), 7)
+    backward = answers("two-", list(range(39, -1, -1)), set(range(0, 40, 3)), 7)
+    assert forward == backward
+    truth = [
+        "left"
+        if data.trajectories[ta].rewards[sa_ : sa_ + SEGMENT].sum()
+        > data.trajectories[tb].rewards[sb : sb + SEGMENT].sum()
+        else "right"
+        for (ta, sa_), (tb, sb) in pairs
+    ]
+    # the draws matter here: some mistakes, both reasons
+    assert 0 < sum(c != t for (c, _), t in zip(forward, truth, strict=True)) < 40
+    assert {r for _, r in forward} == {"x is higher", "y is higher"}
+    assert answers("one-", list(range(40)), set(), 8) != forward
+
+
+def test_round_one_trains_the_same_model_for_every_sampler(clean_db: str, tmp_path: Path) -> None:
+    """Round 1 is uniform for every sampler from the same state: the same pairs, answers,
+    training set and so the same model (scores equal to the bit), whatever the random ids."""
+    app, token = inline_app(clean_db, tmp_path / "data")
+    data = replace(toy_task(), annotator=noisy_annotator)
+    scores = {}
+    with TestClient(app, base_url="http://testserver/api/v1") as client:
+        api = Api("http://testserver", token, client=client)
+        for sampler in ("uniform", "disagreement", "reason-gap"):
+            (point,) = run_project(api, data, sampler, 0, (16,), TOY, 60)
+            assert point.labels == 16
+        for project in api.call("GET", "/projects")["items"]:
+            pid = project["id"]
+            key = api.call("POST", f"/projects/{pid}/scoring-keys", json={"name": "t"})["key"]
+            scores[project["name"]] = score_http(
+                api, pid, key, np.asarray(data.val.obs_a), data.val.act_a
+            )
+    assert len(scores) == 3
+    first, *others = scores.values()
+    for other in others:
+        np.testing.assert_array_equal(first, other)
