@@ -416,7 +416,10 @@ function pick(choice) {
 
 function onKey(e) {
   if (e.ctrlKey || e.metaKey || e.altKey || e.defaultPrevented) return;
-  if (e.target instanceof Element && e.target.closest(CONTROLS)) {
+  // Until a dialog's "close" event (a task after Escape) the focus stays on a button in the
+  // closed dialog: a key pressed meanwhile is the page's, or a quick "Esc, ←" loses the choice.
+  if (e.target instanceof Element && e.target.closest("dialog:not([open])")) focusPage();
+  else if (e.target instanceof Element && e.target.closest(CONTROLS)) {
     const dialogOpen = $("help").open || $("recent").open;
     if (e.key === "Escape" && !dialogOpen) (e.preventDefault(), focusPage());
     return;

@@ -41,6 +41,17 @@ def test_a_late_dialog_close_leaves_the_reason_being_typed(
     the reason meanwhile keeps the focus and every letter (it once moved to the page)."""
     lab = studio.labelling()
     page = open_page(lab)
+    # Chromium sometimes delivers the keys typed right after Escape while the focus is still on
+    # the closed dialog's button (it once cost the ←): ten tries make that case near certain.
+    for _ in range(10):
+        page.keyboard.press("?")
+        page.keyboard.press("Escape")
+        page.keyboard.press("ArrowLeft")
+        page.keyboard.type("ab")
+        assert page.get_attribute('[data-choice="left"]', "aria-pressed") == "true"
+        assert page.input_value("#rationale") == "ab"
+        page.fill("#rationale", "")
+        page.keyboard.press("Escape")  # back to the page's keys
     page.keyboard.press("?")
     page.keyboard.press("Escape")
     page.keyboard.press("ArrowLeft")
