@@ -49,7 +49,13 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from experiments.paper.policy import POLICY_BUDGETS, PolicyBudget, play_transitions, train_policy
+from experiments.paper.policy import (
+    MANISKILL_POLICY_BUDGETS,
+    POLICY_BUDGETS,
+    PolicyBudget,
+    play_transitions,
+    train_policy,
+)
 from experiments.paper.tables import (
     BUDGETS,
     FOUR_TASK,
@@ -512,8 +518,6 @@ def policy_setting(
 
     ``tasks``: the ManiSkill policy tasks to run (default both, ``POLICY_TASKS``).
     """
-    from experiments.paper.policy import MANISKILL_POLICY_BUDGETS
-
     reward_budget = BUDGETS[ctx.profile]
     if name == "policy-metaworld":
         from recouple_core.simulators.metaworld.tasks import NOVEL_TASK
@@ -534,7 +538,7 @@ def policy_setting(
             lambda: (suite.train, concat_preferences([suite.val[t] for t in suite.val])),
             reward_budget.metaworld,
             {NOVEL_TASK: play},
-            POLICY_BUDGETS[ctx.profile],
+            _budget(name, ctx.profile),
             observation,
         )
     if name == "policy-maniskill":
@@ -570,7 +574,7 @@ def policy_setting(
             pairs,
             reward_budget.maniskill,
             plays,
-            MANISKILL_POLICY_BUDGETS[ctx.profile],
+            _budget(name, ctx.profile),
             "state",
         )
     raise ValueError(f"unknown policy table {name!r}; known: {', '.join(POLICY_TABLES)}")
@@ -587,8 +591,7 @@ def _play_meta(setting: PolicySetting) -> dict[str, Any]:
 
 
 def _budget(table: str, profile: str) -> PolicyBudget:
-    from experiments.paper.policy import MANISKILL_POLICY_BUDGETS
-
+    """The policies' budget of ``table`` at ``profile``."""
     return (MANISKILL_POLICY_BUDGETS if table == "policy-maniskill" else POLICY_BUDGETS)[profile]
 
 

@@ -51,6 +51,7 @@ from recouple_core.simulators.evaluation import (
 )
 from recouple_core.simulators.maniskill.collection import (
     STATE_EPISODE_STEPS,
+    _init_worker,
     package_versions,
 )
 from recouple_core.simulators.maniskill.oracles import ScriptedOracle, make_env
@@ -132,12 +133,6 @@ PlayJob = tuple[str, str, tuple[int, ...], int]
 def _play_job(job: PlayJob) -> tuple[PlayJob, dict[str, np.ndarray]]:
     task, source, indices, seed = job
     return job, play_episodes(task, source, indices, seed)
-
-
-def _init_worker() -> None:
-    import torch
-
-    torch.set_num_threads(1)
 
 
 def _pool_map(fn: Callable[[Any], Any], jobs: Sequence[Any], workers: int) -> Iterator[Any]:
