@@ -11,9 +11,9 @@ b_1 < b_2 < ...:
    the round (``server/annotation/samplers.py``);
 2. the simulated annotator answers them through ``/queries/next`` and ``/annotation``; each
    answer's random draws (B-Pref's mistake, the reason) are seeded by the pair's content and
-   the run's seed (:func:`judge_pair`), never by the order the service serves the queries in,
-   so every sampler's project gets the same answer to the same pair (round 1 is the same for
-   all of them);
+   the run's seed (:func:`~experiments.simulation.judging.judge_pair`), never by the order
+   the service serves the queries in, so every sampler's project gets the same answer to the
+   same pair (round 1 is the same for all of them);
 3. train a run with ``ensemble_size`` K on all the labels (final weights at the profile's
    budget, nothing held out), promote its version (the first is promoted by the worker);
 4. score the task's validation pairs through ``/score`` with the new model: the accuracy at
@@ -25,7 +25,6 @@ trained exactly as the other samplers' are.
 
 from __future__ import annotations
 
-import hashlib
 import time
 import uuid
 from collections.abc import Callable, Sequence
@@ -36,7 +35,7 @@ import numpy as np
 
 from experiments.active.suites import TaskData, Trajectory
 from experiments.simulation.http_loop import PLACEHOLDER, Api, pair_accuracy, score_http, train
-from recouple_core.synthetic.annotator import Judgement, SegmentTruth, SimulatedAnnotator
+from experiments.simulation.judging import PairJudge
 
 CHOICES = {"a": "left", "b": "right", "equal": "equal", "skip": "skip"}
 
@@ -119,41 +118,6 @@ def create_project(api: Api, data: TaskData, sampler: str, seed: int) -> str:
     return str(api.call("POST", "/projects", json=body)["id"])
 
 
-def trajectory_digest(traj: Trajectory) -> str:
-    """A content key of the trajectory (its observations and actions), the same in every
-    project it is uploaded to (the service's trajectory ids are random)."""
-    digest = hashlib.sha256()
-    for array in (traj.obs, traj.actions):
-        digest.update(np.ascontiguousarray(array, dtype=np.float32).tobytes())
-    return digest.hexdigest()[:32]
-
-
-def judge_pair(
-    annotator: SimulatedAnnotator,
-    left: tuple[str, SegmentTruth],
-    right: tuple[str, SegmentTruth],
-    seed: int,
-) -> Judgement:
-    """The annotator's answer to the served (left, right) pair, each side a (content key,
-    ground truth).
-
-    A function of the unordered pair's content and ``seed`` only: the pair is judged in the
-    order of its keys with a generator seeded by both keys and ``seed``, and the choice turned
-    back to the served sides. So the answer (choice, mistake, reason) to a pair does not depend
-    on which queries were answered before it, nor on which side showed which segment; a pair
-    asked twice under one seed gets the same answer (a mistake on it is the annotator's, every
-    time).
-    """
-    swapped = right[0] < left[0]
-    first, second = (right, left) if swapped else (left, right)
-    key = hashlib.sha256(f"{first[0]}|{second[0]}".encode()).digest()
-    rng = np.random.default_rng([seed, int.from_bytes(key[:8], "little")])
-    judged = annotator.judge(first[1], second[1], rng)
-    if swapped and judged.choice in ("a", "b"):
-        return Judgement("b" if judged.choice == "a" else "a", judged.rationale)
-    return judged
-
-
 def next_query(
     api: Api, pid: str, token: str, timeout: float = 1800.0, poll: float = 0.5
 ) -> dict[str, Any] | None:
@@ -178,22 +142,12 @@ def answer_all(
     api: Api, pid: str, token: str, by_id: dict[str, Trajectory], data: TaskData, seed: int
 ) -> int:
     """The simulated annotator answers every query it is served (each answer seeded by its
-    pair's content and ``seed``: :func:`judge_pair`); returns the labels given."""
-    annotator, answered = data.annotator(), 0
-    digests: dict[str, str] = {}
+    pair's content and ``seed``: :func:`~experiments.simulation.judging.judge_pair`); returns
+    the labels given."""
+    judge, answered = PairJudge(data.annotator(), by_id, seed), 0
     # A skip is an answer but not a label: the budgets count labels (left, right, equal).
-
-    def side(served: dict[str, Any], fps: float) -> tuple[str, SegmentTruth]:
-        traj_id = served["video_url"].split("/trajectories/")[1].split("/")[0]
-        traj = by_id[traj_id]
-        if traj_id not in digests:
-            digests[traj_id] = trajectory_digest(traj)
-        start, steps = round(served["start_time"] * fps), int(served["steps"])
-        return f"{digests[traj_id]}:{start}:{steps}", traj.truth(start, steps)
-
     while query := next_query(api, pid, token):
-        fps = float(query["fps"])
-        judged = judge_pair(annotator, side(query["left"], fps), side(query["right"], fps), seed)
+        judged = judge(query)
         body = {"choice": CHOICES[judged.choice], "rationale": judged.rationale}
         api.call("POST", f"/queries/{query['query_id']}/annotation", token, json=body)
         answered += judged.choice != "skip"

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.simulation.judging import segment_truth
 from recouple_core.dataset import PreferenceData
 from recouple_core.synthetic.annotator import SegmentTruth, SimulatedAnnotator
 
@@ -57,8 +58,7 @@ class Trajectory:
 
     def truth(self, start: int, steps: int) -> SegmentTruth:
         """The ground truth of steps ``[start, start + steps)``."""
-        span = slice(start, start + steps)
-        return SegmentTruth(self.rewards[span], {c: v[span] for c, v in self.features.items()})
+        return segment_truth(self, start, steps)
 
 
 @dataclass(frozen=True)

@@ -139,26 +139,20 @@ def wait_rendered(api: Api, pid: str, timeout: float) -> None:
         time.sleep(0.5)
 
 
-def _side(side: dict[str, Any], by_id: dict[str, Any], fps: float) -> Any:
-    from recouple_core.synthetic.annotator import SegmentTruth
-
-    traj_id = side["video_url"].split("/trajectories/")[1].split("/")[0]
-    ep, start = by_id[traj_id], round(side["start_time"] * fps)
-    span = slice(start, start + side["steps"])
-    return SegmentTruth(ep.rewards[span], {c: v[span] for c, v in ep.features.items()})
-
-
 def annotate(api: Api, pid: str, token: str, by_id: dict[str, Any], task: str, seed: int) -> int:
-    """One simulated annotator answers queries until none is left; returns its answer count."""
+    """One simulated annotator answers queries until none is left; returns its answer count.
+
+    Each answer is a function of the pair's content and the loop's ``seed``
+    (:class:`~experiments.simulation.judging.PairJudge`), not of the order the queries are
+    served in, nor of which of the concurrent annotators is served them.
+    """
+    from experiments.simulation.judging import PairJudge
     from recouple_core.simulators.metaworld import default_annotator, task_spec
 
-    annotator, rng, answered = default_annotator(task_spec(task)), np.random.default_rng(seed), 0
+    judge, answered = PairJudge(default_annotator(task_spec(task)), by_id, seed), 0
     choices = {"a": "left", "b": "right", "equal": "equal", "skip": "skip"}
     while query := api.call("POST", f"/projects/{pid}/queries/next", token, json={})["query"]:
-        fps = float(query["fps"])
-        judged = annotator.judge(
-            _side(query["left"], by_id, fps), _side(query["right"], by_id, fps), rng
-        )
+        judged = judge(query)
         body = {"choice": choices[judged.choice], "rationale": judged.rationale}
         api.call("POST", f"/queries/{query['query_id']}/annotation", token, json=body)
         answered += 1
@@ -180,10 +174,7 @@ def label(
         for i in range(args.annotators)
     ]
     with ThreadPoolExecutor(len(tokens)) as pool:
-        counts = pool.map(
-            lambda it: annotate(api, pid, it[1], by_id, args.task, seed * 1000 + it[0]),
-            enumerate(tokens),
-        )
+        counts = pool.map(lambda token: annotate(api, pid, token, by_id, args.task, seed), tokens)
         return sum(counts)
 
 
