@@ -163,8 +163,8 @@ def test_the_same_labels_train_the_same_model(
 ) -> None:
     first, second = _projects(factory, 40)
     for project in (first, second):
-        # nothing held out: the held-out split is by annotation id (stable within a project)
-        run_id = queue_run(factory, project, holdout_fraction=0.0)
+        # the held-out split is by pair content: the same labels are held out in both
+        run_id = queue_run(factory, project, holdout_fraction=0.25)
         assert run_training(factory, run_id, ctx) is Outcome.SUCCEEDED
     with factory() as session:
         versions = {v.project_id: v for v in session.scalars(sa.select(ModelVersion)).all()}
@@ -175,3 +175,37 @@ def test_the_same_labels_train_the_same_model(
     assert weights[0].keys() == weights[1].keys()
     for key in weights[0]:
         assert torch.equal(weights[0][key], weights[1][key]), key
+
+
+def test_the_same_labels_hold_out_the_same_pairs_and_every_answer_of_a_pair_together(
+    factory: sessionmaker[Session],
+) -> None:
+    trajs, pairs = _pairs(40)
+    # six pairs answered twice, the second time shown the other way round and answered otherwise
+    again = [(tb, sb, ta, sa_, not ab, not al, "other") for ta, sa_, tb, sb, ab, al, _ in pairs[:6]]
+    with factory.begin() as session:
+        first, second = seed_project(session), seed_project(session)
+        _write(session, first, trajs, pairs + again)
+        _write(session, second, trajs, (pairs + again)[::-1])
+    with factory() as session:
+        a = take_snapshot(session, first.project_id, 0.3, fps=10)
+        b = take_snapshot(session, second.project_id, 0.3, fps=10)
+    assert a.holdout is not None and b.holdout is not None
+    assert 0 < a.record["n_holdout"] < 46 and a.record["n_holdout"] == b.record["n_holdout"]
+    for part in ("train", "holdout"):
+        arrays_a, arrays_b = _arrays(getattr(a, part)), _arrays(getattr(b, part))
+        for key, value in arrays_a.items():
+            np.testing.assert_array_equal(value, arrays_b[key], err_msg=f"{part} {key}")
+
+    # a pair's two answers are on one side of the split: the held-out rows' pairs, unordered,
+    # never appear among the training rows'
+    def pairs_of(data: PreferenceData) -> set[bytes]:
+        obs_a, obs_b = np.asarray(data.obs_a), np.asarray(data.obs_b)
+        return {
+            min(x.tobytes(), y.tobytes()) + max(x.tobytes(), y.tobytes())
+            for x, y in zip(obs_a, obs_b, strict=True)
+        }
+
+    held, trained = pairs_of(a.holdout), pairs_of(a.train)
+    assert not held & trained
+    assert len(held) + len(trained) == 40  # the six repeated pairs counted once

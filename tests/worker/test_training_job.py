@@ -17,7 +17,7 @@ from server.db.training_models import (
 )
 from tests.worker.factories import labelled_project, queue_run, seed_project
 from worker.jobs.claims import ClaimLost, claim_run, update_progress
-from worker.jobs.snapshot import is_held_out
+from worker.jobs.snapshot import is_held_out, pair_key
 from worker.jobs.training import JobContext, Outcome, run_training
 
 
@@ -56,12 +56,14 @@ def test_run_trains_registers_and_promotes_the_first_model(
 
 
 def test_held_out_split_is_stable_and_about_the_requested_share() -> None:
-    import uuid
-
-    ids = [uuid.UUID(int=i * 7919 + 1) for i in range(2000)]
-    share = np.mean([is_held_out(i, 0.2) for i in ids])
+    keys = [
+        pair_key((f"h{i % 50}", i, i + 8), (f"h{i % 7}", 2 * i, 2 * i + 8)) for i in range(2000)
+    ]
+    share = np.mean([is_held_out(k, 0.2) for k in keys])
     assert 0.17 < share < 0.23
-    assert [is_held_out(i, 0.2) for i in ids] == [is_held_out(i, 0.2) for i in ids]
+    assert [is_held_out(k, 0.2) for k in keys] == [is_held_out(k, 0.2) for k in keys]
+    assert pair_key(("x", 0, 8), ("y", 4, 12)) == pair_key(("y", 4, 12), ("x", 0, 8))
+    assert pair_key(("x", 0, 8), ("y", 4, 12)) != pair_key(("x", 0, 8), ("y", 5, 13))
 
 
 def test_a_redelivered_run_is_a_no_op(factory: sessionmaker[Session], ctx: JobContext) -> None:

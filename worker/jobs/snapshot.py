@@ -5,9 +5,14 @@ spans, then when the answer was given), never in the order of random ids, so the
 make the same training set, and a seeded run the same model, whatever ids the rows drew and
 whatever order the queries were served in.
 
-The held-out split is a pure function of each annotation's id, so every run of a project
-holds out the same labels (those it has): a new model and the active one are compared on
-labels neither was trained on.
+The held-out split is a pure function of each label's pair content (:func:`pair_key`: the two
+segments' trajectory content hashes and spans, unordered), so every run of a project holds out
+the same labels (those it has), and a new model and the active one are compared on labels
+neither was trained on; two projects holding the same labels hold out the same ones; and every
+answer to one pair (several annotators, a pair asked again) falls on the same side, so a
+held-out pair was never trained on under another annotator's answer. (Until 2026-12, the split
+was by annotation id: a project's earlier versions may have been trained on labels that the
+content split now holds out.)
 """
 
 from __future__ import annotations
@@ -47,9 +52,17 @@ class LabelSnapshot:
     record: dict[str, Any]
 
 
-def is_held_out(annotation_id: uuid.UUID, fraction: float) -> bool:
-    """Whether this label belongs to the project's held-out share (stable across runs)."""
-    bucket = int(hashlib.sha256(annotation_id.bytes).hexdigest()[:8], 16) % 10_000
+def pair_key(a: tuple[str, int, int], b: tuple[str, int, int]) -> str:
+    """The unordered pair's content key, from each segment's (trajectory content hash, start,
+    end): the same for (a, b) and (b, a), whatever ids the rows drew."""
+    first, second = sorted((a, b))
+    return f"{first[0]}:{first[1]}:{first[2]}|{second[0]}:{second[1]}:{second[2]}"
+
+
+def is_held_out(key: str, fraction: float) -> bool:
+    """Whether a label of the pair with content ``key`` (:func:`pair_key`) belongs to the
+    held-out share (stable across runs and projects)."""
+    bucket = int(hashlib.sha256(key.encode()).hexdigest()[:8], 16) % 10_000
     return bucket < round(fraction * 10_000)
 
 
@@ -104,7 +117,7 @@ LABEL_ORDER = (
 
 def _label_rows(session: Session, project_id: uuid.UUID) -> list[Any]:
     stmt = (
-        sa.select(Annotation, _SEG_A, _SEG_B)
+        sa.select(Annotation, _SEG_A, _SEG_B, _TRAJ_A.content_hash, _TRAJ_B.content_hash)
         .join(Query, Query.id == Annotation.query_id)
         .join(_SEG_A, _SEG_A.id == Query.segment_a_id)
         .join(_SEG_B, _SEG_B.id == Query.segment_b_id)
@@ -129,11 +142,16 @@ def take_snapshot(
         raise SnapshotError(f"project {project_id} does not exist")
     keep = label_filter(session, project, fps or get_settings().video_fps)
     rows = [r for r in _label_rows(session, project_id) if keep.keeps(r[0])]
-    held = [is_held_out(r[0].id, holdout_fraction) for r in rows]
+    held = [
+        is_held_out(
+            pair_key((r[3], r[1].start, r[1].end), (r[4], r[2].start, r[2].end)), holdout_fraction
+        )
+        for r in rows
+    ]
     train_rows = [r for r, h in zip(rows, held, strict=True) if not h]
     if not train_rows:
         raise SnapshotError(f"project has {len(rows)} labels, none left to train on")
-    arrays = trajectory_arrays(session, {s.trajectory_id for r in rows for s in r[1:]})
+    arrays = trajectory_arrays(session, {s.trajectory_id for r in rows for s in r[1:3]})
     hold_rows = [r for r, h in zip(rows, held, strict=True) if h]
     ids = [str(r[0].id) for r in rows]
     digest = hashlib.sha256()
@@ -148,6 +166,7 @@ def take_snapshot(
         "n_train": len(train_rows),
         "n_holdout": len(hold_rows),
         "holdout_fraction": holdout_fraction,
+        "holdout_split": "pair-content",
         "excluded_annotators": sorted(str(a) for a in keep.excluded_annotators),
     }
     train = _dataset(project, train_rows, arrays)
