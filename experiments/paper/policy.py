@@ -186,9 +186,11 @@ def train_policy(
     workers: int = 2,
     progress: bool = False,
     suite: str = "metaworld",
+    eval_seed: int | None = None,
 ) -> dict[str, Any]:
     """Train one policy of ``algo`` (``iql`` or ``bc``) on ``data``, save it to ``out`` and
-    evaluate the final policy on ``budget.episodes`` episodes seeded ``EVAL_SEED + seed``.
+    evaluate the final policy on ``budget.episodes`` episodes seeded ``eval_seed`` (default
+    ``EVAL_SEED + seed``, the tables' episodes; a diagnosis uses other ones).
 
     ``suite`` says where: ``metaworld`` (``task`` there, the observation the data records) or
     ``maniskill`` (the colour-swapped ``task``, :mod:`recouple_core.simulators.maniskill.play`).
@@ -200,7 +202,7 @@ def train_policy(
         evaluations).
     """
     observation = str(data.meta.get("observation", "goal-hidden"))
-    eval_seed = EVAL_SEED + seed
+    eval_seed = EVAL_SEED + seed if eval_seed is None else eval_seed
     evaluate_final, evaluator = _evaluation(suite, task, budget, eval_seed, workers, observation)
     evaluation = None
     if budget.eval_every:

@@ -1,0 +1,160 @@
+"""Why IQL with the environment reward does not beat BC on the swapped ManiSkill tasks.
+
+The policy table's first check (``recouple bench paper --table policy-maniskill``) needs IQL
+with the environment reward to beat BC on the same play data; at the quick budget it does not
+(results/policy_maniskill/findings.md). This script separates the two explanations:
+
+- **imitation itself is too weak at this budget and width**: then BC on the intended oracle's
+  episodes alone (the best any reweighting of the data can do by imitation) is low too;
+- **IQL does not find the good actions in the mix**: then BC on the intended episodes, or on
+  the episodes that succeed (filtered BC, "%BC": it reads the environment reward, as IQL does),
+  is well above IQL.
+
+Variants, each trained by the table's own code (``train_policy``, quick budget unless
+``--steps``/``--hidden``) on the task's play data (docs/offline_rl.md):
+
+- ``bc-all``: BC on all 1000 episodes (the table's BC);
+- ``bc-intended``: BC on the 250 episodes of the oracle on the larger cube;
+- ``bc-success``: BC on the episodes whose environment return is above 0 (any source);
+- ``iql-env``: IQL with the environment reward, min-max normalised (the table's check).
+
+Every policy is evaluated on ``--episodes`` episodes seeded ``DIAGNOSIS_SEED + seed``: other
+episodes than the table's (``EVAL_SEED + seed``), so that nothing reported in the table is
+chosen on what this measures. Writes OUT/diagnosis.csv and OUT/diagnosis.md.
+
+    python bench/policy_maniskill_diagnosis.py --tasks pull --seeds 1 --data-dir /work/data \\
+        --out results/policy_maniskill/diagnosis
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from experiments.paper.policy import train_policy
+from experiments.paper.policy_table import policy_setting
+from experiments.paper.tables import BUDGETS, TableContext
+from recouple_core.offline.transitions import TransitionData
+
+DIAGNOSIS_SEED = 5000
+VARIANTS = ("bc-all", "bc-intended", "bc-success", "iql-env")
+
+
+def episodes_where(data: TransitionData, keep: np.ndarray) -> TransitionData:
+    """The transitions of the episodes (in file order) for which ``keep`` is true."""
+    bounds = data.episode_bounds()
+    rows = np.concatenate([np.arange(a, b) for (a, b), k in zip(bounds, keep, strict=True) if k])
+    env = data.env_rewards[rows] if len(data.env_rewards) else data.env_rewards
+    return replace(
+        data,
+        obs=data.obs[rows],
+        actions=data.actions[rows],
+        rewards=data.rewards[rows],
+        next_obs=data.next_obs[rows],
+        episode=data.episode[rows],
+        env_rewards=env,
+        meta={**data.meta, "episodes_kept": int(keep.sum())},
+    )
+
+
+def variant_data(data: TransitionData, variant: str) -> TransitionData:
+    """The play data the variant trains on."""
+    per = data.meta["composition"]
+    sources = np.repeat(np.array(list(per)), list(per.values()))
+    returns = np.array([data.env_rewards[a:b].sum() for a, b in data.episode_bounds()])
+    if variant == "bc-intended":
+        return episodes_where(data, sources == "intended")
+    if variant == "bc-success":
+        return episodes_where(data, returns > 0)
+    if variant in ("bc-all", "iql-env"):
+        return data
+    raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--tasks", default="pull")
+    parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--episodes", type=int, default=40, help="evaluation episodes")
+    parser.add_argument("--steps", type=int, help="updates (default: the quick budget's)")
+    parser.add_argument("--hidden", help="widths, e.g. 256,256 (default: the quick budget's)")
+    parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    ctx = TableContext(args.data_dir, "quick", BUDGETS["quick"], True)
+    setting = policy_setting(
+        "policy-maniskill", ctx, observation="state", workers=args.workers,
+        tasks=args.tasks.split(","),
+    )  # fmt: skip
+    budget = replace(setting.budget, episodes=args.episodes)
+    if args.steps:
+        budget = replace(budget, steps=args.steps)
+    if args.hidden:
+        budget = replace(budget, hidden=tuple(int(h) for h in args.hidden.split(",")))
+    rows: list[dict[str, Any]] = []
+    args.out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    with tempfile.TemporaryDirectory() as tmp:
+        for task, play in setting.plays.items():
+            for variant in args.variants.split(","):
+                data = variant_data(play, variant)
+                for seed in range(args.seeds):
+                    out = Path(tmp) / f"{task}-{variant}-{seed}.pt"
+                    result = train_policy(
+                        data, variant.split("-")[0], seed, budget, out,
+                        task=task, workers=args.workers, progress=True, suite="maniskill",
+                        eval_seed=DIAGNOSIS_SEED + seed,
+                    )  # fmt: skip
+                    row = {
+                        "task": task,
+                        "variant": variant,
+                        "seed": seed,
+                        "episodes_trained": len(data.episode_bounds()),
+                        "success": result["success"],
+                        "train_s": result["train_s"],
+                    }
+                    rows.append(row)
+                    print(row, flush=True)
+                    with (args.out / "diagnosis.csv").open("w", newline="") as fh:
+                        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+                        writer.writeheader()
+                        writer.writerows(rows)
+    lines = [
+        "# Why IQL with the environment reward does not beat BC (ManiSkill, swapped tasks)",
+        "",
+        f"Command: `python {' '.join(sys.argv)}` ({(time.time() - start) / 60:.1f} min). "
+        f"{budget.steps} updates at {list(budget.hidden)}; each policy evaluated on "
+        f"{args.episodes} episodes seeded {DIAGNOSIS_SEED} + seed (not the table's episodes).",
+        "",
+        "| task | variant | episodes trained on | success (mean ± std over seeds) | per seed |",
+        "|---|---|---|---|---|",
+    ]
+    for task in setting.plays:
+        for variant in args.variants.split(","):
+            runs = [r for r in rows if r["task"] == task and r["variant"] == variant]
+            success = np.array([r["success"] for r in runs])
+            lines.append(
+                f"| {task} | {variant} | {runs[0]['episodes_trained']} | "
+                f"{success.mean():.3f} ± {success.std():.3f} | "
+                + ", ".join(f"{s:.3f}" for s in success)
+                + " |"
+            )
+    (args.out / "diagnosis.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
