@@ -6,9 +6,13 @@ validation accuracy (each project labelled that many pairs); the table gives its
 over seeds. "Labels to reach uniform's final accuracy" reads the mean curve: the smallest
 budget where a sampler's mean accuracy is at least uniform's mean accuracy at the largest
 budget (">" when it never gets there), over the seeds both have there, and its saving
-against that budget; beside it, on how many of those seeds the sampler reached the same seed's
-uniform final accuracy with at least 30% fewer labels. The goal of issue 16 is a saving of at
-least 30% on at least one suite.
+against the labels uniform itself needs to get there (the first budget where uniform's mean
+curve reaches its own final value: the last budget, or an earlier one when uniform's curve is
+flat or falls at the end; round 1 is uniform for every sampler, so no sampler can save labels
+against a uniform that is already there at the first budget); beside it, on how many of those
+seeds the sampler reached the same seed's uniform final accuracy with at least 30% fewer labels
+than that seed's uniform needed. The goal of issue 16 is a saving of at least 30% on at least
+one suite.
 """
 
 from __future__ import annotations
@@ -135,11 +139,14 @@ class Reach:
     labels: int | None  # None: not reached within the budgets
     seed_wins: int = 0  # seeds on which the sampler reached that seed's uniform final accuracy
     seeds: int = 0  # with at least GOAL fewer labels, of the seeds both curves have
+    uniform_labels: int | None = None  # labels uniform needs to reach the target (None: final)
 
     @property
     def saving(self) -> float | None:
-        """1 - labels / final budget."""
-        return None if self.labels is None else 1.0 - self.labels / self.final_budget
+        """1 - labels / the labels uniform needs to reach the target."""
+        if self.labels is None:
+            return None
+        return 1.0 - self.labels / (self.uniform_labels or self.final_budget)
 
 
 def reaches(all_curves: Sequence[Curve]) -> list[Reach]:
@@ -157,17 +164,21 @@ def reaches(all_curves: Sequence[Curve]) -> list[Reach]:
             if not seeds:
                 continue
             target = float(np.mean([_at(uniform, final, s) for s in seeds]))
-            hit = [
-                b
-                for b in sorted(c.by_budget)
-                if all(s in _seeds_at(c, b) for s in seeds)
-                and np.mean([_at(c, b, s) for s in seeds]) >= target
-            ]
+            hit, own = _first_reach(c, seeds, target), _first_reach(uniform, seeds, target)
             wins, _ = _seed_wins(uniform, c, final)
-            out.append(
-                Reach(c.suite, c.sampler, target, final, hit[0] if hit else None, wins, len(seeds))
-            )
+            out.append(Reach(c.suite, c.sampler, target, final, hit, wins, len(seeds), own))
     return out
+
+
+def _first_reach(curve: Curve, seeds: Sequence[int], target: float) -> int | None:
+    """The first budget where ``curve``'s mean over ``seeds`` (all present) is >= target."""
+    hit = [
+        b
+        for b in sorted(curve.by_budget)
+        if all(s in _seeds_at(curve, b) for s in seeds)
+        and np.mean([_at(curve, b, s) for s in seeds]) >= target
+    ]
+    return hit[0] if hit else None
 
 
 def _seeds_at(curve: Curve, budget: int) -> set[int]:
@@ -185,7 +196,8 @@ def _common_seeds(uniform: Curve, curve: Curve, final: int) -> list[int]:
 
 def _seed_wins(uniform: Curve, curve: Curve, final: int) -> tuple[int, int]:
     """Seeds on which ``curve`` reaches uniform's final accuracy of the same seed with at
-    least :data:`GOAL` fewer labels, and the seeds both have at the final budget."""
+    least :data:`GOAL` fewer labels than that seed's uniform needed, and the seeds both have at
+    the final budget."""
     if uniform.by_seed is None or curve.by_seed is None:
         return 0, 0
     seeds = _common_seeds(uniform, curve, final)
@@ -193,7 +205,8 @@ def _seed_wins(uniform: Curve, curve: Curve, final: int) -> tuple[int, int]:
     for seed in seeds:
         target = uniform.by_seed[final][seed]
         hit = [b for b, v in sorted(curve.by_seed.items()) if seed in v and v[seed] >= target]
-        wins += bool(hit) and 1.0 - hit[0] / final >= GOAL
+        own = [b for b, v in sorted(uniform.by_seed.items()) if seed in v and v[seed] >= target]
+        wins += bool(hit) and 1.0 - hit[0] / own[0] >= GOAL
     return wins, len(seeds)
 
 
@@ -269,15 +282,16 @@ def markdown(
     found = reaches(all_curves)
     lines += ["", "## Labels per task to reach uniform's final accuracy", ""]
     lines.append(
-        "| suite | sampler | target (uniform at its last budget) | labels | saving "
-        f"| seeds saving ≥ {GOAL:.0%} (each against its own uniform) |"
+        "| suite | sampler | target (uniform at its last budget) | labels | uniform's labels "
+        f"| saving | seeds saving ≥ {GOAL:.0%} (each against its own uniform) |"
     )
-    lines.append("|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|")
     for r in found:
         labels = str(r.labels) if r.labels is not None else f"> {r.final_budget}"
         saving = f"{r.saving:.0%}" if r.saving is not None else "-"
+        own = r.uniform_labels or r.final_budget
         lines.append(
-            f"| {r.suite} | {r.sampler} | {r.target:.3f} | {labels} | {saving} "
+            f"| {r.suite} | {r.sampler} | {r.target:.3f} | {labels} | {own} | {saving} "
             f"| {r.seed_wins} of {r.seeds} |"
         )
     floors = noise_floor(all_curves)

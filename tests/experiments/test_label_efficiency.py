@@ -133,6 +133,21 @@ def test_the_report_reads_labels_to_reach_uniforms_final_accuracy(tmp_path: Path
     assert "goal met" in verdict(list(found.values())) and "disagreement" in verdict(
         list(found.values())
     )
+    # uniform's curve already at its final accuracy at the first budget (flat): round 1, which
+    # is uniform for every sampler, reaches it too, and that is no saving
+    flat = [0.80, 0.79, 0.80, 0.81, 0.80]
+    better = [0.80, 0.84, 0.85, 0.86, 0.87]
+    flat_points = [
+        point(name, seed, b, a, task)
+        for seed in (0, 1)
+        for task in ("push", "push-wall")
+        for name, acc in (("uniform", flat), ("disagreement", better))
+        for b, a in zip(budgets, acc, strict=True)
+    ]
+    on_flat = {r.sampler: r for r in reaches(curves(flat_points, budgets, tasks))}
+    assert on_flat["disagreement"].labels == 100 and on_flat["disagreement"].uniform_labels == 100
+    assert on_flat["disagreement"].saving == 0.0 and on_flat["disagreement"].seed_wins == 0
+    assert "NOT met" in verdict(list(on_flat.values()))
     just_short = Reach("metaworld", "disagreement", 0.75, 500, 400)  # 20% fewer
     assert "NOT met" in verdict([just_short])
     lone = Reach("maniskill", "information-gain", 0.56, 400, 200, seed_wins=1, seeds=1)
@@ -149,7 +164,7 @@ def test_the_report_reads_labels_to_reach_uniforms_final_accuracy(tmp_path: Path
     assert paired["uniform"].seeds == 2 and paired["disagreement"].labels == 300
     paths = write_report(points, budgets, tasks, tmp_path, ["# test"])
     text = paths["md"].read_text()
-    assert "| metaworld | disagreement | 0.750 | 300 | 40% | 2 of 2 |" in text
+    assert "| metaworld | disagreement | 0.750 | 300 | 500 | 40% | 2 of 2 |" in text
     assert paths["png"].stat().st_size > 1000 and markdown(points, budgets, tasks, []).count("\n")
 
 
