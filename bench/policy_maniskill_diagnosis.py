@@ -16,7 +16,16 @@ Variants, each trained by the table's own code (``train_policy``, quick budget u
 - ``bc-all``: BC on all 1000 episodes (the table's BC);
 - ``bc-intended``: BC on the 250 episodes of the oracle on the larger cube;
 - ``bc-success``: BC on the episodes whose environment return is above 0 (any source);
-- ``iql-env``: IQL with the environment reward, min-max normalised (the table's check).
+- ``iql-env``: IQL with the environment reward, min-max normalised (the table's check);
+- ``iql-env-sparse``: the same with the IQL paper's settings for its sparse-reward goal-reaching
+  tasks (AntMaze: expectile 0.9, inverse temperature 10) instead of the release's (0.7, 3),
+  chosen from that paper, not from any result here.
+
+For the IQL variants, what the trained critic makes of the play data (no episode is rolled
+out for it): per source, the mean advantage Q̄(s, a) − V(s) of its transitions, the mean of
+the actor's weights exp(β·adv) (clipped at 100), and the share of its transitions at the clip.
+If the intended oracle's transitions do not weigh more than the other cube's, the actor is
+told nothing that BC on all the data is not.
 
 Every policy is evaluated on ``--episodes`` episodes seeded ``DIAGNOSIS_SEED + seed``: other
 episodes than the table's (``EVAL_SEED + seed``), so that nothing reported in the table is
@@ -46,7 +55,9 @@ from experiments.paper.tables import BUDGETS, TableContext
 from recouple_core.offline.transitions import TransitionData
 
 DIAGNOSIS_SEED = 5000
-VARIANTS = ("bc-all", "bc-intended", "bc-success", "iql-env")
+VARIANTS = ("bc-all", "bc-intended", "bc-success", "iql-env", "iql-env-sparse")
+CRITIC = ("adv", "weight", "clipped")
+SPARSE = {"expectile": 0.9, "beta": 10.0}  # IQL (Kostrikov et al., 2022), AntMaze
 
 
 def episodes_where(data: TransitionData, keep: np.ndarray) -> TransitionData:
@@ -75,9 +86,38 @@ def variant_data(data: TransitionData, variant: str) -> TransitionData:
         return episodes_where(data, sources == "intended")
     if variant == "bc-success":
         return episodes_where(data, returns > 0)
-    if variant in ("bc-all", "iql-env"):
+    if variant in ("bc-all", "iql-env", "iql-env-sparse"):
         return data
     raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+
+
+def critic_by_source(data: TransitionData) -> Any:
+    """An ``inspect`` for :func:`train_policy`: the trained IQL's advantages and weights on
+    ``data``'s transitions, by play source."""
+    from recouple_core.policy.losses import awr_weights
+
+    per = data.meta["composition"]
+    bounds = data.episode_bounds()
+    sources = np.repeat(np.array(list(per)), list(per.values()))
+    steps = np.repeat(sources, [b - a for a, b in bounds])
+
+    @torch.no_grad()
+    def inspect(iql: Any) -> dict[str, Any]:
+        obs, act = torch.as_tensor(data.obs), torch.as_tensor(data.actions)
+        adv = iql.q_target(obs, act).min(0).values - iql.value(obs)
+        weight = awr_weights(adv, iql.config.beta, iql.config.max_weight).numpy()
+        adv_np = adv.numpy()
+        out: dict[str, Any] = {}
+        for source in per:
+            mask = steps == source
+            out[f"adv_{source}"] = round(float(adv_np[mask].mean()), 3)
+            out[f"weight_{source}"] = round(float(weight[mask].mean()), 2)
+            out[f"clipped_{source}"] = round(
+                float((weight[mask] >= iql.config.max_weight).mean()), 3
+            )
+        return out
+
+    return inspect
 
 
 def main() -> int:
@@ -112,10 +152,13 @@ def main() -> int:
                 data = variant_data(play, variant)
                 for seed in range(args.seeds):
                     out = Path(tmp) / f"{task}-{variant}-{seed}.pt"
+                    iql = variant.startswith("iql")
                     result = train_policy(
                         data, variant.split("-")[0], seed, budget, out,
                         task=task, workers=args.workers, progress=True, suite="maniskill",
                         eval_seed=DIAGNOSIS_SEED + seed,
+                        overrides=SPARSE if variant == "iql-env-sparse" else None,
+                        inspect=critic_by_source(data) if iql else None,
                     )  # fmt: skip
                     row = {
                         "task": task,
@@ -124,11 +167,13 @@ def main() -> int:
                         "episodes_trained": len(data.episode_bounds()),
                         "success": result["success"],
                         "train_s": result["train_s"],
+                        **{k: v for k, v in result.items() if k.split("_")[0] in CRITIC},
                     }
                     rows.append(row)
                     print(row, flush=True)
                     with (args.out / "diagnosis.csv").open("w", newline="") as fh:
-                        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+                        names = list(dict.fromkeys(k for r in rows for k in r))
+                        writer = csv.DictWriter(fh, fieldnames=names, restval="")
                         writer.writeheader()
                         writer.writerows(rows)
     lines = [
@@ -151,6 +196,29 @@ def main() -> int:
                 + ", ".join(f"{s:.3f}" for s in success)
                 + " |"
             )
+    critic = [r for r in rows if "adv_intended" in r]
+    if critic:
+        sources = [k[4:] for k in critic[0] if k.startswith("adv_")]
+        lines += [
+            "",
+            "What the trained critics make of the play data (mean over seeds): mean advantage "
+            "/ mean weight / share of transitions at the clip, by play source.",
+            "",
+            "| task | variant | " + " | ".join(sources) + " |",
+            "|---|---|" + "---|" * len(sources),
+        ]
+        for task in setting.plays:
+            for variant in args.variants.split(","):
+                runs = [r for r in critic if r["task"] == task and r["variant"] == variant]
+                if runs:
+                    cells = [
+                        " / ".join(
+                            f"{np.mean([r[f'{k}_{s}'] for r in runs]):.{d}f}"
+                            for k, d in (("adv", 2), ("weight", 1), ("clipped", 2))
+                        )
+                        for s in sources
+                    ]
+                    lines.append(f"| {task} | {variant} | " + " | ".join(cells) + " |")
     (args.out / "diagnosis.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

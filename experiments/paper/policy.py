@@ -187,10 +187,14 @@ def train_policy(
     progress: bool = False,
     suite: str = "metaworld",
     eval_seed: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    inspect: Callable[[Any], dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Train one policy of ``algo`` (``iql`` or ``bc``) on ``data``, save it to ``out`` and
     evaluate the final policy on ``budget.episodes`` episodes seeded ``eval_seed`` (default
-    ``EVAL_SEED + seed``, the tables' episodes; a diagnosis uses other ones).
+    ``EVAL_SEED + seed``, the tables' episodes; a diagnosis uses other ones). A diagnosis may
+    also change the config (``overrides``: fields of :class:`IQLConfig` or :class:`BCConfig`)
+    and read the trained learner (``inspect``: its returned entries join the result).
 
     ``suite`` says where: ``metaworld`` (``task`` there, the observation the data records) or
     ``maniskill`` (the colour-swapped ``task``, :mod:`recouple_core.simulators.maniskill.play`).
@@ -211,16 +215,16 @@ def train_policy(
     rng = seed_everything(seed)
     start = time.time()
     config: IQLConfig | BCConfig
+    learner: Any
     if algo == "iql":
-        config = IQLConfig(steps=budget.steps, hidden=budget.hidden)
-        iql, history = train_iql(data, config, rng, progress=progress, evaluation=evaluation)
-        actor = iql.actor
+        config = IQLConfig(steps=budget.steps, hidden=budget.hidden, **(overrides or {}))
+        learner, history = train_iql(data, config, rng, progress=progress, evaluation=evaluation)
     elif algo == "bc":
-        config = BCConfig(steps=budget.steps, hidden=budget.hidden)
-        bc, history = train_bc(data, config, rng, progress=progress, evaluation=evaluation)
-        actor = bc.actor
+        config = BCConfig(steps=budget.steps, hidden=budget.hidden, **(overrides or {}))
+        learner, history = train_bc(data, config, rng, progress=progress, evaluation=evaluation)
     else:
         raise ValueError(f"algo: expected 'iql' or 'bc', got {algo!r}")
+    actor = learner.actor
     train_s = time.time() - start
     curve = evaluation.records if evaluation is not None else []
     path = save_policy(
@@ -251,6 +255,7 @@ def train_policy(
         "train_s": round(train_s, 1),
         "eval_s": round(eval_s, 1),
         "curve": curve,
+        **(inspect(learner) if inspect is not None else {}),
     }
 
 
