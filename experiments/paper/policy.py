@@ -212,34 +212,10 @@ def train_policy(
     if budget.eval_every:
         evaluate = evaluator(out.parent / f".{out.name}-snapshot")
         evaluation = PeriodicEvaluation(budget.eval_every, evaluate, echo=progress)
-    rng = seed_everything(seed)
-    start = time.time()
-    config: IQLConfig | BCConfig
-    learner: Any
-    if algo == "iql":
-        config = IQLConfig(steps=budget.steps, hidden=budget.hidden, **(overrides or {}))
-        learner, history = train_iql(data, config, rng, progress=progress, evaluation=evaluation)
-    elif algo == "bc":
-        config = BCConfig(steps=budget.steps, hidden=budget.hidden, **(overrides or {}))
-        learner, history = train_bc(data, config, rng, progress=progress, evaluation=evaluation)
-    else:
-        raise ValueError(f"algo: expected 'iql' or 'bc', got {algo!r}")
-    actor = learner.actor
-    train_s = time.time() - start
-    curve = evaluation.records if evaluation is not None else []
-    path = save_policy(
-        out,
-        actor,
-        algorithm=algo,
-        extra={
-            "train": config.to_dict(),
-            "seed": seed,
-            "observation": observation,
-            "data": {"meta": dict(data.meta), "n_transitions": data.n_transitions},
-            "history": history,
-            "evaluations": curve,
-        },
+    learner, path, train_s = fit_policy(
+        data, algo, seed, budget, out, progress=progress, evaluation=evaluation, overrides=overrides
     )
+    curve = evaluation.records if evaluation is not None else []
     if curve and curve[-1]["step"] == budget.steps:
         # The curve's last point is this policy on the same episodes: no second evaluation.
         final, eval_s = curve[-1], 0.0
@@ -257,6 +233,71 @@ def train_policy(
         "curve": curve,
         **(inspect(learner) if inspect is not None else {}),
     }
+
+
+def fit_policy(
+    data: TransitionData,
+    algo: str,
+    seed: int,
+    budget: PolicyBudget,
+    out: Path,
+    *,
+    device: str = "cpu",
+    progress: bool = False,
+    evaluation: PeriodicEvaluation | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> tuple[Any, Path, float]:
+    """Train one policy of ``algo`` on ``data`` from ``seed`` and save its actor to ``out``.
+
+    :func:`train_policy`'s seeding, configuration and checkpoint without its evaluation, so
+    that a policy can be trained where no simulator is (the device kit's policy jobs).
+
+    Args:
+        data: The transitions, their reward column the one the learner uses.
+        algo: ``iql`` or ``bc``.
+        seed: Training seed.
+        budget: Updates (``steps``) and hidden widths of the networks.
+        out: The checkpoint directory (replaced).
+        device: Torch device of the learner (unless ``overrides`` names one).
+        progress: Show a progress bar.
+        evaluation: Periodic evaluation of the actor (its records join the checkpoint).
+        overrides: Fields of :class:`IQLConfig` or :class:`BCConfig` to change.
+
+    Returns:
+        The trained learner, the checkpoint's path and the training seconds.
+
+    Raises:
+        ValueError: ``algo`` is neither ``iql`` nor ``bc``.
+    """
+    observation = str(data.meta.get("observation", "goal-hidden"))
+    fields = {"device": device, **(overrides or {})}
+    rng = seed_everything(seed)
+    start = time.time()
+    config: IQLConfig | BCConfig
+    learner: Any
+    if algo == "iql":
+        config = IQLConfig(steps=budget.steps, hidden=budget.hidden, **fields)
+        learner, history = train_iql(data, config, rng, progress=progress, evaluation=evaluation)
+    elif algo == "bc":
+        config = BCConfig(steps=budget.steps, hidden=budget.hidden, **fields)
+        learner, history = train_bc(data, config, rng, progress=progress, evaluation=evaluation)
+    else:
+        raise ValueError(f"algo: expected 'iql' or 'bc', got {algo!r}")
+    train_s = time.time() - start
+    path = save_policy(
+        out,
+        learner.actor,
+        algorithm=algo,
+        extra={
+            "train": config.to_dict(),
+            "seed": seed,
+            "observation": observation,
+            "data": {"meta": dict(data.meta), "n_transitions": data.n_transitions},
+            "history": history,
+            "evaluations": evaluation.records if evaluation is not None else [],
+        },
+    )
+    return learner, path, train_s
 
 
 def _evaluation(

@@ -240,15 +240,32 @@ def run_seed(
     for method in MULTI_TASK_METHODS:
         if f"iql-{method}" not in methods:
             continue
-        scorer, accuracies = reward_models(setting, method, seed, encoder, device)
-        for task, play in setting.plays.items():
-            # The model scores the observations it was trained on (Meta-World: the goal
-            # hidden); the policy learns from the same transitions as it observes them.
-            seen = reward_model_view(play) if setting.suite == "metaworld" else play
-            scored = relabel(scorer, seen, source=f"{method} seed {seed}")
-            relabelled = play.with_rewards(scored.rewards, relabelled=scored.meta["relabelled"])
+        plays, accuracies = relabelled_plays(setting, method, seed, encoder, device)
+        for task, relabelled in plays.items():
             policy(task, f"iql-{method}", relabelled, "iql", accuracies[task])
     return rows
+
+
+def relabelled_plays(
+    setting: PolicySetting, method: str, seed: int, encoder: LanguageEncoder, device: str
+) -> tuple[dict[str, Any], dict[str, float]]:
+    """Every policy task's play data relabelled by ``method``'s reward model of seed ``seed``.
+
+    One model (:func:`reward_models`) serves every task. The model scores the observations it
+    was trained on (Meta-World: the goal hidden); the policy learns from the same transitions
+    as it observes them.
+
+    Returns:
+        Task → its play data with the model's min-max normalised rewards, and task → the
+        model's OOD reward accuracy there.
+    """
+    scorer, accuracies = reward_models(setting, method, seed, encoder, device)
+    plays = {}
+    for task, play in setting.plays.items():
+        seen = reward_model_view(play) if setting.suite == "metaworld" else play
+        scored = relabel(scorer, seen, source=f"{method} seed {seed}")
+        plays[task] = play.with_rewards(scored.rewards, relabelled=scored.meta["relabelled"])
+    return plays, accuracies
 
 
 def correlations(rows: Sequence[Mapping[str, Any]]) -> dict[str, float]:
