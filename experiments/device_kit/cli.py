@@ -1,4 +1,5 @@
-"""``recouple bench device pack|run`` and ``python -m experiments.device_kit pack|run``."""
+"""``recouple bench device STEP`` and ``python -m experiments.device_kit STEP``: ``pack``, ``run``
+and the policy table's ``policy-pack``, ``policy-run`` and ``policy-eval``."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ def _description() -> str | None:
 
 
 def add_parsers(bench: Any) -> None:
-    """Add ``device pack|run`` to a ``bench`` subparsers action.
+    """Add ``device pack|run|policy-pack|policy-run|policy-eval`` to a ``bench`` subparsers action.
 
     Args:
         bench: The action that ``argparse.ArgumentParser.add_subparsers`` returned.
@@ -58,6 +59,45 @@ def add_parsers(bench: Any) -> None:
         help="device checks before the jobs (quick: without the paper-shaped image timing)",
     )
     run.set_defaults(handler=_run_run, command_line="recouple " + " ".join(sys.argv[1:]))
+    _add_policy_parsers(device)
+
+
+def _add_policy_parsers(device: Any) -> None:
+    """``policy-pack``, ``policy-run`` and ``policy-eval``: the ManiSkill policy table."""
+    command_line = "recouple " + " ".join(sys.argv[1:])
+    pack = device.add_parser(
+        "policy-pack", help="train the policy-maniskill table's reward models, pack its play data"
+    )
+    pack.add_argument("--profile", default="paper", choices=list(BUDGETS))
+    pack.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1")
+    pack.add_argument("--tasks", default="pick,pull", help="comma-separated policy tasks")
+    pack.add_argument("--out", type=Path, required=True, help="kit directory")
+    pack.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
+    pack.add_argument("--encoder", default="minilm", help="minilm (default), hf:PATH or hashing:D")
+    pack.add_argument("--device", default="cpu", help="torch device of the reward models")
+    pack.add_argument("--workers", type=int, default=2, help="play-data collection processes")
+    pack.add_argument("--quiet", action="store_true")
+    pack.set_defaults(handler=_run_policy_pack)
+    run = device.add_parser("policy-run", help="train a policy kit's jobs before a deadline")
+    run.add_argument("kit", type=Path)
+    run.add_argument("--out", type=Path, required=True, help="run directory")
+    run.add_argument("--seeds", type=int, help="training seeds 0..N-1 (default: the kit's)")
+    run.add_argument("--device", default="cuda")
+    run.add_argument("--workers", type=int, default=8)
+    run.add_argument("--threads", type=int, default=1, help="torch CPU threads per worker")
+    run.add_argument("--deadline-min", type=float, default=7.0)
+    run.add_argument("--probe-updates", type=int, default=500)
+    run.add_argument("--max-updates", type=int, help="override the kit's budget (smoke tests)")
+    run.set_defaults(handler=_run_policy_run, command_line=command_line)
+    evaluate = device.add_parser(
+        "policy-eval", help="evaluate a returned policy run here and write the table's report"
+    )
+    evaluate.add_argument("run", type=Path, help="the run directory policy-run wrote")
+    evaluate.add_argument("--out", type=Path, required=True, help="report directory")
+    evaluate.add_argument("--workers", type=int, default=2, help="evaluation processes")
+    evaluate.add_argument("--episodes", type=int, help="episodes per policy (default the kit's)")
+    evaluate.add_argument("--max-steps", type=int, help="steps per episode (default the kit's)")
+    evaluate.set_defaults(handler=_run_policy_eval, command_line=command_line)
 
 
 def _run_pack(args: argparse.Namespace) -> int:
@@ -74,6 +114,65 @@ def _run_pack(args: argparse.Namespace) -> int:
     n = sum(len(e["methods"]) for t in kit["tables"].values() for e in t["experiments"])
     size = kit["bytes"] / 2**20
     print(f"{args.out}: {len(kit['tables'])} tables, {n} models per seed, {size:.1f} MiB")
+    return 0
+
+
+def _run_policy_pack(args: argparse.Namespace) -> int:
+    from experiments.device_kit.policy_pack import pack_policy_kit
+    from recouple_core.encoders.language import load_language_encoder
+
+    kit = pack_policy_kit(
+        args.out,
+        load_language_encoder(args.encoder),
+        profile=args.profile,
+        seeds=range(args.seeds),
+        cache_dir=args.data_dir,
+        tasks=[t for t in args.tasks.split(",") if t],
+        device=args.device,
+        workers=args.workers,
+        progress=not args.quiet,
+    )
+    size = kit["bytes"] / 2**20
+    print(f"{args.out}: {len(kit['jobs'])} policy jobs, {len(kit['play'])} tasks, {size:.1f} MiB")
+    return 0
+
+
+def _run_policy_run(args: argparse.Namespace) -> int:
+    from experiments.device_kit.policy_run import run_policy_kit
+
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        summary = run_policy_kit(
+            args.kit,
+            args.out,
+            seeds=None if args.seeds is None else range(args.seeds),
+            device=args.device,
+            workers=args.workers,
+            threads=args.threads,
+            deadline_s=args.deadline_min * 60,
+            probe_updates=args.probe_updates,
+            max_updates=args.max_updates,
+            command=args.command_line,
+        )
+    except KeyboardInterrupt as exc:
+        print(f"{str(exc) or 'interrupted'}: {args.out} holds what ran", file=sys.stderr)
+        return 130
+    print((args.out / "summary.md").read_text())
+    return 0 if summary["done"] else 1
+
+
+def _run_policy_eval(args: argparse.Namespace) -> int:
+    from experiments.device_kit.policy_run import evaluate_policy_run
+
+    paths = evaluate_policy_run(
+        args.run,
+        args.out,
+        workers=args.workers,
+        episodes=args.episodes,
+        max_steps=args.max_steps,
+        command=args.command_line,
+    )
+    print(paths["md"].read_text())
     return 0
 
 
@@ -114,7 +213,7 @@ def _run_kit_from(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m experiments.device_kit pack|run``: needs none of the service's packages.
+    """``python -m experiments.device_kit STEP``: needs none of the service's packages.
 
     Args:
         argv: The arguments after the program's name (default: ``sys.argv[1:]``).

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,13 @@ class Probe:
         return self.overhead + job.max_updates / self.rate
 
 
-def probe(pool: WorkerPool, job: Job, workers: int, updates: int) -> Probe:
+def probe(
+    pool: WorkerPool,
+    job: Job,
+    workers: int,
+    updates: int,
+    fn: Callable[[Job, float, float | None], dict[str, Any]] = run_job,
+) -> Probe:
     """Run ``workers`` copies of ``job`` at ``updates`` and 3×``updates``, all at once.
 
     A first round of one update per copy starts the workers and loads the job's data, so
@@ -52,12 +59,11 @@ def probe(pool: WorkerPool, job: Job, workers: int, updates: int) -> Probe:
         job: A job of the kind to probe.
         workers: The pool's processes (copies per round).
         updates: Updates of the shorter probe run.
+        fn: What a worker runs for a job (default :func:`run_job`, the reward-model jobs).
     """
     seconds = []
     for n in (1, updates, 3 * updates):
-        futures = [
-            pool.submit(run_job, replace(job, max_updates=n), 0.0, None) for _ in range(workers)
-        ]
+        futures = [pool.submit(fn, replace(job, max_updates=n), 0.0, None) for _ in range(workers)]
         seconds.append(float(np.median([f.result()["seconds"] for f in futures])))
     return Probe(job.kind, (updates, 3 * updates), (seconds[1], seconds[2]), workers)
 

@@ -32,15 +32,26 @@ class WorkerPool:
         kit_dir: The kit directory each worker loads.
         device: Torch device of every worker.
         threads: Torch CPU threads per worker.
+        initializer: What each worker runs first, with (``kit_dir``, ``device``, ``threads``,
+            ``*extra``) (default: :func:`~experiments.device_kit.jobs.init_worker`).
+        extra: Further arguments of ``initializer``.
     """
 
-    def __init__(self, workers: int, kit_dir: str, device: str, threads: int) -> None:
+    def __init__(
+        self,
+        workers: int,
+        kit_dir: str,
+        device: str,
+        threads: int,
+        initializer: Callable[..., None] = init_worker,
+        extra: tuple[Any, ...] = (),
+    ) -> None:
         self._others = set(multiprocessing.active_children())
         self._executor = ProcessPoolExecutor(
             workers,
             mp_context=multiprocessing.get_context("spawn"),
-            initializer=init_worker,
-            initargs=(kit_dir, device, threads),
+            initializer=initializer,
+            initargs=(kit_dir, device, threads, *extra),
         )
 
     def submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:

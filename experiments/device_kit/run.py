@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -36,6 +36,10 @@ class _Run:
     probes: dict[str, Probe] = field(default_factory=dict)
     planned: list[tuple[Job, float]] = field(default_factory=list)
     left_out: list[Job] = field(default_factory=list)
+    job_fn: Callable[[Job, float, float | None], dict[str, Any]] = run_job
+    """What a worker runs for a planned job."""
+    probe_fn: Callable[[Job, float, float | None], dict[str, Any]] = run_job
+    """What a worker runs for a probe of a job."""
 
     @property
     def deadline(self) -> float:
@@ -157,7 +161,7 @@ def _check_device(run: _Run, enabled: bool, timing: bool) -> None:
 def _probe_kinds(run: _Run, pool: WorkerPool, updates: int) -> None:
     for job in run.jobs:
         if job.kind not in run.probes:
-            run.probes[job.kind] = p = probe(pool, job, run.workers, updates)
+            run.probes[job.kind] = p = probe(pool, job, run.workers, updates, run.probe_fn)
             run.say(
                 f"probe {job.kind}: {p.rate:.0f} updates/s per worker, {p.overhead:.1f} s overhead"
             )
@@ -174,7 +178,7 @@ def _plan(run: _Run) -> None:
 def _train(run: _Run, pool: WorkerPool) -> None:
     """Submit every planned job; report each as it ends."""
     futures = {
-        pool.submit(run_job, job, estimate / SAFETY, run.deadline): (job, estimate)
+        pool.submit(run.job_fn, job, estimate / SAFETY, run.deadline): (job, estimate)
         for job, estimate in run.planned
     }
     pending = set(futures)
