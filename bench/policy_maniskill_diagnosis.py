@@ -17,6 +17,10 @@ Variants, each trained by the table's own code (``train_policy``, quick budget u
 - ``bc-intended``: BC on the 250 episodes of the oracle on the larger cube;
 - ``bc-success``: BC on the episodes whose environment return is above 0 (any source);
 - ``iql-env``: IQL with the environment reward, min-max normalised (the table's check);
+- ``bc-oracles`` and ``iql-env-oracles``: BC and IQL (environment reward) on the two oracles'
+  episodes only (the larger cube's and the smaller cube's, 500 episodes, no noisy or random
+  actions): the play data's composition as the lever, with the choice between the cubes (what
+  the reward must decide) left in;
 - ``iql-env-sparse``: the same with the IQL paper's settings for its sparse-reward goal-reaching
   tasks (AntMaze: expectile 0.9, inverse temperature 10) instead of the release's (0.7, 3),
   chosen from that paper, not from any result here.
@@ -55,7 +59,15 @@ from experiments.paper.tables import BUDGETS, TableContext
 from recouple_core.offline.transitions import TransitionData
 
 DIAGNOSIS_SEED = 5000
-VARIANTS = ("bc-all", "bc-intended", "bc-success", "iql-env", "iql-env-sparse")
+VARIANTS = (
+    "bc-all",
+    "bc-intended",
+    "bc-success",
+    "iql-env",
+    "iql-env-sparse",
+    "bc-oracles",
+    "iql-env-oracles",
+)
 CRITIC = ("adv", "weight", "clipped")
 SPARSE = {"expectile": 0.9, "beta": 10.0}  # IQL (Kostrikov et al., 2022), AntMaze
 
@@ -63,6 +75,9 @@ SPARSE = {"expectile": 0.9, "beta": 10.0}  # IQL (Kostrikov et al., 2022), AntMa
 def episodes_where(data: TransitionData, keep: np.ndarray) -> TransitionData:
     """The transitions of the episodes (in file order) for which ``keep`` is true."""
     bounds = data.episode_bounds()
+    per = data.meta["composition"]
+    sources = np.repeat(np.array(list(per)), list(per.values()))
+    kept = [str(s) for s, k in zip(sources, keep, strict=True) if k]
     rows = np.concatenate([np.arange(a, b) for (a, b), k in zip(bounds, keep, strict=True) if k])
     env = data.env_rewards[rows] if len(data.env_rewards) else data.env_rewards
     return replace(
@@ -73,7 +88,7 @@ def episodes_where(data: TransitionData, keep: np.ndarray) -> TransitionData:
         next_obs=data.next_obs[rows],
         episode=data.episode[rows],
         env_rewards=env,
-        meta={**data.meta, "episodes_kept": int(keep.sum())},
+        meta={**data.meta, "episodes_kept": int(keep.sum()), "episode_sources": kept},
     )
 
 
@@ -86,6 +101,8 @@ def variant_data(data: TransitionData, variant: str) -> TransitionData:
         return episodes_where(data, sources == "intended")
     if variant == "bc-success":
         return episodes_where(data, returns > 0)
+    if variant in ("bc-oracles", "iql-env-oracles"):
+        return episodes_where(data, np.isin(sources, ["intended", "other-cube"]))
     if variant in ("bc-all", "iql-env", "iql-env-sparse"):
         return data
     raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
@@ -99,6 +116,8 @@ def critic_by_source(data: TransitionData) -> Any:
     per = data.meta["composition"]
     bounds = data.episode_bounds()
     sources = np.repeat(np.array(list(per)), list(per.values()))
+    if "episode_sources" in data.meta:  # a subset of the play data's episodes
+        sources = np.array(data.meta["episode_sources"])
     steps = np.repeat(sources, [b - a for a, b in bounds])
 
     @torch.no_grad()
@@ -108,7 +127,7 @@ def critic_by_source(data: TransitionData) -> Any:
         weight = awr_weights(adv, iql.config.beta, iql.config.max_weight).numpy()
         adv_np = adv.numpy()
         out: dict[str, Any] = {}
-        for source in per:
+        for source in dict.fromkeys(sources.tolist()):
             mask = steps == source
             out[f"adv_{source}"] = round(float(adv_np[mask].mean()), 3)
             out[f"weight_{source}"] = round(float(weight[mask].mean()), 2)
@@ -198,7 +217,7 @@ def main() -> int:
             )
     critic = [r for r in rows if "adv_intended" in r]
     if critic:
-        sources = [k[4:] for k in critic[0] if k.startswith("adv_")]
+        sources = list(dict.fromkeys(k[4:] for r in critic for k in r if k.startswith("adv_")))
         lines += [
             "",
             "What the trained critics make of the play data (mean over seeds): mean advantage "
@@ -216,6 +235,8 @@ def main() -> int:
                             f"{np.mean([r[f'{k}_{s}'] for r in runs]):.{d}f}"
                             for k, d in (("adv", 2), ("weight", 1), ("clipped", 2))
                         )
+                        if f"adv_{s}" in runs[0]
+                        else "–"
                         for s in sources
                     ]
                     lines.append(f"| {task} | {variant} | " + " | ".join(cells) + " |")
