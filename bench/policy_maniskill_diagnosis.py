@@ -108,6 +108,16 @@ def variant_data(data: TransitionData, variant: str) -> TransitionData:
     raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
 
 
+def iql_overrides(variant: str, beta: float | None) -> dict[str, Any] | None:
+    """The IQL config's changes for ``variant`` (``beta``: the ``--beta`` option)."""
+    if not variant.startswith("iql"):
+        return None
+    out = dict(SPARSE) if variant == "iql-env-sparse" else {}
+    if beta is not None:
+        out["beta"] = beta
+    return out or None
+
+
 def critic_by_source(data: TransitionData) -> Any:
     """An ``inspect`` for :func:`train_policy`: the trained IQL's advantages and weights on
     ``data``'s transitions, by play source."""
@@ -148,6 +158,7 @@ def main() -> int:
     parser.add_argument("--episodes", type=int, default=40, help="evaluation episodes")
     parser.add_argument("--steps", type=int, help="updates (default: the quick budget's)")
     parser.add_argument("--hidden", help="widths, e.g. 256,256 (default: the quick budget's)")
+    parser.add_argument("--beta", type=float, help="IQL variants' β (default: the release's 3)")
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
@@ -176,7 +187,7 @@ def main() -> int:
                         data, variant.split("-")[0], seed, budget, out,
                         task=task, workers=args.workers, progress=True, suite="maniskill",
                         eval_seed=DIAGNOSIS_SEED + seed,
-                        overrides=SPARSE if variant == "iql-env-sparse" else None,
+                        overrides=iql_overrides(variant, args.beta),
                         inspect=critic_by_source(data) if iql else None,
                     )  # fmt: skip
                     row = {
@@ -199,7 +210,9 @@ def main() -> int:
         "# Why IQL with the environment reward does not beat BC (ManiSkill, swapped tasks)",
         "",
         f"Command: `python {' '.join(sys.argv)}` ({(time.time() - start) / 60:.1f} min). "
-        f"{budget.steps} updates at {list(budget.hidden)}; each policy evaluated on "
+        f"{budget.steps} updates at {list(budget.hidden)}"
+        + (f", IQL β {args.beta:g}" if args.beta is not None else "")
+        + "; each policy evaluated on "
         f"{args.episodes} episodes seeded {DIAGNOSIS_SEED} + seed (not the table's episodes).",
         "",
         "| task | variant | episodes trained on | success (mean ± std over seeds) | per seed |",
