@@ -43,15 +43,7 @@ def add_parsers(bench: Any) -> None:
     pack.add_argument("--quiet", action="store_true")
     pack.set_defaults(handler=_run_pack)
     run = device.add_parser("run", help="train a kit's jobs before a deadline")
-    run.add_argument("kit", type=Path)
-    run.add_argument("--out", type=Path, required=True, help="report directory")
-    run.add_argument("--seeds", type=int, default=3, help="training seeds 0..N-1")
-    run.add_argument("--device", default="cuda")
-    run.add_argument("--workers", type=int, default=8)
-    run.add_argument("--threads", type=int, default=1, help="torch CPU threads per worker")
-    run.add_argument("--deadline-min", type=float, default=7.0)
-    run.add_argument("--probe-updates", type=int, default=500)
-    run.add_argument("--max-updates", type=int, help="override the kit's budget (smoke tests)")
+    _add_run_arguments(run, "report directory", 3, "training seeds 0..N-1")
     run.add_argument(
         "--checks",
         choices=["all", "quick", "none"],
@@ -60,6 +52,20 @@ def add_parsers(bench: Any) -> None:
     )
     run.set_defaults(handler=_run_run, command_line="recouple " + " ".join(sys.argv[1:]))
     _add_policy_parsers(device)
+
+
+def _add_run_arguments(run: Any, out_help: str, seeds: int | None, seeds_help: str) -> None:
+    """The arguments ``run`` and ``policy-run`` share: the kit, the output, the device and the
+    deadline."""
+    run.add_argument("kit", type=Path)
+    run.add_argument("--out", type=Path, required=True, help=out_help)
+    run.add_argument("--seeds", type=int, default=seeds, help=seeds_help)
+    run.add_argument("--device", default="cuda")
+    run.add_argument("--workers", type=int, default=8)
+    run.add_argument("--threads", type=int, default=1, help="torch CPU threads per worker")
+    run.add_argument("--deadline-min", type=float, default=7.0)
+    run.add_argument("--probe-updates", type=int, default=500)
+    run.add_argument("--max-updates", type=int, help="override the kit's budget (smoke tests)")
 
 
 def _add_policy_parsers(device: Any) -> None:
@@ -79,15 +85,7 @@ def _add_policy_parsers(device: Any) -> None:
     pack.add_argument("--quiet", action="store_true")
     pack.set_defaults(handler=_run_policy_pack)
     run = device.add_parser("policy-run", help="train a policy kit's jobs before a deadline")
-    run.add_argument("kit", type=Path)
-    run.add_argument("--out", type=Path, required=True, help="run directory")
-    run.add_argument("--seeds", type=int, help="training seeds 0..N-1 (default: the kit's)")
-    run.add_argument("--device", default="cuda")
-    run.add_argument("--workers", type=int, default=8)
-    run.add_argument("--threads", type=int, default=1, help="torch CPU threads per worker")
-    run.add_argument("--deadline-min", type=float, default=7.0)
-    run.add_argument("--probe-updates", type=int, default=500)
-    run.add_argument("--max-updates", type=int, help="override the kit's budget (smoke tests)")
+    _add_run_arguments(run, "run directory", None, "training seeds 0..N-1 (default: the kit's)")
     run.set_defaults(handler=_run_policy_run, command_line=command_line)
     evaluate = device.add_parser(
         "policy-eval", help="evaluate a returned policy run here and write the table's report"
@@ -146,13 +144,7 @@ def _run_policy_run(args: argparse.Namespace) -> int:
             args.kit,
             args.out,
             seeds=None if args.seeds is None else range(args.seeds),
-            device=args.device,
-            workers=args.workers,
-            threads=args.threads,
-            deadline_s=args.deadline_min * 60,
-            probe_updates=args.probe_updates,
-            max_updates=args.max_updates,
-            command=args.command_line,
+            **_run_options(args),
         )
     except KeyboardInterrupt as exc:
         print(f"{str(exc) or 'interrupted'}: {args.out} holds what ran", file=sys.stderr)
@@ -200,16 +192,23 @@ def _run_kit_from(args: argparse.Namespace) -> dict[str, Any]:
         args.kit,
         args.out,
         seeds=range(args.seeds),
-        device=args.device,
-        workers=args.workers,
-        threads=args.threads,
-        deadline_s=args.deadline_min * 60,
-        probe_updates=args.probe_updates,
-        max_updates=args.max_updates,
         checks_first=args.checks != "none",
         check_timing=args.checks == "all",
-        command=args.command_line,
+        **_run_options(args),
     )
+
+
+def _run_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The options ``run`` and ``policy-run`` pass alike (:func:`_add_run_arguments`)."""
+    return {
+        "device": args.device,
+        "workers": args.workers,
+        "threads": args.threads,
+        "deadline_s": args.deadline_min * 60,
+        "probe_updates": args.probe_updates,
+        "max_updates": args.max_updates,
+        "command": args.command_line,
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -22,7 +22,7 @@ from experiments.device_kit.policy_jobs import (
 from experiments.device_kit.policy_pack import load_policy_kit, policy_budget
 from experiments.device_kit.pool import WorkerPool
 from experiments.device_kit.report import Reports, device_name
-from experiments.device_kit.run import _header, _plan, _probe_kinds, _Run, _train
+from experiments.device_kit.run import _header, _Run, execute
 from experiments.paper.policy import EVAL_SEED
 from experiments.paper.policy_table import METHODS, _notes, play_line, write_policy_report
 
@@ -101,13 +101,7 @@ def run_policy_kit(
         probe_fn=functools.partial(run_policy_job, save=False),
     )
     with WorkerPool(workers, str(kit_dir), device, threads, init_worker, (str(out_dir),)) as pool:
-        try:
-            _probe_kinds(run, pool, probe_updates)
-            _plan(run)
-            _train(run, pool)
-        finally:  # also when stopped (Ctrl-C, the device script's timeout): what ran is reported
-            summary = run.summarise()
-    return summary
+        return execute(run, pool, probe_updates)
 
 
 def _done_jobs(run_dir: Path) -> dict[str, dict[str, str]]:

@@ -117,12 +117,18 @@ def run_kit(
     run = _Run(kit, jobs, reports, device, workers, deadline_s, command, log or sys.stderr, start)
     _check_device(run, checks_first, check_timing)
     with WorkerPool(workers, str(kit_dir), device, threads) as pool:
-        try:
-            _probe_kinds(run, pool, probe_updates)
-            _plan(run)
-            _train(run, pool)
-        finally:  # also when stopped (Ctrl-C, the device script's timeout): what ran is reported
-            summary = run.summarise()
+        return execute(run, pool, probe_updates)
+
+
+def execute(run: _Run, pool: WorkerPool, probe_updates: int) -> dict[str, Any]:
+    """Probe each kind of job, plan, and train the plan on ``pool``; the run's summary, also
+    when stopped (Ctrl-C, the device script's timeout): what ran is reported."""
+    try:
+        _probe_kinds(run, pool, probe_updates)
+        _plan(run)
+        _train(run, pool)
+    finally:
+        summary = run.summarise()
     return summary
 
 
