@@ -54,7 +54,7 @@ import numpy as np
 import torch
 
 from experiments.paper.policy import train_policy
-from experiments.paper.policy_table import policy_setting
+from experiments.paper.policy_table import PLAY_EPISODES, policy_setting
 from experiments.paper.tables import BUDGETS, TableContext
 from recouple_core.offline.transitions import TransitionData
 
@@ -149,6 +149,26 @@ def critic_by_source(data: TransitionData) -> Any:
     return inspect
 
 
+def other_mix(task: str, args: argparse.Namespace) -> TransitionData:
+    """The task's play data with ``--play-sources`` / ``--play-noise`` instead of the table's
+    mix (the same episode seeds per source), its environment reward min-max normalised as the
+    table's is."""
+    from recouple_core.offline.relabel import minmax_normalise
+    from recouple_core.simulators.maniskill import play
+
+    data = play.play_transitions(
+        task,
+        episodes_per_source=PLAY_EPISODES["quick"],
+        seed=0,
+        cache_dir=args.data_dir / "maniskill-play",
+        workers=args.workers,
+        progress=True,
+        sources=args.play_sources.split(",") if args.play_sources else play.SOURCES,
+        noise_std=play.NOISE_STD if args.play_noise is None else args.play_noise,
+    )
+    return data.with_rewards(minmax_normalise(data.env_rewards), reward="environment, min-max")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, required=True)
@@ -159,6 +179,11 @@ def main() -> int:
     parser.add_argument("--steps", type=int, help="updates (default: the quick budget's)")
     parser.add_argument("--hidden", help="widths, e.g. 256,256 (default: the quick budget's)")
     parser.add_argument("--beta", type=float, help="IQL variants' β (default: the release's 3)")
+    parser.add_argument(
+        "--play-sources",
+        help="another play mix: these sources only, e.g. intended,other-cube,noisy",
+    )
+    parser.add_argument("--play-noise", type=float, help="another play mix: the noisy source's std")
     parser.add_argument("--data-dir", type=Path, default=Path(".recouple/benchmarks"))
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
@@ -168,6 +193,9 @@ def main() -> int:
         "policy-maniskill", ctx, observation="state", workers=args.workers,
         tasks=args.tasks.split(","),
     )  # fmt: skip
+    plays = dict(setting.plays)
+    if args.play_sources or args.play_noise is not None:
+        plays = {task: other_mix(task, args) for task in plays}
     budget = replace(setting.budget, episodes=args.episodes)
     if args.steps:
         budget = replace(budget, steps=args.steps)
@@ -177,7 +205,7 @@ def main() -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     with tempfile.TemporaryDirectory() as tmp:
-        for task, play in setting.plays.items():
+        for task, play in plays.items():
             for variant in args.variants.split(","):
                 data = variant_data(play, variant)
                 for seed in range(args.seeds):
@@ -212,6 +240,8 @@ def main() -> int:
         f"Command: `python {' '.join(sys.argv)}` ({(time.time() - start) / 60:.1f} min). "
         f"{budget.steps} updates at {list(budget.hidden)}"
         + (f", IQL β {args.beta:g}" if args.beta is not None else "")
+        + (f", play sources {args.play_sources}" if args.play_sources else "")
+        + (f", play noise std {args.play_noise:g}" if args.play_noise is not None else "")
         + "; each policy evaluated on "
         f"{args.episodes} episodes seeded {DIAGNOSIS_SEED} + seed (not the table's episodes).",
         "",

@@ -87,6 +87,18 @@ def test_play_transitions_record_their_composition_and_are_cached(tmp_path: Path
         play_transitions("stack", episodes_per_source=1)
     with pytest.raises(ValueError, match="unknown play source"):
         play_episodes("pick", "expert", [0], seed=0)
+    # another mix (a diagnosis's): its own cache file, its sources only, the same episode seeds
+    mix = play_transitions(
+        "pick", episodes_per_source=1, cache_dir=tmp_path, workers=1,
+        sources=("noisy", "intended"), noise_std=0.05,
+    )  # fmt: skip
+    assert mix.meta["composition"] == {"intended": 1, "noisy": 1}  # in SOURCES order
+    assert mix.meta["config"]["noise_std"] == 0.05 and len(list(tmp_path.glob("*.npz"))) == 2
+    assert np.array_equal(mix.obs[:50], data.obs[:50])  # the intended episode, as before
+    noisy = slice(2 * 50, 3 * 50)  # the noisy episode in the full mix
+    assert np.abs(mix.actions[50:] - data.actions[noisy]).max() > 0  # less noise: other actions
+    with pytest.raises(ValueError, match="sources: expected some of"):
+        play_transitions("pick", episodes_per_source=1, sources=("expert",))
 
 
 def test_evaluation_detects_success_and_does_not_depend_on_workers(

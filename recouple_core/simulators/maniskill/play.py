@@ -72,12 +72,14 @@ def play_seed(seed: int, task: str, source: str, index: int) -> int:
     return int.from_bytes(digest[:4], "little") >> 1
 
 
-def _actions(source: str, oracle: ScriptedOracle, env: Any, rng: np.random.Generator) -> Any:
+def _actions(
+    source: str, oracle: ScriptedOracle, env: Any, rng: np.random.Generator, noise_std: float
+) -> Any:
     if source == "random":
         return rng.uniform(-1.0, 1.0, ACT_DIM).astype(np.float32)
     action = oracle.act(env.unwrapped)
     if source == "noisy":
-        action = np.clip(action + rng.normal(0.0, NOISE_STD, ACT_DIM), -1.0, 1.0)
+        action = np.clip(action + rng.normal(0.0, noise_std, ACT_DIM), -1.0, 1.0)
     return np.asarray(action, dtype=np.float32)
 
 
@@ -86,9 +88,15 @@ def _state(obs: Any) -> np.ndarray:
 
 
 def play_episodes(
-    task: str, source: str, indices: Sequence[int], seed: int, steps: int = STATE_EPISODE_STEPS
+    task: str,
+    source: str,
+    indices: Sequence[int],
+    seed: int,
+    steps: int = STATE_EPISODE_STEPS,
+    noise_std: float = NOISE_STD,
 ) -> dict[str, np.ndarray]:
-    """Roll ``source`` out for the given episode indices in one fresh swapped environment.
+    """Roll ``source`` out for the given episode indices in one fresh swapped environment
+    (``noise_std``: the ``noisy`` source's action noise).
 
     Returns:
         ``obs`` (n, steps + 1, 52), ``actions`` (n, steps, 7), ``rewards`` (n, steps) (the
@@ -109,7 +117,7 @@ def play_episodes(
             oracle.reset()
             states, actions, rewards = [_state(obs)], [], []
             for _ in range(steps):
-                action = _actions(source, oracle, env, rng)
+                action = _actions(source, oracle, env, rng, noise_std)
                 obs, _, _, _, info = env.step(action)
                 states.append(_state(obs))
                 actions.append(action)
@@ -127,12 +135,12 @@ def play_episodes(
     }
 
 
-PlayJob = tuple[str, str, tuple[int, ...], int]
+PlayJob = tuple[str, str, tuple[int, ...], int, float]
 
 
 def _play_job(job: PlayJob) -> tuple[PlayJob, dict[str, np.ndarray]]:
-    task, source, indices, seed = job
-    return job, play_episodes(task, source, indices, seed)
+    task, source, indices, seed, noise_std = job
+    return job, play_episodes(task, source, indices, seed, noise_std=noise_std)
 
 
 def _pool_map(fn: Callable[[Any], Any], jobs: Sequence[Any], workers: int) -> Iterator[Any]:
@@ -145,7 +153,13 @@ def _pool_map(fn: Callable[[Any], Any], jobs: Sequence[Any], workers: int) -> It
         yield from pool.imap_unordered(fn, jobs)
 
 
-def play_config(task: str, episodes_per_source: int, seed: int) -> dict[str, Any]:
+def play_config(
+    task: str,
+    episodes_per_source: int,
+    seed: int,
+    sources: Sequence[str] = SOURCES,
+    noise_std: float = NOISE_STD,
+) -> dict[str, Any]:
     """What decides a task's play data: a changed value means new episodes."""
     return {
         "kind": "maniskill-play",
@@ -153,8 +167,8 @@ def play_config(task: str, episodes_per_source: int, seed: int) -> dict[str, Any
         "task": task,
         "episodes_per_source": episodes_per_source,
         "seed": seed,
-        "sources": list(SOURCES),
-        "noise_std": NOISE_STD,
+        "sources": list(sources),
+        "noise_std": noise_std,
         "episode_steps": STATE_EPISODE_STEPS,
         "packages": package_versions(),
     }
@@ -168,9 +182,13 @@ def play_transitions(
     cache_dir: Path | None = None,
     workers: int = 2,
     progress: bool = False,
+    sources: Sequence[str] = SOURCES,
+    noise_std: float = NOISE_STD,
 ) -> TransitionData:
     """``task``'s swapped play data as transitions (environment reward, not normalised).
 
+    The mix is :data:`SOURCES` with action noise :data:`NOISE_STD` unless ``sources`` (a subset,
+    in :data:`SOURCES` order) or ``noise_std`` say otherwise (a diagnosis's other mixes).
     ``meta`` holds the composition (episodes per source), each source's success rate (an
     episode succeeds when the larger cube meets the test at any step), the collection's wall
     time and the config. With ``cache_dir`` the data are kept in a file named by a hash of the
@@ -182,34 +200,38 @@ def play_transitions(
         raise ValueError(f"unknown ManiSkill task {task!r}; known: {', '.join(TASK_TEXTS)}")
     if episodes_per_source < 1:
         raise ValueError(f"episodes_per_source must be >= 1, got {episodes_per_source}")
-    config = play_config(task, episodes_per_source, seed)
+    unknown = set(sources) - set(SOURCES)
+    if unknown or not sources:
+        raise ValueError(f"sources: expected some of {', '.join(SOURCES)}, got {list(sources)}")
+    sources = [s for s in SOURCES if s in sources]
+    config = play_config(task, episodes_per_source, seed, sources, noise_std)
     digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:10]
     path = None if cache_dir is None else Path(cache_dir) / f"{task}-play-{digest}.npz"
     if path is not None and path.is_file():
         return load_transitions(path)
     jobs: list[PlayJob] = [
-        (task, source, tuple(range(i, min(i + CHUNK, episodes_per_source))), seed)
-        for source in SOURCES
+        (task, source, tuple(range(i, min(i + CHUNK, episodes_per_source))), seed, noise_std)
+        for source in sources
         for i in range(0, episodes_per_source, CHUNK)
     ]
     start = time.perf_counter()
     done: dict[tuple[str, int], dict[str, np.ndarray]] = {}
     bar = tqdm(
-        total=len(SOURCES) * episodes_per_source,
+        total=len(sources) * episodes_per_source,
         desc=f"ManiSkill {task} play episodes",
         unit="ep",
         disable=not progress,
     )
     with bar:
-        for (_, source, indices, _), arrays in _pool_map(_play_job, jobs, workers):
+        for (_, source, indices, _, _), arrays in _pool_map(_play_job, jobs, workers):
             done[source, indices[0]] = arrays
             bar.update(len(indices))
     wall = time.perf_counter() - start
-    parts = [done[key] for key in sorted(done, key=lambda k: (SOURCES.index(k[0]), k[1]))]
+    parts = [done[key] for key in sorted(done, key=lambda k: (sources.index(k[0]), k[1]))]
     obs = np.concatenate([p["obs"] for p in parts])
     rewards = np.concatenate([p["rewards"] for p in parts])
-    sources = np.repeat(np.array(SOURCES), episodes_per_source)
-    success = {s: float((rewards[sources == s] > 0).any(axis=1).mean()) for s in SOURCES}
+    by_episode = np.repeat(np.array(sources), episodes_per_source)
+    success = {s: float((rewards[by_episode == s] > 0).any(axis=1).mean()) for s in sources}
     data = TransitionData.from_segments(
         obs[:, :-1],
         np.concatenate([p["actions"] for p in parts]),
@@ -222,7 +244,7 @@ def play_transitions(
             "split": "swapped colours (OOD)",
             "segments": len(obs),
             "segment_length": int(rewards.shape[1]),
-            "composition": {s: episodes_per_source for s in SOURCES},
+            "composition": {s: episodes_per_source for s in sources},
             "source_success": success,
             "collection_wall_s": round(wall, 1),
             "workers": workers,
