@@ -108,13 +108,17 @@ def variant_data(data: TransitionData, variant: str) -> TransitionData:
     raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
 
 
-def iql_overrides(variant: str, beta: float | None) -> dict[str, Any] | None:
-    """The IQL config's changes for ``variant`` (``beta``: the ``--beta`` option)."""
+def iql_overrides(
+    variant: str, beta: float | None, max_weight: float | None = None
+) -> dict[str, Any] | None:
+    """The IQL config's changes for ``variant`` (the ``--beta`` and ``--max-weight`` options)."""
     if not variant.startswith("iql"):
         return None
-    out = dict(SPARSE) if variant == "iql-env-sparse" else {}
+    out: dict[str, Any] = dict(SPARSE) if variant == "iql-env-sparse" else {}
     if beta is not None:
         out["beta"] = beta
+    if max_weight is not None:
+        out["max_weight"] = max_weight
     return out or None
 
 
@@ -180,6 +184,9 @@ def main() -> int:
     parser.add_argument("--hidden", help="widths, e.g. 256,256 (default: the quick budget's)")
     parser.add_argument("--beta", type=float, help="IQL variants' β (default: the release's 3)")
     parser.add_argument(
+        "--max-weight", type=float, help="IQL variants' weight clip (default: the release's 100)"
+    )
+    parser.add_argument(
         "--play-sources",
         help="another play mix: these sources only, e.g. intended,other-cube,noisy",
     )
@@ -215,7 +222,7 @@ def main() -> int:
                         data, variant.split("-")[0], seed, budget, out,
                         task=task, workers=args.workers, progress=True, suite="maniskill",
                         eval_seed=DIAGNOSIS_SEED + seed,
-                        overrides=iql_overrides(variant, args.beta),
+                        overrides=iql_overrides(variant, args.beta, args.max_weight),
                         inspect=critic_by_source(data) if iql else None,
                     )  # fmt: skip
                     row = {
@@ -240,6 +247,7 @@ def main() -> int:
         f"Command: `python {' '.join(sys.argv)}` ({(time.time() - start) / 60:.1f} min). "
         f"{budget.steps} updates at {list(budget.hidden)}"
         + (f", IQL β {args.beta:g}" if args.beta is not None else "")
+        + (f", IQL weight clip {args.max_weight:g}" if args.max_weight is not None else "")
         + (f", play sources {args.play_sources}" if args.play_sources else "")
         + (f", play noise std {args.play_noise:g}" if args.play_noise is not None else "")
         + "; each policy evaluated on "
