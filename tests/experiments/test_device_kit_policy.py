@@ -8,8 +8,6 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -32,7 +30,7 @@ from experiments.paper.tables import BUDGETS, TableContext
 from recouple_core.encoders.language import load_language_encoder
 from recouple_core.offline.relabel import relabel
 from recouple_core.policy import load_policy
-from tests.experiments.test_device_kit import ABSENT
+from tests.experiments.test_device_kit import run_kit_cli
 
 pytestmark = [
     pytest.mark.sim,
@@ -90,16 +88,7 @@ def test_policy_kit_trains_the_tables_policies_without_simulators(tmp_path: Path
     args = ["policy-run", str(kit_dir), "--out", str(run_dir), "--device", "cpu"]
     args += ["--workers", "2", "--probe-updates", "2", "--max-updates", "5"]
     args += ["--deadline-min", "15"]
-    script = (
-        "import sys\n"
-        f"for name in {ABSENT!r}: sys.modules[name] = None\n"
-        "from experiments.device_kit import main\n"
-        f"sys.exit(main({args!r}))\n"
-    )
-    done = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, timeout=600
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
+    run_kit_cli(args)
     assert {j["status"] for j in _rows(run_dir / "jobs.csv")} == {"done"}
     summary = (run_dir / "summary.md").read_text()
     assert "24 planned, 24 done, 0 left out" in summary
