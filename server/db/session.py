@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import fcntl
 import logging
+import os
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -46,20 +48,21 @@ def _configure_sqlite(engine: sa.Engine) -> None:
         cursor.execute("PRAGMA busy_timeout=30000")
         cursor.close()
 
-    # Within the process, writers queue on a lock rather than in SQLite's busy handler,
-    # whose sleeping back-off starves some requests (p99 of seconds at 20 clients).
-    gate = threading.Lock()
+    database = engine.url.database or ""
+    in_memory = database in ("", ":memory:") or "mode=memory" in database
+    gate = WriteGate(None if in_memory else database + "-writer.lock")
 
     @sa.event.listens_for(engine, "begin")
     def _on_begin(conn: sa.Connection) -> None:
-        if conn.get_execution_options().get(READ_ONLY):
+        options = conn.get_execution_options()
+        if options.get(READ_ONLY):
             conn.exec_driver_sql("BEGIN")  # WAL readers need neither the lock nor the gate
             return
-        if not gate.acquire(timeout=SQLITE_GATE_TIMEOUT):
+        if not gate.acquire(SQLITE_GATE_TIMEOUT):
             raise TimeoutError("the SQLite database stayed busy; try again")
         conn.info[_GATE_HELD] = True
         try:
-            durable = not conn.get_execution_options().get(NOT_DURABLE)
+            durable = not options.get(NOT_DURABLE)
             conn.exec_driver_sql(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
             conn.exec_driver_sql("BEGIN IMMEDIATE")
         except BaseException:
@@ -70,8 +73,75 @@ def _configure_sqlite(engine: sa.Engine) -> None:
         if conn.info.pop(_GATE_HELD, False):
             gate.release()
 
-    sa.event.listen(engine, "commit", _release)
-    sa.event.listen(engine, "rollback", _release)
+    # SQLAlchemy fires these events *before* it commits or rolls back: ending the transaction
+    # here, with the gate still held, keeps the next writer from starting its BEGIN IMMEDIATE
+    # while the COMMIT runs (it then met SQLITE_BUSY and slept in SQLite's busy handler, 1 ms
+    # and more). The DBAPI's own commit or rollback that follows finds no transaction open.
+    @sa.event.listens_for(engine, "commit")
+    def _on_commit(conn: sa.Connection) -> None:
+        try:
+            if conn.info.get(_GATE_HELD):
+                _dbapi(conn).commit()
+        finally:
+            _release(conn)
+
+    @sa.event.listens_for(engine, "rollback")
+    def _on_rollback(conn: sa.Connection) -> None:
+        try:
+            if conn.info.get(_GATE_HELD):
+                _dbapi(conn).rollback()
+        finally:
+            _release(conn)
+
+
+def _dbapi(conn: sa.Connection) -> Any:
+    dbapi = conn.connection.dbapi_connection
+    assert dbapi is not None  # a connection in a transaction is checked out
+    return dbapi
+
+
+class WriteGate:
+    """The queue SQLite's writers wait in: a thread lock, then a lock file shared by processes.
+
+    Writers queue here rather than in SQLite's busy handler, which sleeps (1, 2, 5, 10 ms and
+    more) between tries: within one process that starved some requests (p99 of seconds at 20
+    clients), and across processes (``recouple serve --workers N``, a worker process) it left
+    the lock idle while the next writer slept. An ``flock`` on ``path`` is handed to the next
+    waiting process as soon as it is released, and the kernel releases it if its holder dies.
+    Only the thread holding the thread lock waits on the file, so the timeout applies to the
+    wait for the other threads of this process; another process holds the file for one write
+    transaction at a time. The descriptor is opened per process (a forked child gets its own:
+    a shared one would be one lock for both). ``path`` None: threads only (an in-memory
+    database).
+    """
+
+    def __init__(self, path: str | None) -> None:
+        self.path = path
+        self._lock = threading.Lock()
+        self._fd: int | None = None
+        self._pid = 0
+
+    def acquire(self, timeout: float) -> bool:
+        if not self._lock.acquire(timeout=timeout):
+            return False
+        if self.path is None:
+            return True
+        try:
+            if self._pid != os.getpid():
+                self._fd, self._pid = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644), os.getpid()
+            assert self._fd is not None
+            fcntl.flock(self._fd, fcntl.LOCK_EX)
+        except BaseException:
+            self._lock.release()
+            raise
+        return True
+
+    def release(self) -> None:
+        try:
+            if self._fd is not None and self._pid == os.getpid():
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
+        finally:
+            self._lock.release()
 
 
 def make_sessionmaker(engine: sa.Engine) -> sessionmaker[Session]:

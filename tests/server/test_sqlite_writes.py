@@ -1,0 +1,123 @@
+"""SQLite's writers' gate, across the threads of a process and across processes."""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+import sqlalchemy as sa
+
+from server.db.session import WriteGate, make_engine, make_sessionmaker, unit_of_work
+from server.jobs import ThreadDispatcher
+
+NO_JOBS = ThreadDispatcher({})
+
+
+def _engine(tmp_path: Path, busy_timeout_ms: int | None = None) -> sa.Engine:
+    engine = make_engine(f"sqlite:///{tmp_path / 'db.sqlite'}")
+    if busy_timeout_ms is not None:
+
+        @sa.event.listens_for(engine, "connect")
+        def _busy(dbapi_connection: Any, _record: Any) -> None:
+            dbapi_connection.execute(f"PRAGMA busy_timeout={busy_timeout_ms}")
+
+    with engine.begin() as conn:
+        conn.exec_driver_sql("CREATE TABLE IF NOT EXISTS t (id INTEGER PRIMARY KEY, v TEXT)")
+    return engine
+
+
+def _insert_rows(engine: sa.Engine, threads: int, rows: int) -> list[BaseException]:
+    """``threads`` threads each committing ``rows`` one-row units of work; their errors."""
+    factory, errors = make_sessionmaker(engine), []
+
+    def work() -> None:
+        try:
+            for _ in range(rows):
+                with unit_of_work(factory, NO_JOBS) as session:
+                    session.execute(sa.text("INSERT INTO t (v) VALUES ('x')"))
+        except BaseException as exc:  # reported to the test
+            errors.append(exc)
+
+    pool = [threading.Thread(target=work) for _ in range(threads)]
+    for t in pool:
+        t.start()
+    for t in pool:
+        t.join()
+    return errors
+
+
+def _count(engine: sa.Engine) -> int:
+    with engine.connect() as conn:
+        return int(conn.exec_driver_sql("SELECT count(*) FROM t").scalar_one())
+
+
+def test_the_next_writer_never_meets_a_commit_in_progress(tmp_path: Path) -> None:
+    """The gate is handed on only after the COMMIT: with SQLite's busy handler switched off
+    (timeout 0), a writer starting its BEGIN IMMEDIATE during another's COMMIT would fail with
+    "database is locked". SQLAlchemy fires its commit event before committing, and releasing
+    the gate there did exactly that."""
+    engine = _engine(tmp_path, busy_timeout_ms=0)
+    errors = _insert_rows(engine, threads=6, rows=40)
+    assert errors == []
+    assert _count(engine) == 240
+
+
+def test_a_failed_unit_of_work_keeps_nothing_and_frees_the_gate(tmp_path: Path) -> None:
+    engine = _engine(tmp_path, busy_timeout_ms=0)
+    with pytest.raises(RuntimeError), unit_of_work(make_sessionmaker(engine), NO_JOBS) as session:
+        session.execute(sa.text("INSERT INTO t (v) VALUES ('x')"))
+        raise RuntimeError("the route failed")
+    assert _count(engine) == 0
+    assert _insert_rows(engine, threads=2, rows=5) == []  # the gate and SQLite's lock are free
+    assert _count(engine) == 10
+
+
+def _take_in_child(path: str, took: Any) -> None:
+    gate = WriteGate(path)
+    got = gate.acquire(5.0)
+    took.put(("child", got, time.monotonic()))
+    gate.release()
+
+
+def test_the_gate_excludes_another_process_until_it_is_released(tmp_path: Path) -> None:
+    """The lock file serialises writers across processes (``serve --workers N``, a forked
+    worker), not only the threads of one."""
+    path = str(tmp_path / "db.sqlite-writer.lock")
+    gate = WriteGate(path)
+    assert gate.acquire(1.0)
+    context = multiprocessing.get_context("fork")  # a forked child must not share the lock
+    took = context.Queue()
+    child = context.Process(target=_take_in_child, args=(path, took))
+    child.start()
+    time.sleep(0.5)
+    assert took.empty()  # still waiting for the parent's lock
+    released = time.monotonic()
+    gate.release()
+    name, got, at = took.get(timeout=10)
+    child.join(10)
+    assert (name, got, child.exitcode) == ("child", True, 0)
+    assert at >= released
+
+
+def _write_rows(folder: str, threads: int, rows: int, out: Any) -> None:
+    engine = _engine(Path(folder), busy_timeout_ms=0)
+    out.put([repr(e) for e in _insert_rows(engine, threads, rows)])
+
+
+def test_two_processes_of_writers_lose_no_row_and_meet_no_lock_error(tmp_path: Path) -> None:
+    engine = _engine(tmp_path, busy_timeout_ms=0)
+    context = multiprocessing.get_context("spawn")
+    out = context.Queue()
+    args = (str(tmp_path), 4, 25, out)
+    procs = [context.Process(target=_write_rows, args=args) for _ in range(2)]
+    for p in procs:
+        p.start()
+    errors = [out.get(timeout=120) for _ in procs]
+    for p in procs:
+        p.join(30)
+    assert errors == [[], []]
+    assert _count(engine) == 200
