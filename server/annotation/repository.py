@@ -13,7 +13,9 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Mapped, Session
 
 from server.db.models import (
+    FULL_PAIR_SHARDS,
     Annotation,
+    FullPairCount,
     Project,
     Query,
     RationaleTerm,
@@ -85,7 +87,7 @@ def set_required_annotations(session: Session, query: Query, required: int) -> N
     answered = query.answered_count
     was_full, is_full = 0 < query.required_annotations <= answered, 0 < required <= answered
     if was_full != is_full:
-        _count_full_pairs(session, query.project_id, 1 if is_full else -1)
+        _count_full_pairs(session, query.project_id, query.id, 1 if is_full else -1)
     query.required_annotations = required
 
 
@@ -102,14 +104,33 @@ def count_labelled_pairs(session: Session, project_id: uuid.UUID, change: int) -
     )
 
 
-def _count_full_pairs(session: Session, project_id: uuid.UUID, change: int) -> None:
-    """Add ``change`` to the project's count of pairs whose quota is answered."""
-    session.execute(
-        sa.update(Project)
-        .where(Project.id == project_id)
-        .values(full_pair_count=Project.full_pair_count + change)
-        .execution_options(synchronize_session=False)
+def _count_full_pairs(
+    session: Session, project_id: uuid.UUID, query_id: uuid.UUID, change: int
+) -> None:
+    """Add ``change`` to the project's count of pairs whose quota is answered, in the query's
+    shard (:class:`FullPairCount`)."""
+    params = {"project_id": project_id, "shard": full_pair_shard(query_id), "change": change}
+    session.execute(_COUNT_FULL[session.get_bind().dialect.name], params)
+
+
+def full_pair_shard(query_id: uuid.UUID) -> int:
+    """The shard of ``FullPairCount`` that counts ``query_id``."""
+    return query_id.int % FULL_PAIR_SHARDS
+
+
+def _count_full(insert: Callable[..., Any]) -> Any:
+    stmt = insert(FullPairCount).values(
+        project_id=sa.bindparam("project_id"),
+        shard=sa.bindparam("shard"),
+        pairs=sa.bindparam("change"),
     )
+    return stmt.on_conflict_do_update(
+        index_elements=[FullPairCount.project_id, FullPairCount.shard],
+        set_={"pairs": FullPairCount.pairs + stmt.excluded.pairs},
+    )
+
+
+_COUNT_FULL = {"postgresql": _count_full(postgresql.insert), "sqlite": _count_full(sqlite.insert)}
 
 
 def _active(now: datetime | sa.BindParameter[datetime]) -> sa.ColumnElement[bool]:
@@ -304,12 +325,6 @@ _COUNT_ANSWER = (
     .returning(Query.answered_count, Query.required_annotations)
     .execution_options(synchronize_session=False)
 )
-_COUNT_FULL = (
-    sa.update(Project)
-    .where(Project.id == _PROJECT_ID)
-    .values(full_pair_count=Project.full_pair_count + 1)
-    .execution_options(synchronize_session=False)
-)
 
 
 def complete_assignment(
@@ -318,7 +333,7 @@ def complete_assignment(
     """Record the answer (every field of :data:`ANSWER_FIELDS`) unless one is already there;
     True when this call recorded it. ``RETURNING`` refreshes the loaded assignment.
 
-    The query's ``answered_count`` goes up with it, and the project's ``full_pair_count`` when
+    The query's ``answered_count`` goes up with it, and the project's full-pair count when
     this answer fills the query's quota; the query's row lock (PostgreSQL) or the write lock
     (SQLite) makes exactly one answer the one that fills it.
     """
@@ -328,7 +343,7 @@ def complete_assignment(
         return False
     answered, required = session.execute(_COUNT_ANSWER, {"query_id": assignment.query_id}).one()
     if answered == required > 0:
-        session.execute(_COUNT_FULL, {"project_id": project_id})
+        _count_full_pairs(session, project_id, assignment.query_id, 1)
     return True
 
 
@@ -485,7 +500,9 @@ def _progress_statement() -> sa.Select[Any]:
     of_project = Project.id == _PROJECT_ID
     return mine.add_columns(
         select(Project.labelled_pair_count).where(of_project).scalar_subquery(),
-        select(Project.full_pair_count).where(of_project).scalar_subquery(),
+        select(func.coalesce(func.sum(FullPairCount.pairs), 0))
+        .where(FullPairCount.project_id == _PROJECT_ID)
+        .scalar_subquery(),
         by_leases.scalar_subquery(),
     )
 
@@ -500,8 +517,9 @@ def annotator_progress(
 
     Open = the project's pairs that ask for labels (``Project.labelled_pair_count``) less those
     closed to this annotator: ever served to it (read from its own annotations), filled by
-    answers (``Project.full_pair_count`` less those already counted as served), or filled by
-    answers and live leases (read from the live leases through ``ix_annotations_lease_until``).
+    answers (the sum of :class:`FullPairCount`'s shards, less those already counted as served),
+    or filled by answers and live leases (read from the live leases through
+    ``ix_annotations_lease_until``).
     The cost follows the caller's own labels and the leases held now, not the queue's size or
     the project's answers. Gold pairs and repeats ask for no label of their own, so they are
     neither counted nor closed. The caller's annotations are read by annotator, each query

@@ -82,10 +82,6 @@ class Project(IDMixin, TimestampMixin, Base):
     # Pairs that ask for labels (required_annotations > 0), kept by insert_queries, so that an
     # annotator's "open" count does not count the queue on every next-query.
     labelled_pair_count: Mapped[int] = mapped_column(sa.Integer, nullable=False, server_default="0")
-    # Of those, the pairs whose answers already fill their quota (answered_count >=
-    # required_annotations), kept by the submit and by set_required_annotations: the "open"
-    # count then reads only the caller's annotations and the live leases.
-    full_pair_count: Mapped[int] = mapped_column(sa.Integer, nullable=False, server_default="0")
 
 
 class Annotator(IDMixin, TimestampMixin, Base):
@@ -230,6 +226,30 @@ class AnnotationRevision(IDMixin, Base):
     rationale: Mapped[str] = mapped_column(sa.Text, nullable=False)
     answered_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
     revised_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+
+
+class FullPairCount(Base):
+    """One shard of a project's count of pairs whose answers fill their quota (answered_count
+    >= required_annotations > 0); the count is the sum of the project's shards.
+
+    Kept by the submit that fills a pair and by ``set_required_annotations``, each in the
+    shard of its query (``query id mod FULL_PAIR_SHARDS``), so that an annotator's "open" count
+    reads only its own annotations and the live leases. It was one column of the project's
+    row: on PostgreSQL every answer that filled a pair then queued for that one row's lock
+    until the answers before it had committed (5 of 20 connections waiting on it, measured;
+    results/annotation/README.md). A shard may go below zero; the sum cannot.
+    """
+
+    __tablename__ = "full_pair_counts"
+
+    project_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("projects.id", ondelete="CASCADE"), primary_key=True
+    )
+    shard: Mapped[int] = mapped_column(sa.Integer, primary_key=True)
+    pairs: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+
+
+FULL_PAIR_SHARDS = 16
 
 
 class GuidelineExample(TimestampMixin, Base):

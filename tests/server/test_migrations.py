@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import uuid
+
 import pytest
 import sqlalchemy as sa
 from alembic import command
@@ -69,3 +71,44 @@ def test_upgrade_downgrade_upgrade_without_drift(database_url: str) -> None:
     command.upgrade(cfg, "head")
     assert _tables(database_url) == set(Base.metadata.tables)
     assert _diff(database_url) == []
+
+
+@pytest.mark.usefixtures("clean_db")
+def test_the_full_pair_count_moves_into_its_shards_and_back(database_url: str) -> None:
+    """0010 carries each project's count of filled pairs over to ``full_pair_counts`` (the
+    progress count reads their sum), and its downgrade puts the sum back in the column."""
+    cfg = alembic_config(database_url)
+    command.downgrade(cfg, "0009")
+    engine = sa.create_engine(database_url)
+    insert = (
+        "INSERT INTO projects (id, name, task_text, rationale_prompt, observation_kind,"
+        " observation_shape, action_dim, segment_length, full_pair_count, labelled_pair_count,"
+        " guidelines, render_size, created_at) VALUES (:id, :name, 't', 'p', 'state', '[3]', 2,"
+        " 10, :full, 9, '', 256, CURRENT_TIMESTAMP)"
+    )
+    project_id = sa.bindparam("id", type_=sa.Uuid())
+    with engine.begin() as conn:
+        for name, full in (("p0", 7), ("p1", 0)):
+            row = {"id": uuid.uuid4(), "name": name, "full": full}
+            conn.execute(sa.text(insert).bindparams(project_id), row)
+    command.upgrade(cfg, "head")
+    by_name = (
+        "SELECT p.name, sum(f.pairs) FROM full_pair_counts f"
+        " JOIN projects p ON p.id = f.project_id GROUP BY p.name"
+    )
+    with engine.begin() as conn:
+        assert dict(conn.execute(sa.text(by_name)).all()) == {"p0": 7, "p1": 0}
+        conn.execute(
+            sa.text(
+                "INSERT INTO full_pair_counts (project_id, shard, pairs)"
+                " SELECT id, 3, 2 FROM projects WHERE name = 'p0'"
+            )
+        )
+    command.downgrade(cfg, "0009")
+    with engine.begin() as conn:
+        kept: dict[str, int] = dict(
+            conn.execute(sa.text("SELECT name, full_pair_count FROM projects")).all()
+        )
+    engine.dispose()
+    command.upgrade(cfg, "head")
+    assert kept == {"p0": 9, "p1": 0}

@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
 from server.db.base import utcnow
-from server.db.models import Annotation, Annotator, Project, Query
+from server.db.models import Annotation, Annotator, FullPairCount, Query
 from tests.server.factories import auth, create_annotator_token, labelling_setup, make_pairs
 
 
@@ -179,8 +179,10 @@ def test_answered_pairs_that_change_quota_keep_the_counts(client: TestClient, ap
 
     def check(full: int) -> None:
         with app.state.sessionmaker() as session:
-            project = session.get_one(Project, pid)
-            assert project.full_pair_count == _full_by_scanning(session, pid) == full
+            kept = session.scalar(
+                sa.select(sa.func.sum(FullPairCount.pairs)).where(FullPairCount.project_id == pid)
+            )
+            assert kept == _full_by_scanning(session, pid) == full
             who = session.scalar(sa.select(Annotator.id).where(Annotator.name == "second"))
             assert who is not None
             expected = _open_by_scanning(session, pid, who)
