@@ -14,7 +14,7 @@ from recouple_core.offline.relabel import load_scorer, relabel
 from recouple_core.offline.transitions import TransitionData, load_transitions
 from recouple_core.policy.bc import train_bc
 from recouple_core.policy.checkpoint import Policy, load_policy, save_policy
-from recouple_core.policy.config import BCConfig, IQLConfig
+from recouple_core.policy.config import ACTOR_EXTRACTIONS, BCConfig, IQLConfig
 from recouple_core.policy.iql import train_iql
 from recouple_core.policy.training import PeriodicEvaluation
 from recouple_core.seeding import seed_everything
@@ -103,6 +103,13 @@ def _add_train(commands: Any) -> None:
     p.add_argument("--discount", type=float, default=iql.discount, help="IQL only")
     p.add_argument("--expectile", type=float, default=iql.expectile, help="IQL only")
     p.add_argument("--beta", type=float, default=iql.beta, help="IQL only: weights exp(β·adv)")
+    p.add_argument(
+        "--actor-extraction",
+        choices=ACTOR_EXTRACTIONS,
+        default=iql.actor_extraction,
+        help="IQL only: awr (the release: min(exp(β·adv), 100)) or filtered (1[adv > 0], "
+        "behaviour cloning of the actions the critic rates above V; not the release's)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -186,7 +193,13 @@ def _configs(args: argparse.Namespace) -> IQLConfig | BCConfig:
             common[key] = getattr(args, key)
     if args.algo == "bc":
         return BCConfig(**common)
-    return IQLConfig(**common, discount=args.discount, expectile=args.expectile, beta=args.beta)
+    return IQLConfig(
+        **common,
+        discount=args.discount,
+        expectile=args.expectile,
+        beta=args.beta,
+        actor_extraction=args.actor_extraction,
+    )
 
 
 def _periodic_evaluation(args: argparse.Namespace, observation: str) -> PeriodicEvaluation | None:

@@ -5,6 +5,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+# How IQL's actor turns advantages into weights (recouple_core.policy.losses.actor_weights):
+# the release's clipped exp(β·adv), or binary filtering 1[adv > 0] (a documented deviation).
+ACTOR_EXTRACTIONS = ("awr", "filtered")
+
 
 def _check_common(config: IQLConfig | BCConfig) -> None:
     for name in ("steps", "batch_size"):
@@ -42,6 +46,10 @@ class IQLConfig:
         polyak: Rate of the Polyak averaging of the target Q heads.
         dropout: Dropout after each hidden layer of the actor.
         cosine_actor_lr: Anneal the actor's learning rate to 0 over ``steps`` (cosine).
+        actor_extraction: How the actor weighs the data's actions: ``awr`` (the release:
+            min(exp(β·adv), ``max_weight``)) or ``filtered`` (1[adv > 0], normalised by the
+            batch's share kept: behaviour cloning of the actions the critic rates above V;
+            ``beta`` and ``max_weight`` unused; not the release's).
         device: Torch device.
     """
 
@@ -56,11 +64,17 @@ class IQLConfig:
     polyak: float = 0.005
     dropout: float = 0.1
     cosine_actor_lr: bool = True
+    actor_extraction: str = "awr"
     device: str = "cpu"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         _check_common(self)
+        if self.actor_extraction not in ACTOR_EXTRACTIONS:
+            raise ValueError(
+                f"actor_extraction must be one of {', '.join(ACTOR_EXTRACTIONS)}, "
+                f"got {self.actor_extraction!r}"
+            )
         if not 0.0 <= self.discount < 1.0:
             raise ValueError(f"discount must be in [0, 1), got {self.discount}")
         if not 0.0 < self.expectile < 1.0:

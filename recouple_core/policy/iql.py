@@ -4,7 +4,9 @@ Per update, in the order of Kostrikov et al.'s reference code:
 
 1. V(s) by expectile regression (τ = 0.7) toward min_k Q̄_k(s, a) of the two target heads;
 2. the actor by advantage-weighted regression: mean of w·‖π(s) − a‖² over the batch, with
-   w = min(exp(β·(min_k Q̄_k(s, a) − V(s))), 100), β = 3, with V as step 1 left it;
+   w = min(exp(β·(min_k Q̄_k(s, a) − V(s))), 100), β = 3, with V as step 1 left it
+   (``IQLConfig.actor_extraction="filtered"``, not the release's: w = 1[adv > 0], normalised
+   by the batch's share kept);
 3. both Q heads by squared error to r + γ·V(s') (the same V), with no terminal mask;
 4. the target heads by Polyak averaging, Q̄ ← (1 − 0.005)·Q̄ + 0.005·Q.
 
@@ -20,7 +22,7 @@ import torch
 
 from recouple_core.offline.transitions import TransitionData
 from recouple_core.policy.config import IQLConfig
-from recouple_core.policy.losses import awr_weights, expectile_loss, q_target
+from recouple_core.policy.losses import actor_weights, expectile_loss, q_target
 from recouple_core.policy.networks import DeterministicActor, TwinQ, ValueNet
 from recouple_core.policy.training import (
     Batch,
@@ -103,7 +105,8 @@ class IQL:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """One advantage-weighted step of the actor (``advantage``: (B,)); the loss and the
         weights (B,), detached."""
-        weight = awr_weights(advantage, self.config.beta, self.config.max_weight)
+        c = self.config
+        weight = actor_weights(advantage, c.actor_extraction, c.beta, c.max_weight)
         error = (self.actor(batch.obs) - batch.actions).square().sum(-1)  # (B,)
         loss = (weight * error).mean()
         _step(self.actor_opt, loss)

@@ -42,6 +42,58 @@ def awr_weights(advantage: torch.Tensor, beta: float, max_weight: float) -> torc
     return torch.exp(beta * advantage).clamp(max=max_weight)
 
 
+def filtered_weights(advantage: torch.Tensor) -> torch.Tensor:
+    """Binary advantage filtering, 1[adv > 0], normalised by the batch's share of kept samples.
+
+    The indicator is CRR's binary weight (Wang et al. 2020, "Critic Regularized Regression",
+    f = 1[A(s, a) > 0]): the actor imitates only the actions the critic rates above V, each
+    with the same weight, so a kept action's loss does not grow with its advantage (the
+    exponential's upper tail, which high-variance actions have the longest of, carries no extra
+    weight). A deviation from the authors' release (docs/offline_rl.md).
+
+    Normalisation (ours): each kept sample weighs B / (number kept), so the batch mean of
+    w·error is the mean error over the kept samples (behaviour cloning of them), whatever
+    their number; a batch with none kept gives zero weights (no actor step from it).
+
+    Args:
+        advantage: (B,) Q(s, a) − V(s), without gradient.
+
+    Returns:
+        (B,) non-negative weights, mean 1 (or all 0).
+
+    >>> filtered_weights(torch.tensor([0.5, -1.0, 0.0, 2.0])).tolist()
+    [2.0, 0.0, 0.0, 2.0]
+    """
+    keep = (advantage > 0).to(advantage.dtype)
+    # All zero stays all zero: 0 / eps.
+    return keep / keep.mean().clamp(min=torch.finfo(advantage.dtype).eps)
+
+
+def actor_weights(
+    advantage: torch.Tensor, extraction: str, beta: float, max_weight: float
+) -> torch.Tensor:
+    """The actor's per-sample weights for ``extraction`` (``IQLConfig.actor_extraction``).
+
+    Args:
+        advantage: (B,) Q(s, a) − V(s), without gradient.
+        extraction: ``awr`` (the release: :func:`awr_weights`) or ``filtered``
+            (:func:`filtered_weights`; ``beta`` and ``max_weight`` are then unused).
+        beta: β of ``awr``.
+        max_weight: The clip of ``awr``.
+
+    Returns:
+        (B,) non-negative weights.
+
+    Raises:
+        ValueError: On an unknown extraction.
+    """
+    if extraction == "awr":
+        return awr_weights(advantage, beta, max_weight)
+    if extraction == "filtered":
+        return filtered_weights(advantage)
+    raise ValueError(f"unknown actor extraction {extraction!r}; known: awr, filtered")
+
+
 def q_target(reward: torch.Tensor, next_value: torch.Tensor, discount: float) -> torch.Tensor:
     """The Q target r + γ·V(s'), with no terminal mask (the release bootstraps every step).
 

@@ -95,6 +95,13 @@ def test_relabel_train_eval(files: dict[str, Path], capsys: pytest.CaptureFixtur
         assert status == 0, err
         metrics = json.loads(printed)
         assert metrics["n_transitions"] == 80 and metrics["action_mse"] > 0
+    policy = files["dir"] / "iql-filtered"
+    args = ("--steps", 3, "--hidden", "8", "--actor-extraction", "filtered", "--quiet")
+    status, _, err = run(capsys, "policy", "train", out, "--out", policy, *args)
+    assert status == 0, err
+    assert load_policy(policy).config["train"]["actor_extraction"] == "filtered"
+    status, _, err = run(capsys, "policy", "train", out, "--out", policy, "--actor-extraction", "x")
+    assert status == 2 and "invalid choice" in err
 
 
 def test_bad_input_gives_a_clear_error(
