@@ -23,11 +23,22 @@ Variants, each trained by the table's own code (``train_policy``, quick budget u
   the reward must decide) left in;
 - ``iql-env-sparse``: the same with the IQL paper's settings for its sparse-reward goal-reaching
   tasks (AntMaze: expectile 0.9, inverse temperature 10) instead of the release's (0.7, 3),
-  chosen from that paper, not from any result here.
+  chosen from that paper, not from any result here;
+- ``iql-env-filtered`` and ``iql-env-oracles-filtered``: ``iql-env`` and ``iql-env-oracles``
+  with the actor extracted by binary advantage filtering (``IQLConfig.actor_extraction =
+  "filtered"``: weight 1[adv > 0], CRR's indicator, normalised by the batch's share kept)
+  instead of the release's exp(β·adv): a deviation from the release, which selects the actions
+  the critic rates above V instead of weighting them by the exponential's upper tail;
+- ``bc-top25``: BC on the quarter of the episodes with the highest return of the data's reward
+  column (here the environment's; "%BC", Chen et al. 2021, Decision Transformer; the episodes
+  tied at the threshold are all kept): filtering by return, which a relabelled reward can
+  drive as well.
 
 For the IQL variants, what the trained critic makes of the play data (no episode is rolled
 out for it): per source, the mean advantage Q̄(s, a) − V(s) of its transitions, the mean of
-the actor's weights exp(β·adv) (clipped at 100), and the share of its transitions at the clip.
+the actor's weights (exp(β·adv) clipped at 100; with filtering 1[adv > 0] over the play data's
+share with adv > 0, the whole data standing for the batch), the share of its transitions at
+the clip (AWR only), and the share with adv > 0 (what filtering keeps).
 If the intended oracle's transitions do not weigh more than the other cube's, the actor is
 told nothing that BC on all the data is not.
 
@@ -67,8 +78,12 @@ VARIANTS = (
     "iql-env-sparse",
     "bc-oracles",
     "iql-env-oracles",
+    "iql-env-filtered",
+    "iql-env-oracles-filtered",
+    "bc-top25",
 )
-CRITIC = ("adv", "weight", "clipped")
+CRITIC = ("adv", "weight", "clipped", "positive")
+TOP_FRACTION = 0.25  # bc-top25
 SPARSE = {"expectile": 0.9, "beta": 10.0}  # IQL (Kostrikov et al., 2022), AntMaze
 
 
@@ -101,9 +116,12 @@ def variant_data(data: TransitionData, variant: str) -> TransitionData:
         return episodes_where(data, sources == "intended")
     if variant == "bc-success":
         return episodes_where(data, returns > 0)
-    if variant in ("bc-oracles", "iql-env-oracles"):
+    if variant == "bc-top25":  # the learner's reward column, not necessarily the environment's
+        learned = np.array([data.rewards[a:b].sum() for a, b in data.episode_bounds()])
+        return episodes_where(data, learned >= np.quantile(learned, 1.0 - TOP_FRACTION))
+    if variant in ("bc-oracles", "iql-env-oracles", "iql-env-oracles-filtered"):
         return episodes_where(data, np.isin(sources, ["intended", "other-cube"]))
-    if variant in ("bc-all", "iql-env", "iql-env-sparse"):
+    if variant in ("bc-all", "iql-env", "iql-env-sparse", "iql-env-filtered"):
         return data
     raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
 
@@ -115,6 +133,8 @@ def iql_overrides(
     if not variant.startswith("iql"):
         return None
     out: dict[str, Any] = dict(SPARSE) if variant == "iql-env-sparse" else {}
+    if variant.endswith("-filtered"):
+        out["actor_extraction"] = "filtered"
     if beta is not None:
         out["beta"] = beta
     if max_weight is not None:
@@ -125,7 +145,7 @@ def iql_overrides(
 def critic_by_source(data: TransitionData) -> Any:
     """An ``inspect`` for :func:`train_policy`: the trained IQL's advantages and weights on
     ``data``'s transitions, by play source."""
-    from recouple_core.policy.losses import awr_weights
+    from recouple_core.policy.losses import actor_weights
 
     per = data.meta["composition"]
     bounds = data.episode_bounds()
@@ -138,19 +158,35 @@ def critic_by_source(data: TransitionData) -> Any:
     def inspect(iql: Any) -> dict[str, Any]:
         obs, act = torch.as_tensor(data.obs), torch.as_tensor(data.actions)
         adv = iql.q_target(obs, act).min(0).values - iql.value(obs)
-        weight = awr_weights(adv, iql.config.beta, iql.config.max_weight).numpy()
+        c = iql.config
+        weight = actor_weights(adv, c.actor_extraction, c.beta, c.max_weight).numpy()
         adv_np = adv.numpy()
         out: dict[str, Any] = {}
         for source in dict.fromkeys(sources.tolist()):
             mask = steps == source
             out[f"adv_{source}"] = round(float(adv_np[mask].mean()), 3)
             out[f"weight_{source}"] = round(float(weight[mask].mean()), 2)
-            out[f"clipped_{source}"] = round(
-                float((weight[mask] >= iql.config.max_weight).mean()), 3
-            )
+            if c.actor_extraction == "awr":
+                out[f"clipped_{source}"] = round(float((weight[mask] >= c.max_weight).mean()), 3)
+            out[f"positive_{source}"] = round(float((adv_np[mask] > 0).mean()), 3)
         return out
 
     return inspect
+
+
+def critic_cell(runs: list[dict[str, Any]], source: str) -> str:
+    """One source's critic entries, mean over ``runs`` (seeds): adv / weight / clipped /
+    positive, ``–`` for an entry the runs lack (no clip with filtering; a source not trained
+    on)."""
+    if f"adv_{source}" not in runs[0]:
+        return "–"
+    digits = {"adv": 2, "weight": 1, "clipped": 2, "positive": 2}
+    return " / ".join(
+        f"{np.mean([r[f'{k}_{source}'] for r in runs]):.{d}f}"
+        if f"{k}_{source}" in runs[0]
+        else "–"
+        for k, d in digits.items()
+    )
 
 
 def other_mix(task: str, args: argparse.Namespace) -> TransitionData:
@@ -272,7 +308,8 @@ def main() -> int:
         lines += [
             "",
             "What the trained critics make of the play data (mean over seeds): mean advantage "
-            "/ mean weight / share of transitions at the clip, by play source.",
+            "/ mean weight / share of transitions at the clip (AWR only) / share with "
+            "advantage > 0 (what filtering keeps), by play source.",
             "",
             "| task | variant | " + " | ".join(sources) + " |",
             "|---|---|" + "---|" * len(sources),
@@ -281,15 +318,7 @@ def main() -> int:
             for variant in args.variants.split(","):
                 runs = [r for r in critic if r["task"] == task and r["variant"] == variant]
                 if runs:
-                    cells = [
-                        " / ".join(
-                            f"{np.mean([r[f'{k}_{s}'] for r in runs]):.{d}f}"
-                            for k, d in (("adv", 2), ("weight", 1), ("clipped", 2))
-                        )
-                        if f"adv_{s}" in runs[0]
-                        else "–"
-                        for s in sources
-                    ]
+                    cells = [critic_cell(runs, s) for s in sources]
                     lines.append(f"| {task} | {variant} | " + " | ".join(cells) + " |")
     (args.out / "diagnosis.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
