@@ -38,7 +38,9 @@ For the IQL variants, what the trained critic makes of the play data (no episode
 out for it): per source, the mean advantage Q̄(s, a) − V(s) of its transitions, the mean of
 the actor's weights (exp(β·adv) clipped at 100; with filtering 1[adv > 0] over the play data's
 share with adv > 0, the whole data standing for the batch), the share of its transitions at
-the clip (AWR only), and the share with adv > 0 (what filtering keeps).
+the clip (AWR only), the share with adv > 0 (what filtering keeps), and the share where the
+target heads rate the data's action above a uniform random one at the same state (one fixed
+draw per transition; the random source's share is 0.5 by symmetry, a control).
 If the intended oracle's transitions do not weigh more than the other cube's, the actor is
 told nothing that BC on all the data is not.
 
@@ -82,7 +84,7 @@ VARIANTS = (
     "iql-env-oracles-filtered",
     "bc-top25",
 )
-CRITIC = ("adv", "weight", "clipped", "positive")
+CRITIC = ("adv", "weight", "clipped", "positive", "beatsuniform")
 TOP_FRACTION = 0.25  # bc-top25
 SPARSE = {"expectile": 0.9, "beta": 10.0}  # IQL (Kostrikov et al., 2022), AntMaze
 
@@ -157,10 +159,15 @@ def critic_by_source(data: TransitionData) -> Any:
     @torch.no_grad()
     def inspect(iql: Any) -> dict[str, Any]:
         obs, act = torch.as_tensor(data.obs), torch.as_tensor(data.actions)
-        adv = iql.q_target(obs, act).min(0).values - iql.value(obs)
+        q_data = iql.q_target(obs, act).min(0).values
+        adv = q_data - iql.value(obs)
         c = iql.config
         weight = actor_weights(adv, c.actor_extraction, c.beta, c.max_weight).numpy()
         adv_np = adv.numpy()
+        # The critic's ranking of the data's action against a uniform one at the same state (one
+        # fixed draw per transition; not torch's global generator): 0.5 knows nothing of it.
+        uniform = torch.rand(act.shape, generator=torch.Generator().manual_seed(0)) * 2 - 1
+        beats = (q_data > iql.q_target(obs, uniform).min(0).values).numpy()
         out: dict[str, Any] = {}
         for source in dict.fromkeys(sources.tolist()):
             mask = steps == source
@@ -169,6 +176,7 @@ def critic_by_source(data: TransitionData) -> Any:
             if c.actor_extraction == "awr":
                 out[f"clipped_{source}"] = round(float((weight[mask] >= c.max_weight).mean()), 3)
             out[f"positive_{source}"] = round(float((adv_np[mask] > 0).mean()), 3)
+            out[f"beatsuniform_{source}"] = round(float(beats[mask].mean()), 3)
         return out
 
     return inspect
@@ -176,11 +184,11 @@ def critic_by_source(data: TransitionData) -> Any:
 
 def critic_cell(runs: list[dict[str, Any]], source: str) -> str:
     """One source's critic entries, mean over ``runs`` (seeds): adv / weight / clipped /
-    positive, ``–`` for an entry the runs lack (no clip with filtering; a source not trained
-    on)."""
+    positive / beatsuniform, ``–`` for an entry the runs lack (no clip with filtering; a source
+    not trained on; runs from before the entry)."""
     if f"adv_{source}" not in runs[0]:
         return "–"
-    digits = {"adv": 2, "weight": 1, "clipped": 2, "positive": 2}
+    digits = {"adv": 2, "weight": 1, "clipped": 2, "positive": 2, "beatsuniform": 2}
     return " / ".join(
         f"{np.mean([r[f'{k}_{source}'] for r in runs]):.{d}f}"
         if f"{k}_{source}" in runs[0]
@@ -309,7 +317,9 @@ def main() -> int:
             "",
             "What the trained critics make of the play data (mean over seeds): mean advantage "
             "/ mean weight / share of transitions at the clip (AWR only) / share with "
-            "advantage > 0 (what filtering keeps), by play source.",
+            "advantage > 0 (what filtering keeps) / share where Q̄(s, a) > Q̄(s, u) for a "
+            "uniform action u at the same state (0.5: the critic does not tell the data's "
+            "action from a random one), by play source.",
             "",
             "| task | variant | " + " | ".join(sources) + " |",
             "|---|---|" + "---|" * len(sources),
