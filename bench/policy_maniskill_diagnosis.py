@@ -29,6 +29,10 @@ Variants, each trained by the table's own code (``train_policy``, quick budget u
   "filtered"``: weight 1[adv > 0], CRR's indicator, normalised by the batch's share kept)
   instead of the release's exp(β·adv): a deviation from the release, which selects the actions
   the critic rates above V instead of weighting them by the exponential's upper tail;
+- ``iql-env-crr`` and ``iql-env-oracles-crr``: the same with CRR's advantage estimate as the
+  filter (``actor_extraction = "crr"``: weight 1[Q̄(s, a) > Q̄(s, π(s))], the actor's own
+  action as the baseline instead of V, so that both sides of the comparison come from the same
+  network at the same state);
 - ``bc-top25``: BC on the quarter of the episodes with the highest return of the data's reward
   column (here the environment's; "%BC", Chen et al. 2021, Decision Transformer; the episodes
   tied at the threshold are all kept): filtering by return, which a relabelled reward can
@@ -40,7 +44,8 @@ the actor's weights (exp(β·adv) clipped at 100; with filtering 1[adv > 0] over
 share with adv > 0, the whole data standing for the batch), the share of its transitions at
 the clip (AWR only), the share with adv > 0 (what filtering keeps), and the share where the
 target heads rate the data's action above a uniform random one at the same state (one fixed
-draw per transition; the random source's share is 0.5 by symmetry, a control).
+draw per transition; the random source's share is 0.5 by symmetry, a control), and the share
+where they rate it above the final actor's own action (what ``crr`` keeps at the end).
 If the intended oracle's transitions do not weigh more than the other cube's, the actor is
 told nothing that BC on all the data is not.
 
@@ -83,8 +88,10 @@ VARIANTS = (
     "iql-env-filtered",
     "iql-env-oracles-filtered",
     "bc-top25",
+    "iql-env-crr",
+    "iql-env-oracles-crr",
 )
-CRITIC = ("adv", "weight", "clipped", "positive", "beatsuniform")
+CRITIC = ("adv", "weight", "clipped", "positive", "beatsuniform", "beatspolicy")
 TOP_FRACTION = 0.25  # bc-top25
 SPARSE = {"expectile": 0.9, "beta": 10.0}  # IQL (Kostrikov et al., 2022), AntMaze
 
@@ -121,9 +128,14 @@ def variant_data(data: TransitionData, variant: str) -> TransitionData:
     if variant == "bc-top25":  # the learner's reward column, not necessarily the environment's
         learned = np.array([data.rewards[a:b].sum() for a, b in data.episode_bounds()])
         return episodes_where(data, learned >= np.quantile(learned, 1.0 - TOP_FRACTION))
-    if variant in ("bc-oracles", "iql-env-oracles", "iql-env-oracles-filtered"):
+    if variant in (
+        "bc-oracles",
+        "iql-env-oracles",
+        "iql-env-oracles-filtered",
+        "iql-env-oracles-crr",
+    ):
         return episodes_where(data, np.isin(sources, ["intended", "other-cube"]))
-    if variant in ("bc-all", "iql-env", "iql-env-sparse", "iql-env-filtered"):
+    if variant in ("bc-all", "iql-env", "iql-env-sparse", "iql-env-filtered", "iql-env-crr"):
         return data
     raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
 
@@ -137,6 +149,8 @@ def iql_overrides(
     out: dict[str, Any] = dict(SPARSE) if variant == "iql-env-sparse" else {}
     if variant.endswith("-filtered"):
         out["actor_extraction"] = "filtered"
+    if variant.endswith("-crr"):
+        out["actor_extraction"] = "crr"
     if beta is not None:
         out["beta"] = beta
     if max_weight is not None:
@@ -161,8 +175,12 @@ def critic_by_source(data: TransitionData) -> Any:
         obs, act = torch.as_tensor(data.obs), torch.as_tensor(data.actions)
         q_data = iql.q_target(obs, act).min(0).values
         adv = q_data - iql.value(obs)
+        # CRR's advantage: the final actor's own action (eval mode) as the baseline.
+        adv_policy = q_data - iql.q_target(obs, iql.actor(obs)).min(0).values
         c = iql.config
-        weight = actor_weights(adv, c.actor_extraction, c.beta, c.max_weight).numpy()
+        used = adv_policy if c.actor_extraction == "crr" else adv
+        weight = actor_weights(used, c.actor_extraction, c.beta, c.max_weight).numpy()
+        beats_policy = (adv_policy > 0).numpy()
         adv_np = adv.numpy()
         # The critic's ranking of the data's action against a uniform one at the same state (one
         # fixed draw per transition; not torch's global generator): 0.5 knows nothing of it.
@@ -177,6 +195,7 @@ def critic_by_source(data: TransitionData) -> Any:
                 out[f"clipped_{source}"] = round(float((weight[mask] >= c.max_weight).mean()), 3)
             out[f"positive_{source}"] = round(float((adv_np[mask] > 0).mean()), 3)
             out[f"beatsuniform_{source}"] = round(float(beats[mask].mean()), 3)
+            out[f"beatspolicy_{source}"] = round(float(beats_policy[mask].mean()), 3)
         return out
 
     return inspect
@@ -184,11 +203,13 @@ def critic_by_source(data: TransitionData) -> Any:
 
 def critic_cell(runs: list[dict[str, Any]], source: str) -> str:
     """One source's critic entries, mean over ``runs`` (seeds): adv / weight / clipped /
-    positive / beatsuniform, ``–`` for an entry the runs lack (no clip with filtering; a source
-    not trained on; runs from before the entry)."""
+    positive / beatsuniform / beatspolicy, ``–`` for an entry the runs lack (no clip with
+    filtering; a source not trained on; runs from before the entry)."""
     if f"adv_{source}" not in runs[0]:
         return "–"
-    digits = {"adv": 2, "weight": 1, "clipped": 2, "positive": 2, "beatsuniform": 2}
+    digits = {
+        "adv": 2, "weight": 1, "clipped": 2, "positive": 2, "beatsuniform": 2, "beatspolicy": 2
+    }  # fmt: skip
     return " / ".join(
         f"{np.mean([r[f'{k}_{source}'] for r in runs]):.{d}f}"
         if f"{k}_{source}" in runs[0]
@@ -319,7 +340,8 @@ def main() -> int:
             "/ mean weight / share of transitions at the clip (AWR only) / share with "
             "advantage > 0 (what filtering keeps) / share where Q̄(s, a) > Q̄(s, u) for a "
             "uniform action u at the same state (0.5: the critic does not tell the data's "
-            "action from a random one), by play source.",
+            "action from a random one) / share where Q̄(s, a) > Q̄(s, π(s)) for the final "
+            "actor π (what crr keeps at the end), by play source.",
             "",
             "| task | variant | " + " | ".join(sources) + " |",
             "|---|---|" + "---|" * len(sources),

@@ -107,8 +107,9 @@ def _add_train(commands: Any) -> None:
         "--actor-extraction",
         choices=ACTOR_EXTRACTIONS,
         default=iql.actor_extraction,
-        help="IQL only: awr (the release: min(exp(β·adv), 100)) or filtered (1[adv > 0], "
-        "behaviour cloning of the actions the critic rates above V; not the release's)",
+        help="IQL only: awr (the release: min(exp(β·adv), 100)), filtered (1[adv > 0], "
+        "behaviour cloning of the actions the critic rates above V) or crr (1[Q(s, a) > "
+        "Q(s, π(s))]: above the actor's own action); the last two are not the release's",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu")

@@ -6,8 +6,9 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 # How IQL's actor turns advantages into weights (recouple_core.policy.losses.actor_weights):
-# the release's clipped exp(β·adv), or binary filtering 1[adv > 0] (a documented deviation).
-ACTOR_EXTRACTIONS = ("awr", "filtered")
+# the release's clipped exp(β·adv), or binary filtering 1[adv > 0] against V ("filtered") or
+# against the actor's own action ("crr"): documented deviations.
+ACTOR_EXTRACTIONS = ("awr", "filtered", "crr")
 
 
 def _check_common(config: IQLConfig | BCConfig) -> None:
@@ -49,7 +50,9 @@ class IQLConfig:
         actor_extraction: How the actor weighs the data's actions: ``awr`` (the release:
             min(exp(β·adv), ``max_weight``)) or ``filtered`` (1[adv > 0], normalised by the
             batch's share kept: behaviour cloning of the actions the critic rates above V;
-            ``beta`` and ``max_weight`` unused; not the release's).
+            ``beta`` and ``max_weight`` unused; not the release's) or ``crr`` (the same with
+            1[Q̄(s, a) > Q̄(s, π(s))]: the actions rated above the actor's own; CRR's binary
+            weight, Wang et al. 2020; not the release's).
         device: Torch device.
     """
 

@@ -5,8 +5,9 @@ Per update, in the order of Kostrikov et al.'s reference code:
 1. V(s) by expectile regression (τ = 0.7) toward min_k Q̄_k(s, a) of the two target heads;
 2. the actor by advantage-weighted regression: mean of w·‖π(s) − a‖² over the batch, with
    w = min(exp(β·(min_k Q̄_k(s, a) − V(s))), 100), β = 3, with V as step 1 left it
-   (``IQLConfig.actor_extraction="filtered"``, not the release's: w = 1[adv > 0], normalised
-   by the batch's share kept);
+   (not the release's: ``IQLConfig.actor_extraction="filtered"``: w = 1[adv > 0], normalised
+   by the batch's share kept; ``"crr"``: the same with adv = Q̄(s, a) − Q̄(s, π(s)), the
+   actor's own action as the baseline instead of V);
 3. both Q heads by squared error to r + γ·V(s') (the same V), with no terminal mask;
 4. the target heads by Polyak averaging, Q̄ ← (1 − 0.005)·Q̄ + 0.005·Q.
 
@@ -71,7 +72,7 @@ class IQL:
         with torch.no_grad():  # the updated V at s and s', in one pass
             new_value, next_value = self.value(torch.cat([batch.obs, batch.next_obs])).chunk(2)
             advantage = target_q - new_value
-        actor_loss, weight = self._update_actor(batch, advantage)
+        actor_loss, weight = self._update_actor(batch, advantage, target_q)
         q_loss = self._update_q(batch, next_value)
         self._update_target()
         if not metrics:
@@ -101,13 +102,26 @@ class IQL:
         return loss.detach(), value.detach()
 
     def _update_actor(
-        self, batch: Batch, advantage: torch.Tensor
+        self, batch: Batch, advantage: torch.Tensor, target_q: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One advantage-weighted step of the actor (``advantage``: (B,)); the loss and the
-        weights (B,), detached."""
+        """One advantage-weighted step of the actor (``advantage``: (B,) Q̄(s, a) − V(s)); the
+        loss and the weights (B,), detached.
+
+        With ``actor_extraction="crr"`` the advantage is instead ``target_q`` (B,: Q̄(s, a))
+        minus Q̄(s, π(s)) at the actor's own action of this step (dropout on: one sample of
+        CRR's mean over the policy's actions)."""
         c = self.config
-        weight = actor_weights(advantage, c.actor_extraction, c.beta, c.max_weight)
-        error = (self.actor(batch.obs) - batch.actions).square().sum(-1)  # (B,)
+        if c.actor_extraction == "crr":
+            if target_q is None:
+                raise ValueError("the crr extraction needs target_q, Q̄(s, a) of the batch")
+            action = self.actor(batch.obs)
+            with torch.no_grad():
+                advantage = target_q - self.q_target(batch.obs, action.detach()).min(0).values
+            weight = actor_weights(advantage, c.actor_extraction, c.beta, c.max_weight)
+        else:
+            weight = actor_weights(advantage, c.actor_extraction, c.beta, c.max_weight)
+            action = self.actor(batch.obs)
+        error = (action - batch.actions).square().sum(-1)  # (B,)
         loss = (weight * error).mean()
         _step(self.actor_opt, loss)
         if self.actor_schedule is not None:

@@ -74,9 +74,13 @@ def actor_weights(
 ) -> torch.Tensor:
     """The actor's per-sample weights for ``extraction`` (``IQLConfig.actor_extraction``).
 
+    ``crr`` weighs as ``filtered`` does; what differs is the advantage it is given, Q̄(s, a) −
+    Q̄(s, π(s)) with the actor's own action as the baseline (CRR's binary weight with its
+    advantage estimate, Wang et al. 2020, one sample of the policy; ``IQL`` computes it).
+
     Args:
-        advantage: (B,) Q(s, a) − V(s), without gradient.
-        extraction: ``awr`` (the release: :func:`awr_weights`) or ``filtered``
+        advantage: (B,) Q(s, a) − V(s) (``crr``: Q(s, a) − Q(s, π(s))), without gradient.
+        extraction: ``awr`` (the release: :func:`awr_weights`), ``filtered`` or ``crr``
             (:func:`filtered_weights`; ``beta`` and ``max_weight`` are then unused).
         beta: β of ``awr``.
         max_weight: The clip of ``awr``.
@@ -89,9 +93,9 @@ def actor_weights(
     """
     if extraction == "awr":
         return awr_weights(advantage, beta, max_weight)
-    if extraction == "filtered":
+    if extraction in ("filtered", "crr"):
         return filtered_weights(advantage)
-    raise ValueError(f"unknown actor extraction {extraction!r}; known: awr, filtered")
+    raise ValueError(f"unknown actor extraction {extraction!r}; known: awr, filtered, crr")
 
 
 def q_target(reward: torch.Tensor, next_value: torch.Tensor, discount: float) -> torch.Tensor:

@@ -37,6 +37,8 @@ def test_actor_weights_default_is_the_release_awr() -> None:
     # Filtering ignores β and the clip.
     filtered = actor_weights(adv, "filtered", beta=3.0, max_weight=1e-3)
     assert filtered.tolist() == [0.0, 2.0, 0.0, 2.0]
+    # crr weighs as filtered does (its advantage differs: IQL computes it).
+    assert torch.equal(actor_weights(adv, "crr", 3.0, 100.0), filtered)
     with pytest.raises(ValueError, match="unknown actor extraction"):
         actor_weights(adv, "softmax", 3.0, 100.0)
 
@@ -48,8 +50,9 @@ def test_config_default_validation_and_round_trip() -> None:
     # A checkpoint's config from before the option loads as the release's AWR.
     old = {k: v for k, v in IQLConfig().to_dict().items() if k != "actor_extraction"}
     assert IQLConfig.from_dict(old).actor_extraction == "awr"
-    with pytest.raises(ValueError, match="actor_extraction must be one of awr, filtered"):
-        IQLConfig(actor_extraction="crr")
+    assert IQLConfig(actor_extraction="crr").actor_extraction == "crr"
+    with pytest.raises(ValueError, match="actor_extraction must be one of awr, filtered, crr"):
+        IQLConfig(actor_extraction="softmax")
 
 
 def test_filtered_actor_loss_is_the_mean_error_of_the_kept_actions(
@@ -85,6 +88,47 @@ def test_filtered_iql_finds_the_optimal_action_on_the_chain(rng: np.random.Gener
     data = chain_data(rng)
     fast: dict[str, Any] = {"hidden": (32, 32), "batch_size": 128, "lr": 3e-3}
     config = IQLConfig(steps=400, discount=0.7, polyak=0.1, actor_extraction="filtered", **fast)
+    iql, _ = train_iql(data, config, rng, progress=False)
+    with torch.no_grad():
+        actions = iql.actor(torch.eye(CHAIN))[:, 0]
+    assert (actions > 0.05).all(), actions
+
+
+class _FirstActionQ(torch.nn.Module):
+    """Both heads Q(s, a) = a₀: the data's action is kept where a₀ > π(s)₀."""
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return actions[:, 0].expand(2, -1)
+
+
+def test_crr_actor_keeps_the_actions_rated_above_the_actors_own(
+    rng: np.random.Generator,
+) -> None:
+    seed_everything(0)
+    learner = IQL(3, 2, IQLConfig(steps=10, hidden=(8,), dropout=0.0, actor_extraction="crr"))
+    learner.q_target = _FirstActionQ()  # type: ignore[assignment]
+    obs = torch.as_tensor(rng.normal(size=(8, 3)), dtype=torch.float32)
+    actions = torch.as_tensor(rng.uniform(-1, 1, size=(8, 2)), dtype=torch.float32)
+    batch = Batch(obs, actions, torch.zeros(8), obs)
+    with torch.no_grad():
+        policy = learner.actor(obs)
+        error = (policy - actions).square().sum(-1)
+    kept = actions[:, 0] > policy[:, 0]
+    assert 0 < int(kept.sum()) < 8
+    # The advantage passed in (Q̄ − V) is ignored: the baseline is the actor's own action.
+    loss, weights = learner._update_actor(batch, torch.full((8,), -1.0), actions[:, 0])
+    expected = kept.float() * 8 / int(kept.sum())
+    torch.testing.assert_close(weights, expected)
+    assert float(loss) == pytest.approx(float(error[kept].mean()), rel=1e-6)
+    with pytest.raises(ValueError, match="needs target_q"):
+        learner._update_actor(batch, torch.zeros(8))
+
+
+def test_crr_iql_finds_the_optimal_action_on_the_chain(rng: np.random.Generator) -> None:
+    seed_everything(0)
+    data = chain_data(rng)
+    fast: dict[str, Any] = {"hidden": (32, 32), "batch_size": 128, "lr": 3e-3}
+    config = IQLConfig(steps=400, discount=0.7, polyak=0.1, actor_extraction="crr", **fast)
     iql, _ = train_iql(data, config, rng, progress=False)
     with torch.no_grad():
         actions = iql.actor(torch.eye(CHAIN))[:, 0]
