@@ -53,7 +53,8 @@ def filtered_weights(advantage: torch.Tensor) -> torch.Tensor:
 
     Normalisation (ours): each kept sample weighs B / (number kept), so the batch mean of
     w·error is the mean error over the kept samples (behaviour cloning of them), whatever
-    their number; a batch with none kept gives zero weights (no actor step from it).
+    their number; a batch with none kept gives zero weights (no gradient from it, though
+    Adam's momentum still moves the actor).
 
     Args:
         advantage: (B,) Q(s, a) − V(s), without gradient.
