@@ -23,11 +23,29 @@ Variants, each trained by the table's own code (``train_policy``, quick budget u
   the reward must decide) left in;
 - ``iql-env-sparse``: the same with the IQL paper's settings for its sparse-reward goal-reaching
   tasks (AntMaze: expectile 0.9, inverse temperature 10) instead of the release's (0.7, 3),
-  chosen from that paper, not from any result here.
+  chosen from that paper, not from any result here;
+- ``iql-env-filtered`` and ``iql-env-oracles-filtered``: ``iql-env`` and ``iql-env-oracles``
+  with the actor extracted by binary advantage filtering (``IQLConfig.actor_extraction =
+  "filtered"``: weight 1[adv > 0], CRR's indicator, normalised by the batch's share kept)
+  instead of the release's exp(β·adv): a deviation from the release, which selects the actions
+  the critic rates above V instead of weighting them by the exponential's upper tail;
+- ``iql-env-crr`` and ``iql-env-oracles-crr``: the same with CRR's advantage estimate as the
+  filter (``actor_extraction = "crr"``: weight 1[Q̄(s, a) > Q̄(s, π(s))], the actor's own
+  action as the baseline instead of V, so that both sides of the comparison come from the same
+  network at the same state);
+- ``bc-top25``: BC on the quarter of the episodes with the highest return of the data's reward
+  column (here the environment's; "%BC", Chen et al. 2021, Decision Transformer; the episodes
+  tied at the threshold are all kept): filtering by return, which a relabelled reward can
+  drive as well.
 
 For the IQL variants, what the trained critic makes of the play data (no episode is rolled
 out for it): per source, the mean advantage Q̄(s, a) − V(s) of its transitions, the mean of
-the actor's weights exp(β·adv) (clipped at 100), and the share of its transitions at the clip.
+the actor's weights (exp(β·adv) clipped at 100; with filtering 1[adv > 0] over the play data's
+share with adv > 0, the whole data standing for the batch), the share of its transitions at
+the clip (AWR only), the share with adv > 0 (what filtering keeps), and the share where the
+target heads rate the data's action above a uniform random one at the same state (one fixed
+draw per transition; the random source's share is 0.5 by symmetry, a control), and the share
+where they rate it above the final actor's own action (what ``crr`` keeps at the end).
 If the intended oracle's transitions do not weigh more than the other cube's, the actor is
 told nothing that BC on all the data is not.
 
@@ -67,8 +85,14 @@ VARIANTS = (
     "iql-env-sparse",
     "bc-oracles",
     "iql-env-oracles",
+    "iql-env-filtered",
+    "iql-env-oracles-filtered",
+    "bc-top25",
+    "iql-env-crr",
+    "iql-env-oracles-crr",
 )
-CRITIC = ("adv", "weight", "clipped")
+CRITIC = ("adv", "weight", "clipped", "positive", "beatsuniform", "beatspolicy")
+TOP_FRACTION = 0.25  # bc-top25
 SPARSE = {"expectile": 0.9, "beta": 10.0}  # IQL (Kostrikov et al., 2022), AntMaze
 
 
@@ -101,9 +125,17 @@ def variant_data(data: TransitionData, variant: str) -> TransitionData:
         return episodes_where(data, sources == "intended")
     if variant == "bc-success":
         return episodes_where(data, returns > 0)
-    if variant in ("bc-oracles", "iql-env-oracles"):
+    if variant == "bc-top25":  # the learner's reward column, not necessarily the environment's
+        learned = np.array([data.rewards[a:b].sum() for a, b in data.episode_bounds()])
+        return episodes_where(data, learned >= np.quantile(learned, 1.0 - TOP_FRACTION))
+    if variant in (
+        "bc-oracles",
+        "iql-env-oracles",
+        "iql-env-oracles-filtered",
+        "iql-env-oracles-crr",
+    ):
         return episodes_where(data, np.isin(sources, ["intended", "other-cube"]))
-    if variant in ("bc-all", "iql-env", "iql-env-sparse"):
+    if variant in ("bc-all", "iql-env", "iql-env-sparse", "iql-env-filtered", "iql-env-crr"):
         return data
     raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
 
@@ -115,6 +147,10 @@ def iql_overrides(
     if not variant.startswith("iql"):
         return None
     out: dict[str, Any] = dict(SPARSE) if variant == "iql-env-sparse" else {}
+    if variant.endswith("-filtered"):
+        out["actor_extraction"] = "filtered"
+    if variant.endswith("-crr"):
+        out["actor_extraction"] = "crr"
     if beta is not None:
         out["beta"] = beta
     if max_weight is not None:
@@ -125,7 +161,7 @@ def iql_overrides(
 def critic_by_source(data: TransitionData) -> Any:
     """An ``inspect`` for :func:`train_policy`: the trained IQL's advantages and weights on
     ``data``'s transitions, by play source."""
-    from recouple_core.policy.losses import awr_weights
+    from recouple_core.policy.losses import actor_weights
 
     per = data.meta["composition"]
     bounds = data.episode_bounds()
@@ -137,20 +173,49 @@ def critic_by_source(data: TransitionData) -> Any:
     @torch.no_grad()
     def inspect(iql: Any) -> dict[str, Any]:
         obs, act = torch.as_tensor(data.obs), torch.as_tensor(data.actions)
-        adv = iql.q_target(obs, act).min(0).values - iql.value(obs)
-        weight = awr_weights(adv, iql.config.beta, iql.config.max_weight).numpy()
+        q_data = iql.q_target(obs, act).min(0).values
+        adv = q_data - iql.value(obs)
+        # CRR's advantage: the final actor's own action (eval mode) as the baseline.
+        adv_policy = q_data - iql.q_target(obs, iql.actor(obs)).min(0).values
+        c = iql.config
+        used = adv_policy if c.actor_extraction == "crr" else adv
+        weight = actor_weights(used, c.actor_extraction, c.beta, c.max_weight).numpy()
+        beats_policy = (adv_policy > 0).numpy()
         adv_np = adv.numpy()
+        # The critic's ranking of the data's action against a uniform one at the same state (one
+        # fixed draw per transition; not torch's global generator): 0.5 knows nothing of it.
+        uniform = torch.rand(act.shape, generator=torch.Generator().manual_seed(0)) * 2 - 1
+        beats = (q_data > iql.q_target(obs, uniform).min(0).values).numpy()
         out: dict[str, Any] = {}
         for source in dict.fromkeys(sources.tolist()):
             mask = steps == source
             out[f"adv_{source}"] = round(float(adv_np[mask].mean()), 3)
             out[f"weight_{source}"] = round(float(weight[mask].mean()), 2)
-            out[f"clipped_{source}"] = round(
-                float((weight[mask] >= iql.config.max_weight).mean()), 3
-            )
+            if c.actor_extraction == "awr":
+                out[f"clipped_{source}"] = round(float((weight[mask] >= c.max_weight).mean()), 3)
+            out[f"positive_{source}"] = round(float((adv_np[mask] > 0).mean()), 3)
+            out[f"beatsuniform_{source}"] = round(float(beats[mask].mean()), 3)
+            out[f"beatspolicy_{source}"] = round(float(beats_policy[mask].mean()), 3)
         return out
 
     return inspect
+
+
+def critic_cell(runs: list[dict[str, Any]], source: str) -> str:
+    """One source's critic entries, mean over ``runs`` (seeds): adv / weight / clipped /
+    positive / beatsuniform / beatspolicy, ``–`` for an entry the runs lack (no clip with
+    filtering; a source not trained on; runs from before the entry)."""
+    if f"adv_{source}" not in runs[0]:
+        return "–"
+    digits = {
+        "adv": 2, "weight": 1, "clipped": 2, "positive": 2, "beatsuniform": 2, "beatspolicy": 2
+    }  # fmt: skip
+    return " / ".join(
+        f"{np.mean([r[f'{k}_{source}'] for r in runs]):.{d}f}"
+        if f"{k}_{source}" in runs[0]
+        else "–"
+        for k, d in digits.items()
+    )
 
 
 def other_mix(task: str, args: argparse.Namespace) -> TransitionData:
@@ -272,7 +337,11 @@ def main() -> int:
         lines += [
             "",
             "What the trained critics make of the play data (mean over seeds): mean advantage "
-            "/ mean weight / share of transitions at the clip, by play source.",
+            "/ mean weight / share of transitions at the clip (AWR only) / share with "
+            "advantage > 0 (what filtering keeps) / share where Q̄(s, a) > Q̄(s, u) for a "
+            "uniform action u at the same state (0.5: the critic does not tell the data's "
+            "action from a random one) / share where Q̄(s, a) > Q̄(s, π(s)) for the final "
+            "actor π (what crr keeps at the end), by play source.",
             "",
             "| task | variant | " + " | ".join(sources) + " |",
             "|---|---|" + "---|" * len(sources),
@@ -281,15 +350,7 @@ def main() -> int:
             for variant in args.variants.split(","):
                 runs = [r for r in critic if r["task"] == task and r["variant"] == variant]
                 if runs:
-                    cells = [
-                        " / ".join(
-                            f"{np.mean([r[f'{k}_{s}'] for r in runs]):.{d}f}"
-                            for k, d in (("adv", 2), ("weight", 1), ("clipped", 2))
-                        )
-                        if f"adv_{s}" in runs[0]
-                        else "–"
-                        for s in sources
-                    ]
+                    cells = [critic_cell(runs, s) for s in sources]
                     lines.append(f"| {task} | {variant} | " + " | ".join(cells) + " |")
     (args.out / "diagnosis.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
