@@ -36,7 +36,23 @@ Variants, each trained by the table's own code (``train_policy``, quick budget u
 - ``bc-top25``: BC on the quarter of the episodes with the highest return of the data's reward
   column (here the environment's; "%BC", Chen et al. 2021, Decision Transformer; the episodes
   tied at the threshold are all kept): filtering by return, which a relabelled reward can
-  drive as well.
+  drive as well;
+- ``iql-env-select``: the release's IQL exactly as ``iql-env`` trains it (the same critic),
+  acting at evaluation by choosing, at each state, among the data actions of the
+  ``SELECT_K`` = 32 play transitions of the nearest states (Euclidean on the raw observation,
+  over all play transitions) and the actor's own action, the one of the highest
+  min_k Q_k(s, a) of the target heads (the Q that V is fitted to and that the critic tables
+  use): IDQL's selection (Hansen-Estruch et al. 2023) with the data's neighbours as the
+  behaviour model's samples (``recouple_core.policy.select``), a deviation from the release;
+- ``knn-bc``: its control, the same candidates without the critic: the nearest state's action
+  (no training; the seed changes only the evaluation episodes).
+
+K = 32 was fixed before any run: with four sources of equal share, 32 neighbours hold an
+intended-oracle action unless the neighbourhood is nearly source-pure (at random shares,
+(3/4)^32 < 10^-3), and it stays well under one episode's 50 steps, so the neighbours can come
+from several episodes at a similar phase. The selecting variants are evaluated in this process
+(as one worker evaluates), and report the share of steps taking the actor's own action and the
+picked data actions' sources.
 
 For the IQL variants, what the trained critic makes of the play data (no episode is rolled
 out for it): per source, the mean advantage Q̄(s, a) − V(s) of its transitions, the mean of
@@ -90,8 +106,11 @@ VARIANTS = (
     "bc-top25",
     "iql-env-crr",
     "iql-env-oracles-crr",
+    "iql-env-select",
+    "knn-bc",
 )
-CRITIC = ("adv", "weight", "clipped", "positive", "beatsuniform", "beatspolicy")
+CRITIC = ("adv", "weight", "clipped", "positive", "beatsuniform", "beatspolicy", "picked")
+SELECT_K = 32  # iql-env-select, knn-bc: neighbours per state (fixed before any run)
 TOP_FRACTION = 0.25  # bc-top25
 SPARSE = {"expectile": 0.9, "beta": 10.0}  # IQL (Kostrikov et al., 2022), AntMaze
 
@@ -135,7 +154,15 @@ def variant_data(data: TransitionData, variant: str) -> TransitionData:
         "iql-env-oracles-crr",
     ):
         return episodes_where(data, np.isin(sources, ["intended", "other-cube"]))
-    if variant in ("bc-all", "iql-env", "iql-env-sparse", "iql-env-filtered", "iql-env-crr"):
+    if variant in (
+        "bc-all",
+        "iql-env",
+        "iql-env-sparse",
+        "iql-env-filtered",
+        "iql-env-crr",
+        "iql-env-select",
+        "knn-bc",
+    ):
         return data
     raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
 
@@ -144,8 +171,8 @@ def iql_overrides(
     variant: str, beta: float | None, max_weight: float | None = None
 ) -> dict[str, Any] | None:
     """The IQL config's changes for ``variant`` (the ``--beta`` and ``--max-weight`` options)."""
-    if not variant.startswith("iql"):
-        return None
+    if not variant.startswith("iql") or variant == "iql-env-select":
+        return None  # iql-env-select: the release's IQL, selection at execution only
     out: dict[str, Any] = dict(SPARSE) if variant == "iql-env-sparse" else {}
     if variant.endswith("-filtered"):
         out["actor_extraction"] = "filtered"
@@ -218,6 +245,73 @@ def critic_cell(runs: list[dict[str, Any]], source: str) -> str:
     )
 
 
+def step_sources(data: TransitionData) -> np.ndarray:
+    """Each transition's play source (its episode's)."""
+    per = data.meta["composition"]
+    sources = np.repeat(np.array(list(per)), list(per.values()))
+    if "episode_sources" in data.meta:  # a subset of the play data's episodes
+        sources = np.array(data.meta["episode_sources"])
+    return np.repeat(sources, [b - a for a, b in data.episode_bounds()])
+
+
+def selection_stats(
+    choices: np.ndarray, index: np.ndarray, sources: np.ndarray, k: int
+) -> dict[str, float]:
+    """What a :class:`CandidateSelector` picked over an evaluation: the share of steps taking
+    the actor's own action (position ``k``), and of the others, each play source's share and
+    the mean neighbour rank (0: the nearest state's)."""
+    data = choices < k
+    out = {"picked_actor": round(float((~data).mean()), 3)}
+    picked = index[np.flatnonzero(data), choices[data]]
+    for source in dict.fromkeys(sources.tolist()):
+        share = float((sources[picked] == source).mean()) if len(picked) else 0.0
+        out[f"picked_{source}"] = round(share, 3)
+    out["picked_rank"] = round(float(choices[data].mean()), 2) if data.any() else float("nan")
+    return out
+
+
+def run_selection(
+    data: TransitionData, variant: str, seed: int, budget: Any, out: Path, task: str
+) -> dict[str, Any]:
+    """``iql-env-select`` (the release's IQL as ``iql-env`` trains it, acting by its critic's
+    choice among the K nearest states' data actions and its actor's own) or ``knn-bc`` (the
+    nearest state's action, no training), evaluated in this process on the diagnosis episodes
+    as :func:`train_policy` evaluates with one worker."""
+    from experiments.paper.policy import fit_policy
+    from recouple_core.policy.select import CandidateSelector, min_q
+    from recouple_core.simulators.evaluation import episode_seeds
+    from recouple_core.simulators.maniskill import play as maniskill
+
+    result: dict[str, Any] = {"train_s": 0.0}
+    if variant == "iql-env-select":
+        learner, _, train_s = fit_policy(data, "iql", seed, budget, out, progress=True)
+        result = {"train_s": round(train_s, 1), **critic_by_source(data)(learner)}
+        selector = CandidateSelector(
+            data.obs, data.actions, SELECT_K, critic=min_q(learner.q_target), actor=learner.actor
+        )
+    else:
+        selector = CandidateSelector(data.obs, data.actions, SELECT_K)
+    choices: list[np.ndarray] = []
+    index: list[np.ndarray] = []
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        action, choice, near = selector.select(obs[None])
+        choices.append(choice)
+        index.append(near)
+        return action[0]
+
+    start = time.time()
+    seeds = episode_seeds(DIAGNOSIS_SEED + seed, budget.episodes)
+    wins = [maniskill.rollout(act, task, int(s), budget.max_steps) for s in seeds]
+    stats = selection_stats(
+        np.concatenate(choices), np.concatenate(index), step_sources(data), SELECT_K
+    )
+    return {
+        **result, "success": float(np.mean(wins)), "eval_s": round(time.time() - start, 1),
+        **stats,
+    }  # fmt: skip
+
+
 def other_mix(task: str, args: argparse.Namespace) -> TransitionData:
     """The task's play data with ``--play-sources`` / ``--play-noise`` instead of the table's
     mix (the same episode seeds per source), its environment reward min-max normalised as the
@@ -283,13 +377,16 @@ def main() -> int:
                 for seed in range(args.seeds):
                     out = Path(tmp) / f"{task}-{variant}-{seed}.pt"
                     iql = variant.startswith("iql")
-                    result = train_policy(
-                        data, variant.split("-")[0], seed, budget, out,
-                        task=task, workers=args.workers, progress=True, suite="maniskill",
-                        eval_seed=DIAGNOSIS_SEED + seed,
-                        overrides=iql_overrides(variant, args.beta, args.max_weight),
-                        inspect=critic_by_source(data) if iql else None,
-                    )  # fmt: skip
+                    if variant in ("iql-env-select", "knn-bc"):
+                        result = run_selection(data, variant, seed, budget, out, task)
+                    else:
+                        result = train_policy(
+                            data, variant.split("-")[0], seed, budget, out,
+                            task=task, workers=args.workers, progress=True, suite="maniskill",
+                            eval_seed=DIAGNOSIS_SEED + seed,
+                            overrides=iql_overrides(variant, args.beta, args.max_weight),
+                            inspect=critic_by_source(data) if iql else None,
+                        )  # fmt: skip
                     row = {
                         "task": task,
                         "variant": variant,
@@ -352,6 +449,29 @@ def main() -> int:
                 if runs:
                     cells = [critic_cell(runs, s) for s in sources]
                     lines.append(f"| {task} | {variant} | " + " | ".join(cells) + " |")
+    picks = [r for r in rows if "picked_actor" in r]
+    if picks:
+        sources = [k[7:] for k in picks[0] if k.startswith("picked_") and k[7:] != "rank"]
+        lines += [
+            "",
+            f"What the selecting variants picked among the {SELECT_K} nearest play states' "
+            "actions (and, for iql-env-select, the actor's own; its critic is min of the two "
+            "target Q heads) over the evaluation's steps (mean over seeds): the share of steps "
+            "taking the actor's action, then of the data actions picked, each play source's "
+            "share, and the mean neighbour rank (0: the nearest state's).",
+            "",
+            "| task | variant | " + " | ".join(sources) + " | rank |",
+            "|---|---|" + "---|" * (len(sources) + 1),
+        ]
+        for task in setting.plays:
+            for variant in args.variants.split(","):
+                runs = [r for r in picks if r["task"] == task and r["variant"] == variant]
+                if runs:
+                    cells = [f"{np.mean([r[f'picked_{s}'] for r in runs]):.3f}" for s in sources]
+                    rank = np.mean([r["picked_rank"] for r in runs])
+                    lines.append(
+                        f"| {task} | {variant} | " + " | ".join(cells) + f" | {rank:.1f} |"
+                    )
     (args.out / "diagnosis.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

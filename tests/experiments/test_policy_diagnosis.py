@@ -69,3 +69,14 @@ def test_critic_cell_means_over_seeds_and_marks_what_a_run_lacks(diagnosis: Modu
     ]
     assert diagnosis.critic_cell(runs, "a") == "0.20 / 1.5 / – / 0.60 / 0.70 / –"
     assert diagnosis.critic_cell(runs, "b") == "–"
+
+
+def test_selection_stats_count_the_actor_and_the_picked_sources(diagnosis: ModuleType) -> None:
+    sources = np.array(["a", "a", "b", "b"])
+    index = np.array([[0, 2], [3, 1], [1, 0]])  # k = 2 neighbours per step, 3 steps
+    choices = np.array([1, 2, 0])  # step 0: neighbour 2 (b); step 1: the actor; step 2: 1 (a)
+    stats = diagnosis.selection_stats(choices, index, sources, 2)
+    assert stats == {"picked_actor": 0.333, "picked_a": 0.5, "picked_b": 0.5, "picked_rank": 0.5}
+    assert diagnosis.iql_overrides("iql-env-select", None) is None
+    data = play([[0] * 3] * 8)
+    assert diagnosis.variant_data(data, "knn-bc") is data
