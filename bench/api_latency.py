@@ -28,6 +28,7 @@ import httpx
 import numpy as np
 import psutil
 
+import server
 from bench.rawhttp import Connection
 from server.annotation.schemas import PairsCreate
 from server.annotation.service import make_pairs
@@ -133,8 +134,12 @@ def start_server(
         "RECOUPLE_DATABASE_URL": settings.database_url,
         **(env or {}),
     }
+    # uvicorn puts --app-dir (default: the working directory) first on sys.path: without it,
+    # run from another checkout, the server would import that checkout's code, not this one's.
+    app_dir = str(Path(server.__file__).resolve().parents[1])
     cmd = [sys.executable, "-m", "uvicorn", "--factory", factory, "--host", "127.0.0.1"]
     cmd += ["--port", str(port), "--workers", str(workers), "--log-level", "warning"]
+    cmd += ["--app-dir", app_dir]
     proc = subprocess.Popen(cmd, env=full_env)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
