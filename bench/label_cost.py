@@ -18,6 +18,8 @@ import sys
 import tempfile
 import time
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import timedelta
 from pathlib import Path
 
@@ -38,13 +40,26 @@ LEASE = timedelta(seconds=600)
 WARM = 10
 
 
-def measure(labels: int) -> dict[str, float]:
-    """Mean CPU ms and statements per next-query and per submit over ``labels`` labels."""
+@contextmanager
+def seeded(labels: int) -> Iterator[tuple[Settings, uuid.UUID, sa.Engine, list[uuid.UUID]]]:
+    """A SQLite project in a temporary folder with ``labels`` + 200 open pairs and five
+    annotators: (settings, project id, engine, annotator ids)."""
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(database_url="", data_dir=Path(tmp))
         project_id, _, _ = seed(settings, labels + 200, 5)
         pid = uuid.UUID(project_id)
         engine = make_engine(settings.resolved_database_url)
+        with engine.connect() as conn:
+            who = list(conn.scalars(sa.select(Annotator.id).where(Annotator.project_id == pid)))
+        try:
+            yield settings, pid, engine, who
+        finally:
+            engine.dispose()
+
+
+def measure(labels: int) -> dict[str, float]:
+    """Mean CPU ms and statements per next-query and per submit over ``labels`` labels."""
+    with seeded(labels) as (_, pid, engine, who_ids):
         statements = [0]
 
         def count(*_: object) -> None:
@@ -52,10 +67,6 @@ def measure(labels: int) -> dict[str, float]:
 
         sa.event.listen(engine, "before_cursor_execute", count)
         factory = make_sessionmaker(engine)
-        with factory() as session:
-            who_ids = list(
-                session.scalars(sa.select(Annotator.id).where(Annotator.project_id == pid))
-            )
         rng = random.Random(0)
         totals = {"next_cpu": 0.0, "submit_cpu": 0.0, "next_sql": 0.0, "submit_sql": 0.0}
         for i in range(labels):
@@ -81,7 +92,6 @@ def measure(labels: int) -> dict[str, float]:
                 totals["submit_cpu"] += time.process_time() - c1
                 totals["next_sql"] += s1 - s0
                 totals["submit_sql"] += statements[0] - s1
-        engine.dispose()
     n = labels - WARM
     return {k: v / n * (1000 if k.endswith("cpu") else 1) for k, v in totals.items()}
 

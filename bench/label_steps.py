@@ -14,25 +14,19 @@ from __future__ import annotations
 import argparse
 import random
 import sys
-import tempfile
 import time
-import uuid
 from pathlib import Path
 
-import sqlalchemy as sa
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from api_latency import seed
-from label_cost import LEASE
+from label_cost import LEASE, seeded
 
 from server.annotation import repository as repo
 from server.annotation import service
 from server.annotation.router import _served
 from server.annotation.schemas import AnnotationCreate
-from server.config import Settings
 from server.db.base import utcnow
 from server.db.models import Annotator, Choice, Project
-from server.db.session import make_engine, make_sessionmaker, unit_of_work
+from server.db.session import make_sessionmaker, unit_of_work
 from server.jobs import ThreadDispatcher
 
 WARM = 20
@@ -41,16 +35,8 @@ STEPS = ("caller and project", "lease", "progress", "served segments", "commit",
 
 def measure(labels: int) -> dict[str, float]:
     """Mean wall ms of each step over ``labels`` labels."""
-    with tempfile.TemporaryDirectory() as tmp:
-        settings = Settings(database_url="", data_dir=Path(tmp))
-        project_id, _, _ = seed(settings, labels + 200, 5)
-        pid = uuid.UUID(project_id)
-        engine = make_engine(settings.resolved_database_url)
+    with seeded(labels) as (settings, pid, engine, who_ids):
         factory, jobs = make_sessionmaker(engine), ThreadDispatcher({})
-        with factory() as session:
-            who_ids = list(
-                session.scalars(sa.select(Annotator.id).where(Annotator.project_id == pid))
-            )
         rng, totals = random.Random(0), dict.fromkeys(STEPS, 0.0)
         for i in range(labels):
             who_id, marks = who_ids[i % len(who_ids)], []
@@ -76,7 +62,6 @@ def measure(labels: int) -> dict[str, float]:
             if i >= WARM:
                 for step, start, end in zip(STEPS, marks[:-1], marks[1:], strict=True):
                     totals[step] += end - start
-        engine.dispose()
     return {step: total / (labels - WARM) * 1000 for step, total in totals.items()}
 
 

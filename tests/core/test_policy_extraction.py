@@ -83,11 +83,14 @@ def test_default_extraction_trains_exactly_as_before(rng: np.random.Generator) -
         assert torch.equal(value, runs[1][key]), key
 
 
-def test_filtered_iql_finds_the_optimal_action_on_the_chain(rng: np.random.Generator) -> None:
+@pytest.mark.parametrize("extraction", ["filtered", "crr"])
+def test_selecting_iql_finds_the_optimal_action_on_the_chain(
+    rng: np.random.Generator, extraction: str
+) -> None:
     seed_everything(0)
     data = chain_data(rng)
     fast: dict[str, Any] = {"hidden": (32, 32), "batch_size": 128, "lr": 3e-3}
-    config = IQLConfig(steps=400, discount=0.7, polyak=0.1, actor_extraction="filtered", **fast)
+    config = IQLConfig(steps=400, discount=0.7, polyak=0.1, actor_extraction=extraction, **fast)
     iql, _ = train_iql(data, config, rng, progress=False)
     with torch.no_grad():
         actions = iql.actor(torch.eye(CHAIN))[:, 0]
@@ -122,14 +125,3 @@ def test_crr_actor_keeps_the_actions_rated_above_the_actors_own(
     assert float(loss) == pytest.approx(float(error[kept].mean()), rel=1e-6)
     with pytest.raises(ValueError, match="needs target_q"):
         learner._update_actor(batch, torch.zeros(8))
-
-
-def test_crr_iql_finds_the_optimal_action_on_the_chain(rng: np.random.Generator) -> None:
-    seed_everything(0)
-    data = chain_data(rng)
-    fast: dict[str, Any] = {"hidden": (32, 32), "batch_size": 128, "lr": 3e-3}
-    config = IQLConfig(steps=400, discount=0.7, polyak=0.1, actor_extraction="crr", **fast)
-    iql, _ = train_iql(data, config, rng, progress=False)
-    with torch.no_grad():
-        actions = iql.actor(torch.eye(CHAIN))[:, 0]
-    assert (actions > 0.05).all(), actions
