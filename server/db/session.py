@@ -48,9 +48,7 @@ def _configure_sqlite(engine: sa.Engine) -> None:
         cursor.execute("PRAGMA busy_timeout=30000")
         cursor.close()
 
-    database = engine.url.database or ""
-    in_memory = database in ("", ":memory:") or "mode=memory" in database
-    gate = WriteGate(None if in_memory else database + "-writer.lock")
+    gate = _gate_of(engine.url.database or "")
 
     @sa.event.listens_for(engine, "begin")
     def _on_begin(conn: sa.Connection) -> None:
@@ -100,6 +98,34 @@ def _dbapi(conn: sa.Connection) -> Any:
     return dbapi
 
 
+_GATES: dict[str, WriteGate] = {}
+_GATES_LOCK = threading.Lock()
+
+
+def _gate_of(database: str) -> WriteGate:
+    """The process's one gate for a database file, whichever engine writes to it: two engines
+    with gates of their own would meet on the lock file, and one thread writing through both at
+    once would then wait for itself without a timeout."""
+    if database in ("", ":memory:") or "mode=memory" in database:
+        return WriteGate(None)  # an in-memory database belongs to its engine alone
+    path = os.path.realpath(database)
+    with _GATES_LOCK:
+        gate = _GATES.get(path)
+        if gate is None:
+            gate = _GATES[path] = WriteGate(path + "-writer.lock")
+        return gate
+
+
+def _reset_gates_in_child() -> None:
+    # A forked child starts with one thread: a thread lock copied while another thread held
+    # it would never be released, and the lock file needs a descriptor of the child's own.
+    for gate in _GATES.values():
+        gate.reset()
+
+
+os.register_at_fork(after_in_child=_reset_gates_in_child)
+
+
 class WriteGate:
     """The queue SQLite's writers wait in: a thread lock, then a lock file shared by processes.
 
@@ -120,6 +146,11 @@ class WriteGate:
         self._lock = threading.Lock()
         self._fd: int | None = None
         self._pid = 0
+
+    def reset(self) -> None:
+        """Forget the thread lock's state and the descriptor (in a forked child)."""
+        self._lock = threading.Lock()
+        self._fd, self._pid = None, 0
 
     def acquire(self, timeout: float) -> bool:
         if not self._lock.acquire(timeout=timeout):

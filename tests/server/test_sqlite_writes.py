@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 import sqlalchemy as sa
 
+from server.db import session as db_session
 from server.db.session import WriteGate, make_engine, make_sessionmaker, unit_of_work
 from server.jobs import ThreadDispatcher
 
@@ -121,3 +122,18 @@ def test_two_processes_of_writers_lose_no_row_and_meet_no_lock_error(tmp_path: P
         p.join(30)
     assert errors == [[], []]
     assert _count(engine) == 200
+
+
+def test_engines_on_one_file_share_the_gate(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two engines of one process on the same database wait on one gate: a thread writing
+    through both at once gets the gate's timeout, not a wait on its own lock file forever."""
+    first, second = _engine(tmp_path), _engine(tmp_path)
+    monkeypatch.setattr(db_session, "SQLITE_GATE_TIMEOUT", 0.2)
+    with first.begin() as conn:
+        conn.exec_driver_sql("INSERT INTO t (v) VALUES ('first')")
+        with pytest.raises(TimeoutError, match="stayed busy"), second.begin() as other:
+            other.exec_driver_sql("INSERT INTO t (v) VALUES ('second')")
+    assert _count(second) == 1
+    assert _insert_rows(second, threads=2, rows=5) == []
