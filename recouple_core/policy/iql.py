@@ -111,16 +111,13 @@ class IQL:
         minus Q̄(s, π(s)) at the actor's own action of this step (dropout on: one sample of
         CRR's mean over the policy's actions)."""
         c = self.config
+        action = self.actor(batch.obs)
         if c.actor_extraction == "crr":
             if target_q is None:
                 raise ValueError("the crr extraction needs target_q, Q̄(s, a) of the batch")
-            action = self.actor(batch.obs)
             with torch.no_grad():
                 advantage = target_q - self.q_target(batch.obs, action.detach()).min(0).values
-            weight = actor_weights(advantage, c.actor_extraction, c.beta, c.max_weight)
-        else:
-            weight = actor_weights(advantage, c.actor_extraction, c.beta, c.max_weight)
-            action = self.actor(batch.obs)
+        weight = actor_weights(advantage, c.actor_extraction, c.beta, c.max_weight)
         error = (action - batch.actions).square().sum(-1)  # (B,)
         loss = (weight * error).mean()
         _step(self.actor_opt, loss)

@@ -6,7 +6,7 @@ import fcntl
 import logging
 import os
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
@@ -75,21 +75,18 @@ def _configure_sqlite(engine: sa.Engine) -> None:
     # here, with the gate still held, keeps the next writer from starting its BEGIN IMMEDIATE
     # while the COMMIT runs (it then met SQLITE_BUSY and slept in SQLite's busy handler, 1 ms
     # and more). The DBAPI's own commit or rollback that follows finds no transaction open.
-    @sa.event.listens_for(engine, "commit")
-    def _on_commit(conn: sa.Connection) -> None:
-        try:
-            if conn.info.get(_GATE_HELD):
-                _dbapi(conn).commit()
-        finally:
-            _release(conn)
+    def _ending(how: str) -> Callable[[sa.Connection], None]:
+        def end(conn: sa.Connection) -> None:
+            try:
+                if conn.info.get(_GATE_HELD):
+                    getattr(_dbapi(conn), how)()
+            finally:
+                _release(conn)
 
-    @sa.event.listens_for(engine, "rollback")
-    def _on_rollback(conn: sa.Connection) -> None:
-        try:
-            if conn.info.get(_GATE_HELD):
-                _dbapi(conn).rollback()
-        finally:
-            _release(conn)
+        return end
+
+    sa.event.listen(engine, "commit", _ending("commit"))
+    sa.event.listen(engine, "rollback", _ending("rollback"))
 
 
 def _dbapi(conn: sa.Connection) -> Any:
@@ -148,8 +145,12 @@ class WriteGate:
         self._pid = 0
 
     def reset(self) -> None:
-        """Forget the thread lock's state and the descriptor (in a forked child)."""
+        """Forget the thread lock's state and the descriptor (in a forked child). Closing the
+        child's copy of the descriptor leaves the parent's lock held: an ``flock`` ends only
+        when every descriptor of its open file is closed."""
         self._lock = threading.Lock()
+        if self._fd is not None:
+            os.close(self._fd)
         self._fd, self._pid = None, 0
 
     def acquire(self, timeout: float) -> bool:
