@@ -45,9 +45,18 @@ Variants, each trained by the table's own code (``train_policy``, quick budget u
   use): IDQL's selection (Hansen-Estruch et al. 2023) with the data's neighbours as the
   behaviour model's samples (``recouple_core.policy.select``), a deviation from the release;
 - ``knn-bc``: its control, the same candidates without the critic: the nearest state's action
-  (no training; the seed changes only the evaluation episodes).
+  (no training; the seed changes only the evaluation episodes);
+- ``iql-env-gmm-select``: the release's IQL exactly as ``iql-env`` trains it (the same critic),
+  and a behaviour model fitted beside it, a mixture of ``COMPONENTS`` = 5 Gaussians by maximum
+  likelihood on all the play data's actions (``recouple_core.policy.mixture``, BC's budget and
+  widths, the same seed); it acts by the component mean of the highest min_k Q_k(s, a) of the
+  target heads: IDQL's selection with the mixture's modes (noise-free) as the candidates, a
+  deviation from the release;
+- ``gmm-bc``: its control, the same mixture (the same seed gives the same weights) acting by
+  its most probable component's mean, no critic.
 
-K = 32 was fixed before any run: with four sources of equal share, 32 neighbours hold an
+M = 5 was fixed before any run: one component per play source and one spare. K = 32 was fixed
+before any run: with four sources of equal share, 32 neighbours hold an
 intended-oracle action unless the neighbourhood is nearly source-pure (at random shares,
 (3/4)^32 < 10^-3), and it stays well under one episode's 50 steps, so the neighbours can come
 from several episodes at a similar phase. The selecting variants are evaluated in this process
@@ -108,9 +117,13 @@ VARIANTS = (
     "iql-env-oracles-crr",
     "iql-env-select",
     "knn-bc",
+    "iql-env-gmm-select",
+    "gmm-bc",
 )
-CRITIC = ("adv", "weight", "clipped", "positive", "beatsuniform", "beatspolicy", "picked")
+SELECTING = ("iql-env-select", "knn-bc", "iql-env-gmm-select", "gmm-bc")
+CRITIC = ("adv", "weight", "clipped", "positive", "beatsuniform", "beatspolicy", "picked", "modes")
 SELECT_K = 32  # iql-env-select, knn-bc: neighbours per state (fixed before any run)
+COMPONENTS = 5  # iql-env-gmm-select, gmm-bc: mixture components (fixed before any run)
 TOP_FRACTION = 0.25  # bc-top25
 SPARSE = {"expectile": 0.9, "beta": 10.0}  # IQL (Kostrikov et al., 2022), AntMaze
 
@@ -160,8 +173,7 @@ def variant_data(data: TransitionData, variant: str) -> TransitionData:
         "iql-env-sparse",
         "iql-env-filtered",
         "iql-env-crr",
-        "iql-env-select",
-        "knn-bc",
+        *SELECTING,
     ):
         return data
     raise ValueError(f"unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
@@ -171,8 +183,8 @@ def iql_overrides(
     variant: str, beta: float | None, max_weight: float | None = None
 ) -> dict[str, Any] | None:
     """The IQL config's changes for ``variant`` (the ``--beta`` and ``--max-weight`` options)."""
-    if not variant.startswith("iql") or variant == "iql-env-select":
-        return None  # iql-env-select: the release's IQL, selection at execution only
+    if not variant.startswith("iql") or variant in SELECTING:
+        return None  # the selecting variants: the release's IQL, selection at execution only
     out: dict[str, Any] = dict(SPARSE) if variant == "iql-env-sparse" else {}
     if variant.endswith("-filtered"):
         out["actor_extraction"] = "filtered"
@@ -270,24 +282,59 @@ def selection_stats(
     return out
 
 
+def fit_mixture(data: TransitionData, seed: int, budget: Any) -> tuple[Any, float]:
+    """The behaviour mixture of ``iql-env-gmm-select`` and ``gmm-bc``: ``COMPONENTS``
+    Gaussians fitted to all of ``data``'s actions at BC's budget, seeded as :func:`fit_policy`
+    seeds (so both variants get the same weights); returns its actor and training seconds."""
+    from recouple_core.policy.config import BCConfig
+    from recouple_core.policy.mixture import train_mixture_bc
+    from recouple_core.seeding import seed_everything
+
+    rng = seed_everything(seed)
+    start = time.time()
+    config = BCConfig(steps=budget.steps, hidden=budget.hidden)
+    learner, _ = train_mixture_bc(data, config, COMPONENTS, rng, progress=True)
+    return learner.actor, time.time() - start
+
+
+def mode_stats(choices: np.ndarray, top: np.ndarray, components: int) -> dict[str, float]:
+    """What a :class:`ModeSelector` took over an evaluation: the share of steps taking the most
+    probable component, and each component's share of the steps."""
+    out = {"modes_top": round(float((choices == top).mean()), 3)}
+    for m in range(components):
+        out[f"modes_{m}"] = round(float((choices == m).mean()), 3)
+    return out
+
+
 def run_selection(
     data: TransitionData, variant: str, seed: int, budget: Any, out: Path, task: str
 ) -> dict[str, Any]:
-    """``iql-env-select`` (the release's IQL as ``iql-env`` trains it, acting by its critic's
-    choice among the K nearest states' data actions and its actor's own) or ``knn-bc`` (the
-    nearest state's action, no training), evaluated in this process on the diagnosis episodes
-    as :func:`train_policy` evaluates with one worker."""
+    """A selecting variant, evaluated in this process on the diagnosis episodes as
+    :func:`train_policy` evaluates with one worker: ``iql-env-select`` (the release's IQL as
+    ``iql-env`` trains it, acting by its critic's choice among the K nearest states' data
+    actions and its actor's own), ``knn-bc`` (the nearest state's action, no training),
+    ``iql-env-gmm-select`` (the same critic's choice among a behaviour mixture's component
+    means) or ``gmm-bc`` (the most probable component's mean)."""
     from experiments.paper.policy import fit_policy
-    from recouple_core.policy.select import CandidateSelector, min_q
+    from recouple_core.policy.mixture import ModeSelector
+    from recouple_core.policy.select import CandidateSelector, Selecting, min_q
     from recouple_core.simulators.evaluation import episode_seeds
     from recouple_core.simulators.maniskill import play as maniskill
 
     result: dict[str, Any] = {"train_s": 0.0}
-    if variant == "iql-env-select":
+    critic = None
+    if variant.startswith("iql"):
         learner, _, train_s = fit_policy(data, "iql", seed, budget, out, progress=True)
         result = {"train_s": round(train_s, 1), **critic_by_source(data)(learner)}
+        critic = min_q(learner.q_target)
+    selector: Selecting
+    if variant in ("iql-env-gmm-select", "gmm-bc"):
+        mixture, mixture_s = fit_mixture(data, seed, budget)
+        result["train_s"] = round(result["train_s"] + mixture_s, 1)
+        selector = ModeSelector(mixture, critic)
+    elif variant == "iql-env-select":
         selector = CandidateSelector(
-            data.obs, data.actions, SELECT_K, critic=min_q(learner.q_target), actor=learner.actor
+            data.obs, data.actions, SELECT_K, critic=critic, actor=learner.actor
         )
     else:
         selector = CandidateSelector(data.obs, data.actions, SELECT_K)
@@ -303,9 +350,12 @@ def run_selection(
     start = time.time()
     seeds = episode_seeds(DIAGNOSIS_SEED + seed, budget.episodes)
     wins = [maniskill.rollout(act, task, int(s), budget.max_steps) for s in seeds]
-    stats = selection_stats(
-        np.concatenate(choices), np.concatenate(index), step_sources(data), SELECT_K
-    )
+    if isinstance(selector, ModeSelector):  # ``index`` holds the most probable component
+        stats = mode_stats(np.concatenate(choices), np.concatenate(index), COMPONENTS)
+    else:
+        stats = selection_stats(
+            np.concatenate(choices), np.concatenate(index), step_sources(data), SELECT_K
+        )
     return {
         **result, "success": float(np.mean(wins)), "eval_s": round(time.time() - start, 1),
         **stats,
@@ -377,7 +427,7 @@ def main() -> int:
                 for seed in range(args.seeds):
                     out = Path(tmp) / f"{task}-{variant}-{seed}.pt"
                     iql = variant.startswith("iql")
-                    if variant in ("iql-env-select", "knn-bc"):
+                    if variant in SELECTING:
                         result = run_selection(data, variant, seed, budget, out, task)
                     else:
                         result = train_policy(
@@ -472,6 +522,26 @@ def main() -> int:
                     lines.append(
                         f"| {task} | {variant} | " + " | ".join(cells) + f" | {rank:.1f} |"
                     )
+    modes = [r for r in rows if "modes_top" in r]
+    if modes:
+        lines += [
+            "",
+            f"What the mixture variants took over the evaluation's steps (mean over seeds; "
+            f"{COMPONENTS} components, numbered as the network orders them, so only within a "
+            "run's seed are the numbers the same components): the share of steps taking the "
+            "most probable component's mean, and each component's share.",
+            "",
+            "| task | variant | most probable | "
+            + " | ".join(str(m) for m in range(COMPONENTS)) + " |",
+            "|---|---|---|" + "---|" * COMPONENTS,
+        ]  # fmt: skip
+        for task in setting.plays:
+            for variant in args.variants.split(","):
+                runs = [r for r in modes if r["task"] == task and r["variant"] == variant]
+                if runs:
+                    keys = ["top", *map(str, range(COMPONENTS))]
+                    cells = [f"{np.mean([r[f'modes_{k}'] for r in runs]):.3f}" for k in keys]
+                    lines.append(f"| {task} | {variant} | " + " | ".join(cells) + " |")
     (args.out / "diagnosis.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -42,7 +42,21 @@ def nearest(
     return best_d, best_i
 
 
-class CandidateSelector:
+class Selecting:
+    """A policy whose ``select(obs (B, O))`` returns the actions (B, A) first; ``act`` is
+    :meth:`Policy.act`'s interface on top of it."""
+
+    def select(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Action for a state, (O,) → (A,) or (B, O) → (B, A), as :meth:`Policy.act`."""
+        obs = np.asarray(obs, dtype=np.float32)
+        action, _, _ = self.select(obs.reshape(-1, obs.shape[-1]))
+        return action.reshape(*obs.shape[:-1], action.shape[-1])
+
+
+class CandidateSelector(Selecting):
     """A policy choosing among the data's actions at the ``k`` nearest states.
 
     Args:
@@ -96,12 +110,6 @@ class CandidateSelector:
             choice = q.reshape(b, c).argmax(1)  # the first of equal values
         action = cands[torch.arange(len(states)), choice]
         return action.numpy(), choice.numpy(), index.numpy()
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        """Action for a state, (O,) → (A,) or (B, O) → (B, A), as :meth:`Policy.act`."""
-        obs = np.asarray(obs, dtype=np.float32)
-        action, _, _ = self.select(obs.reshape(-1, obs.shape[-1]))
-        return action.reshape(*obs.shape[:-1], action.shape[-1])
 
 
 def min_q(twin: torch.nn.Module) -> Critic:
