@@ -387,6 +387,9 @@ def main() -> int:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--tasks", default="pull")
     parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument(
+        "--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1"
+    )
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--episodes", type=int, default=40, help="evaluation episodes")
     parser.add_argument("--steps", type=int, help="updates (default: the quick budget's)")
@@ -424,7 +427,7 @@ def main() -> int:
         for task, play in plays.items():
             for variant in args.variants.split(","):
                 data = variant_data(play, variant)
-                for seed in range(args.seeds):
+                for seed in range(args.first_seed, args.first_seed + args.seeds):
                     out = Path(tmp) / f"{task}-{variant}-{seed}.pt"
                     iql = variant.startswith("iql")
                     if variant in SELECTING:
