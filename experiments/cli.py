@@ -100,6 +100,16 @@ def _add_bench_paper(bench: Any) -> None:
         "side on 2 cores)",
     )
     p.add_argument(
+        "--policy-steps",
+        type=at_least_one,
+        help="policy tables: IQL/BC updates instead of the profile's (the reward models keep "
+        "the profile's budget)",
+    )
+    p.add_argument(
+        "--policy-hidden",
+        help="policy tables: the policies' hidden widths instead of the profile's, e.g. 256,256",
+    )
+    p.add_argument(
         "--merge",
         action="store_true",
         help="policy tables: only write the report of OUT/parts/*.json into OUT",
@@ -150,6 +160,20 @@ def run_bench_paper(args: argparse.Namespace) -> int:
 
     command = "recouple " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
     split = args.only_seed is not None or args.methods is not None
+    overrides = args.policy_steps is not None or args.policy_hidden is not None
+    hidden = None
+    if args.policy_hidden is not None:
+        try:
+            hidden = tuple(int(w) for w in args.policy_hidden.split(","))
+        except ValueError:
+            hidden = ()
+        if not hidden or min(hidden) < 1:
+            return fail(f"--policy-hidden: expected positive widths like 256,256, got "
+                        f"{args.policy_hidden!r}")  # fmt: skip
+    if overrides and args.table not in POLICY_TABLES:
+        return fail("--policy-steps and --policy-hidden apply to the policy tables only")
+    if overrides and args.merge:
+        return fail("--merge takes the parts' own budget: no --policy-steps or --policy-hidden")
     if args.table in POLICY_TABLES:
         if args.max_updates is not None or args.data_profile is not None:
             return fail(f"--max-updates and --data-profile do not apply to {args.table}")
@@ -201,6 +225,8 @@ def run_bench_paper(args: argparse.Namespace) -> int:
             tasks=tasks,
             part=split,
             workers=args.workers,
+            policy_steps=args.policy_steps,
+            policy_hidden=hidden,
             **common,
         )
         if split:

@@ -607,9 +607,33 @@ def _play_meta(setting: PolicySetting) -> dict[str, Any]:
     }
 
 
-def _budget(table: str, profile: str) -> PolicyBudget:
-    """The policies' budget of ``table`` at ``profile``."""
-    return (MANISKILL_POLICY_BUDGETS if table == "policy-maniskill" else POLICY_BUDGETS)[profile]
+def _budget(
+    table: str,
+    profile: str,
+    steps: int | None = None,
+    hidden: Sequence[int] | None = None,
+) -> PolicyBudget:
+    """The policies' budget of ``table`` at ``profile``, with ``steps`` updates and ``hidden``
+    widths instead of the profile's where given and different (the description says so)."""
+    budget = (MANISKILL_POLICY_BUDGETS if table == "policy-maniskill" else POLICY_BUDGETS)[profile]
+    steps = budget.steps if steps is None else int(steps)
+    hidden = budget.hidden if hidden is None else tuple(int(h) for h in hidden)
+    if (steps, hidden) == (budget.steps, budget.hidden):
+        return budget
+    return replace(
+        budget,
+        steps=steps,
+        hidden=hidden,
+        description=f"{budget.description}; overridden to {steps} IQL/BC updates at "
+        f"{list(hidden)} (--policy-steps, --policy-hidden)",
+    )
+
+
+def _budget_tag(budget: PolicyBudget, default: PolicyBudget) -> str:
+    """A policy directory's suffix for an overridden budget ('' for the profile's own)."""
+    if (budget.steps, budget.hidden) == (default.steps, default.hidden):
+        return ""
+    return f"-{budget.steps}x{'-'.join(map(str, budget.hidden))}"
 
 
 def run_policy_table(
@@ -629,6 +653,8 @@ def run_policy_table(
     methods: Sequence[str] | None = None,
     part: bool = False,
     tasks: Sequence[str] | None = None,
+    policy_steps: int | None = None,
+    policy_hidden: Sequence[int] | None = None,
 ) -> dict[str, Path]:
     """Build the data, train the reward models and the policies, write the report.
 
@@ -642,6 +668,9 @@ def run_policy_table(
         part: Run one part of a split table: write its rows, timings and settings to
             ``out_dir/parts/`` (:func:`part_name`) instead of the report, for
             :func:`merge_policy_parts` (several parts can run side by side).
+        policy_steps: IQL/BC updates instead of the profile's (the reward models keep the
+            profile's budget).
+        policy_hidden: The policies' hidden widths instead of the profile's.
     """
     if name not in POLICY_TABLES:
         raise ValueError(f"unknown policy table {name!r}; known: {', '.join(POLICY_TABLES)}")
@@ -655,9 +684,12 @@ def run_policy_table(
     started = time.time()
     start = time.perf_counter()
     setting = policy_setting(name, ctx, observation=observation, workers=workers, tasks=tasks)
+    budget = _budget(name, profile, policy_steps, policy_hidden)
+    setting = replace(setting, budget=budget)
     data_seconds = time.perf_counter() - start
     play_meta = _play_meta(setting)
-    policy_dir = policy_dir or cache_dir / "policies" / f"{name}-{profile}"
+    tag = _budget_tag(budget, _budget(name, profile))
+    policy_dir = policy_dir or cache_dir / "policies" / f"{name}-{profile}{tag}"
     total = len(methods) * len(seeds) * len(setting.plays)
     bar = tqdm(total=total, desc=f"{name} policies", disable=not progress)
     rows: list[dict[str, Any]] = []
@@ -678,6 +710,7 @@ def run_policy_table(
             record = {
                 "table": name,
                 "profile": profile,
+                "policy_budget": {"steps": budget.steps, "hidden": list(budget.hidden)},
                 "observation": setting.observation,
                 "seeds": list(seeds[:done]),
                 "methods": methods,
@@ -739,10 +772,22 @@ def merge_policy_parts(out_dir: Path, *, command: str = "") -> dict[str, Path]:
     if not files:
         raise FileNotFoundError(f"no {out_dir / 'parts'}/*.json to merge")
     parts = [_old_part(json.loads(f.read_text())) for f in files]
-    settings = {(p["table"], p["profile"], p["observation"]) for p in parts}
+
+    def policy_budget(part: dict[str, Any]) -> tuple[int, tuple[int, ...]]:
+        # A part from before the budget could be overridden ran the profile's own.
+        own = part.get("policy_budget")
+        if own is None:
+            default = _budget(part["table"], part["profile"])
+            return default.steps, default.hidden
+        return int(own["steps"]), tuple(int(h) for h in own["hidden"])
+
+    settings = {(p["table"], p["profile"], p["observation"], policy_budget(p)) for p in parts}
     if len(settings) != 1:
-        raise ValueError(f"parts of different tables, profiles or observations: {settings}")
-    ((table, profile, observation),) = settings
+        raise ValueError(
+            f"parts of different tables, profiles, observations or policy budgets: {settings}"
+        )
+    ((table, profile, observation, (steps, hidden)),) = settings
+    budget = _budget(table, profile, steps, hidden)
     rows = [r for p in parts for r in p["rows"]]
     keys = [(r["task"], r["method"], r["seed"]) for r in rows]
     if len(set(keys)) != len(keys):
@@ -786,7 +831,7 @@ def merge_policy_parts(out_dir: Path, *, command: str = "") -> dict[str, Path]:
         part_commands = "; ".join(f"`{c}`" for c in commands)
     notes = _notes(
         setting_line=play_line(table, parts[0]["play"], observation),
-        budget=_budget(table, profile),
+        budget=budget,
         reward_description=BUDGETS[profile].description,
         seeds=seeds,
         command=command,

@@ -126,6 +126,12 @@ def test_bad_input_gives_a_clear_error(files: dict[str, Path]) -> None:
     assert tasks.returncode == 2 and "policy-maniskill only" in tasks.stderr
     merge = recouple(*out, "--table", "policy-metaworld", "--merge")
     assert merge.returncode == 2 and "to merge" in merge.stderr and "Traceback" not in merge.stderr
+    wide = recouple(*out, "--table", "policy-maniskill", "--policy-hidden", "256,x")
+    assert wide.returncode == 2 and "--policy-hidden: expected positive widths" in wide.stderr
+    steps = recouple(*out, "--table", "maniskill", "--policy-steps", "60000")
+    assert steps.returncode == 2 and "apply to the policy tables only" in steps.stderr
+    merged = recouple(*out, "--table", "policy-maniskill", "--merge", "--policy-steps", "9")
+    assert merged.returncode == 2 and "--merge takes the parts' own budget" in merged.stderr
 
 
 def test_help_lists_the_commands() -> None:

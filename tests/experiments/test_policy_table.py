@@ -139,9 +139,14 @@ def test_the_policy_table_trains_every_method_and_reports_its_runs(
 
 
 def test_a_merge_names_what_is_missing_and_refuses_duplicates(tmp_path: Path) -> None:
-    def part(name: str, rows: list[tuple[str, int]], finished: bool = True) -> None:
+    def part(
+        name: str,
+        rows: list[tuple[str, int]],
+        finished: bool = True,
+        budget: dict[str, object] | None = None,
+    ) -> None:
         seed, method = rows[0][1], ",".join(m for m, _ in rows)
-        record = {
+        record: dict[str, object] = {
             "table": "policy-metaworld",
             "profile": "tiny",
             "observation": "goal-visible",
@@ -156,6 +161,8 @@ def test_a_merge_names_what_is_missing_and_refuses_duplicates(tmp_path: Path) ->
                 for m, s in rows
             ],
         }
+        if budget is not None:
+            record["policy_budget"] = budget
         (tmp_path / "parts").mkdir(exist_ok=True)
         (tmp_path / "parts" / name).write_text(json.dumps(record))
 
@@ -172,6 +179,30 @@ def test_a_merge_names_what_is_missing_and_refuses_duplicates(tmp_path: Path) ->
     part("c.json", [("bc", 0)])
     with pytest.raises(ValueError, match="two parts"):
         merge_policy_parts(tmp_path)
+    (tmp_path / "parts" / "c.json").unlink()
+    # A part that names the profile's own budget merges with parts from before budgets were
+    # recorded; one of another budget does not.
+    part("d.json", [("iql-bt-multi", 0)], budget={"steps": 4, "hidden": [16, 16]})
+    assert "overridden" not in merge_policy_parts(tmp_path)["md"].read_text()
+    part("e.json", [("iql-recouple-ec", 0)], budget={"steps": 8, "hidden": [16, 16]})
+    with pytest.raises(ValueError, match="policy budgets"):
+        merge_policy_parts(tmp_path)
+    for name in ("a.json", "b.json", "d.json"):
+        (tmp_path / "parts" / name).unlink()
+    assert (
+        "overridden to 8 IQL/BC updates at [16, 16]"
+        in merge_policy_parts(tmp_path)["md"].read_text()
+    )
+
+
+def test_an_overridden_policy_budget_keeps_the_rest_of_the_profile() -> None:
+    tiny = policy_table._budget("policy-maniskill", "tiny")
+    assert policy_table._budget("policy-maniskill", "tiny", tiny.steps, tiny.hidden) is tiny
+    wider = policy_table._budget("policy-maniskill", "tiny", None, (32, 32))
+    assert (wider.steps, wider.hidden, wider.episodes) == (tiny.steps, (32, 32), tiny.episodes)
+    assert "overridden to 4 IQL/BC updates at [32, 32]" in wider.description
+    assert policy_table._budget_tag(wider, tiny) == "-4x32-32"
+    assert policy_table._budget_tag(tiny, tiny) == ""
 
 
 def test_correlations_by_hand() -> None:
@@ -269,6 +300,33 @@ def test_the_maniskill_policy_table_relabels_both_swapped_tasks_with_one_model_a
     )
     record = json.loads(part["part"].read_text())
     assert [(r["task"], r["method"]) for r in record["rows"]] == [("pick", "bc"), ("pull", "bc")]
+    assert record["policy_budget"] == {"steps": 4, "hidden": [16, 16]}  # the profile's own
+
+    # Another policy budget: the policies train at it, into their own directory.
+    trained.clear()
+    budgets: list[object] = []
+
+    def spy_budget(data: object, *args: object, **kw: object) -> object:
+        budgets.append(args[2])
+        return train_policy(data, *args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(policy_table, "train_policy", spy_budget)
+    part = run_policy_table(
+        "policy-maniskill",
+        seeds=[2],
+        out_dir=tmp_path / "parts-wider",
+        methods=["bc"],
+        part=True,
+        tasks=["pull"],
+        policy_steps=3,
+        policy_hidden=(8,),
+        **common,
+    )
+    record = json.loads(part["part"].read_text())
+    assert record["policy_budget"] == {"steps": 3, "hidden": [8]}
+    assert [(b.steps, b.hidden) for b in budgets] == [(3, (8,))]  # type: ignore[attr-defined]
+    # (one task: the policy's name does not repeat it)
+    assert (tmp_path / "cache" / "policies" / "policy-maniskill-tiny-3x8" / "bc-seed2").is_dir()
 
 
 def test_unknown_policy_table(tmp_path: Path) -> None:
