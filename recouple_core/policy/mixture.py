@@ -33,7 +33,7 @@ from torch import nn
 from recouple_core.offline.transitions import TransitionData
 from recouple_core.policy.config import BCConfig
 from recouple_core.policy.networks import mlp
-from recouple_core.policy.select import Critic, Selecting
+from recouple_core.policy.select import Critic, Selecting, best_candidate
 from recouple_core.policy.training import Batch, TransitionTensors, run_updates
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 0.5
@@ -157,11 +157,6 @@ class ModeSelector(Selecting):
         states = torch.as_tensor(np.asarray(obs, dtype=np.float32))
         log_w, means, _ = self.mixture(states)
         top = log_w.argmax(1)
-        if self.critic is None:
-            choice = top
-        else:
-            b, m, a = means.shape
-            q = self.critic(states.repeat_interleave(m, 0), means.reshape(b * m, a))
-            choice = q.reshape(b, m).argmax(1)  # the first of equal values
+        choice = top if self.critic is None else best_candidate(self.critic, states, means)
         action = means[torch.arange(len(states)), choice]
         return action.numpy(), choice.numpy(), top.numpy()

@@ -42,6 +42,14 @@ def nearest(
     return best_d, best_i
 
 
+def best_candidate(critic: Critic, states: torch.Tensor, cands: torch.Tensor) -> torch.Tensor:
+    """The position (B,) of the highest Q(s, a) among each state's candidates (B, C, A) for
+    states (B, O); the first of equal values."""
+    b, c, a = cands.shape
+    q = critic(states.repeat_interleave(c, 0), cands.reshape(b * c, a))
+    return q.reshape(b, c).argmax(1)
+
+
 class Selecting:
     """A policy whose ``select(obs (B, O))`` returns the actions (B, A) first; ``act`` is
     :meth:`Policy.act`'s interface on top of it."""
@@ -105,9 +113,7 @@ class CandidateSelector(Selecting):
         if self.critic is None:
             choice = torch.zeros(len(states), dtype=torch.long)
         else:
-            b, c, a = cands.shape
-            q = self.critic(states.repeat_interleave(c, 0), cands.reshape(b * c, a))
-            choice = q.reshape(b, c).argmax(1)  # the first of equal values
+            choice = best_candidate(self.critic, states, cands)
         action = cands[torch.arange(len(states)), choice]
         return action.numpy(), choice.numpy(), index.numpy()
 
