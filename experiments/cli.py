@@ -163,13 +163,12 @@ def run_bench_paper(args: argparse.Namespace) -> int:
     overrides = args.policy_steps is not None or args.policy_hidden is not None
     hidden = None
     if args.policy_hidden is not None:
+        from experiments.simulation.plan import parse_hidden
+
         try:
-            hidden = tuple(int(w) for w in args.policy_hidden.split(","))
-        except ValueError:
-            hidden = ()
-        if not hidden or min(hidden) < 1:
-            return fail(f"--policy-hidden: expected positive widths like 256,256, got "
-                        f"{args.policy_hidden!r}")  # fmt: skip
+            hidden = parse_hidden(args.policy_hidden, "--policy-hidden")
+        except ValueError as exc:
+            return fail(str(exc))
     if overrides and args.table not in POLICY_TABLES:
         return fail("--policy-steps and --policy-hidden apply to the policy tables only")
     if overrides and args.merge:

@@ -58,7 +58,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
         ValueError: Naming the option whose value is unusable.
     """
     base = SIZES[args.size]
-    hidden = base.hidden if args.hidden is None else _hidden(args.hidden)
+    hidden = base.hidden if args.hidden is None else parse_hidden(args.hidden)
     size = replace(
         base,
         **{
@@ -88,11 +88,12 @@ def make_plan(args: argparse.Namespace) -> Plan:
     return Plan(size, seeds, tuple(range(args.seed, args.seed + size.batch_seeds)))
 
 
-def _hidden(text: str) -> tuple[int, ...]:
+def parse_hidden(text: str, flag: str = "--hidden") -> tuple[int, ...]:
+    """Hidden widths from ``256,256``; a ValueError naming ``flag`` otherwise."""
     try:
         sizes = tuple(int(h) for h in text.split(","))
     except ValueError:
         sizes = ()
     if not sizes or min(sizes) < 1:
-        raise ValueError(f"--hidden: expected positive integers like 256,256, got {text!r}")
+        raise ValueError(f"{flag}: expected positive widths like 256,256, got {text!r}")
     return sizes

@@ -15,6 +15,7 @@ The object holds tensors and modules only, so it pickles into worker processes.
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 
 import numpy as np
@@ -50,12 +51,13 @@ def best_candidate(critic: Critic, states: torch.Tensor, cands: torch.Tensor) ->
     return q.reshape(b, c).argmax(1)
 
 
-class Selecting:
+class Selecting(abc.ABC):
     """A policy whose ``select(obs (B, O))`` returns the actions (B, A) first; ``act`` is
     :meth:`Policy.act`'s interface on top of it."""
 
+    @abc.abstractmethod
     def select(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """Actions (B, A) for states (B, O), then two per-state records of the choice."""
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Action for a state, (O,) → (A,) or (B, O) → (B, A), as :meth:`Policy.act`."""

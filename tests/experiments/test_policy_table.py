@@ -241,8 +241,11 @@ def test_the_maniskill_policy_table_relabels_both_swapped_tasks_with_one_model_a
         fits.append(args[2])
         return fit(*args, **kw)  # type: ignore[arg-type]
 
+    budgets: list[object] = []
+
     def spy_train(data: object, *args: object, **kw: object) -> object:
         trained.append((str(kw["task"]), data))
+        budgets.append(args[2])
         assert kw["suite"] == "maniskill"
         return train_policy(data, *args, **kw)  # type: ignore[arg-type]
 
@@ -303,14 +306,7 @@ def test_the_maniskill_policy_table_relabels_both_swapped_tasks_with_one_model_a
     assert record["policy_budget"] == {"steps": 4, "hidden": [16, 16]}  # the profile's own
 
     # Another policy budget: the policies train at it, into their own directory.
-    trained.clear()
-    budgets: list[object] = []
-
-    def spy_budget(data: object, *args: object, **kw: object) -> object:
-        budgets.append(args[2])
-        return train_policy(data, *args, **kw)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(policy_table, "train_policy", spy_budget)
+    budgets.clear()
     part = run_policy_table(
         "policy-maniskill",
         seeds=[2],
