@@ -79,3 +79,21 @@ def replay(messages: list[Message], receive: Receive) -> Receive:
         return await receive()
 
     return replay
+
+
+async def read_body(receive: Receive) -> tuple[list[Message], bytes | None]:
+    """The messages received and the whole body, or None for the body on a disconnect.
+
+    The caller checked the declared ``Content-Length`` against its limit; the server (h11,
+    httptools) refuses a body longer than it declared.
+    """
+    messages: list[Message] = []
+    chunks: list[bytes] = []
+    while True:
+        message = await receive()
+        messages.append(message)
+        if message["type"] != "http.request":
+            return messages, None
+        chunks.append(message.get("body", b""))
+        if not message.get("more_body", False):
+            return messages, b"".join(chunks)

@@ -38,6 +38,10 @@ class Settings(BaseSettings):
         default=True,
         description="answer a cached key's plain /score request below FastAPI (same answers)",
     )
+    label_fast_path: bool = Field(
+        default=True,
+        description="answer a known token's next-query and submit below FastAPI (same answers)",
+    )
     lease_seconds: int = Field(default=600, gt=0, description="how long a served query is held")
     video_fps: int = Field(default=20, gt=0, le=120)
     render_threads: int = Field(default=1, ge=1, le=16)

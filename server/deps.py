@@ -14,7 +14,7 @@ import uuid
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager
-from typing import Annotated, TypeVar
+from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
@@ -173,16 +173,19 @@ async def as_caller(
     comes before the response, as with ``SessionDep``. ``durable``: see
     :func:`server.db.session.unit_of_work`."""
 
-    def run() -> T:
-        state = request.app.state
-        units = unit_of_work(state.sessionmaker, state.dispatcher, durable=durable)
-        with units as session:
-            caller = session.get(Annotator, caller_id)
-            if caller is None:  # removed since its token was last seen
-                raise Unauthorized("unknown token")
-            return work(session, caller)
+    return await run_in_threadpool(run_as_caller, request.app.state, caller_id, work, durable)
 
-    return await run_in_threadpool(run)
+
+def run_as_caller(
+    state: Any, caller_id: uuid.UUID, work: Callable[[Session, Annotator], T], durable: bool
+) -> T:
+    """:func:`as_caller`'s unit of work, on the calling thread (``state``: the app's)."""
+    units = unit_of_work(state.sessionmaker, state.dispatcher, durable=durable)
+    with units as session:
+        caller = session.get(Annotator, caller_id)
+        if caller is None:  # removed since its token was last seen
+            raise Unauthorized("unknown token")
+        return work(session, caller)
 
 
 def _admin_only(annotator: Annotator) -> Annotator:

@@ -10,6 +10,7 @@ from fastapi import APIRouter, FastAPI
 from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
+from server.annotation.fast_path import LabelFastPath
 from server.annotation.router import router as annotation_router
 from server.body_limit import JsonBodyLimit
 from server.config import Settings, get_settings
@@ -58,6 +59,8 @@ def create_app(
     app.state.known_tokens = KnownTokens()
     register_exception_handlers(app)
     app.add_middleware(JsonBodyLimit, limit=settings.max_json_bytes)
+    if settings.label_fast_path:
+        app.add_middleware(LabelFastPath, state=app.state)
     if settings.scoring_fast_path:
         app.add_middleware(ScoreFastPath, state=app.state)  # added last: it runs first
     app.include_router(_api_router(), prefix=API_PREFIX, responses=ERROR_RESPONSES)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import random
 import uuid
+from collections.abc import Callable
 from datetime import timedelta
 
 from fastapi import APIRouter, Query, Request, Response
@@ -28,6 +30,7 @@ from server.annotation.schemas import (
     RecentAnswers,
     ServedQuery,
 )
+from server.config import Settings
 from server.db.base import utcnow
 from server.db.models import Annotation, Annotator, Project
 from server.deps import (
@@ -80,6 +83,21 @@ async def next_query(
     rng: RngDep,
 ) -> Response:
     """Lease the caller's next query, sides randomised; ``query`` is null when none is open."""
+    work = lease_work(project_id, body, settings, rng)
+    served = await as_caller(request, caller_id, work, durable=LEASE_IS_DURABLE)
+    # Built and validated here: sent as is, not validated again against the response model.
+    return _json(served.model_dump_json())
+
+
+# A lease is not an answer: its commit need not survive a power cut (unit_of_work).
+LEASE_IS_DURABLE = False
+
+
+def lease_work(
+    project_id: uuid.UUID, body: NextQueryRequest, settings: Settings, rng: random.Random
+) -> Callable[[Session, Annotator], NextQuery]:
+    """What ``POST /projects/{id}/queries/next`` does in its unit of work (the route's and the
+    fast path's, :mod:`server.annotation.fast_path`)."""
 
     def work(session: Session, caller: Annotator) -> NextQuery:
         project = get_project(session, project_id, caller)
@@ -96,10 +114,7 @@ async def next_query(
         served = _served(session, project, assignment, settings.video_fps)
         return NextQuery(query=served, progress=progress)
 
-    # A lease is not an answer: its commit need not survive a power cut (unit_of_work).
-    served = await as_caller(request, caller_id, work, durable=False)
-    # Built and validated here: sent as is, not validated again against the response model.
-    return _json(served.model_dump_json())
+    return work
 
 
 def _json(content: str, status_code: int = 200) -> Response:
@@ -167,13 +182,21 @@ async def create_annotation(
     query_id: uuid.UUID, body: AnnotationCreate, request: Request, caller_id: CallerIdDep
 ) -> Response:
     """Answer a query served to the caller; resending with the same key returns the answer."""
+    answer, created = await as_caller(request, caller_id, answer_work(query_id, body))
+    return _json(answer.model_dump_json(), 201 if created else 200)
+
+
+def answer_work(
+    query_id: uuid.UUID, body: AnnotationCreate
+) -> Callable[[Session, Annotator], tuple[AnnotationRead, bool]]:
+    """What ``POST /queries/{id}/annotation`` does in its (durable) unit of work: the answer
+    and whether this request recorded it (the route's and the fast path's)."""
 
     def work(session: Session, caller: Annotator) -> tuple[AnnotationRead, bool]:
         assignment, created = service.submit_annotation(session, caller, query_id, body, utcnow())
         return AnnotationRead.model_validate(assignment), created
 
-    answer, created = await as_caller(request, caller_id, work)
-    return _json(answer.model_dump_json(), 201 if created else 200)
+    return work
 
 
 @router.put("/queries/{query_id}/annotation", response_model=AnnotationRead)

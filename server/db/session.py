@@ -46,6 +46,9 @@ def _configure_sqlite(engine: sa.Engine) -> None:
         cursor.execute("PRAGMA foreign_keys=ON")
         cursor.execute("PRAGMA journal_mode=WAL")
         cursor.execute("PRAGMA busy_timeout=30000")
+        # Commits skip SQLite's own fsync; a durable one syncs the log after the write lock is
+        # handed on (WalSync), so the next writer works while this one waits for the disk.
+        cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.close()
 
     gate = _gate_of(engine.url.database or "")
@@ -60,8 +63,6 @@ def _configure_sqlite(engine: sa.Engine) -> None:
             raise TimeoutError("the SQLite database stayed busy; try again")
         conn.info[_GATE_HELD] = True
         try:
-            durable = not options.get(NOT_DURABLE)
-            conn.exec_driver_sql(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
             conn.exec_driver_sql("BEGIN IMMEDIATE")
         except BaseException:
             _release(conn)
@@ -75,13 +76,20 @@ def _configure_sqlite(engine: sa.Engine) -> None:
     # here, with the gate still held, keeps the next writer from starting its BEGIN IMMEDIATE
     # while the COMMIT runs (it then met SQLITE_BUSY and slept in SQLite's busy handler, 1 ms
     # and more). The DBAPI's own commit or rollback that follows finds no transaction open.
+    # A durable commit is acknowledged only after the log that holds it is on disk: its
+    # ticket is taken with the gate held, right after the COMMIT, and synced after the release.
     def _ending(how: str) -> Callable[[sa.Connection], None]:
         def end(conn: sa.Connection) -> None:
+            ticket = 0
             try:
                 if conn.info.get(_GATE_HELD):
                     getattr(_dbapi(conn), how)()
+                    if how == "commit" and not conn.get_execution_options().get(NOT_DURABLE):
+                        ticket = gate.log.committed()
             finally:
                 _release(conn)
+            if ticket:
+                gate.log.sync(ticket)
 
         return end
 
@@ -109,7 +117,7 @@ def _gate_of(database: str) -> WriteGate:
     with _GATES_LOCK:
         gate = _GATES.get(path)
         if gate is None:
-            gate = _GATES[path] = WriteGate(path + "-writer.lock")
+            gate = _GATES[path] = WriteGate(path + "-writer.lock", path)
         return gate
 
 
@@ -138,8 +146,9 @@ class WriteGate:
     database).
     """
 
-    def __init__(self, path: str | None) -> None:
+    def __init__(self, path: str | None, database: str | None = None) -> None:
         self.path = path
+        self.log = WalSync(database)
         self._lock = threading.Lock()
         self._fd: int | None = None
         self._pid = 0
@@ -149,6 +158,7 @@ class WriteGate:
         child's copy of the descriptor leaves the parent's lock held: an ``flock`` ends only
         when every descriptor of its open file is closed."""
         self._lock = threading.Lock()
+        self.log = WalSync(self.log.database)
         if self._fd is not None:
             os.close(self._fd)
         self._fd, self._pid = None, 0
@@ -174,6 +184,71 @@ class WriteGate:
                 fcntl.flock(self._fd, fcntl.LOCK_UN)
         finally:
             self._lock.release()
+
+
+class WalSync:
+    """Group commit for SQLite: the fsync that makes a durable commit survive a power cut,
+    taken after the write lock is handed on, and shared by the commits that wait for it.
+
+    Every connection commits with ``synchronous=NORMAL``: the COMMIT writes its frames to the
+    write-ahead log without an fsync. A durable unit of work then takes a ticket (the
+    process's commits so far, counted with the gate held, after the COMMIT), releases the
+    gate, and waits here until a sync that started after its ticket has finished. One
+    thread at a time syncs, for every commit written before it started; those that waited
+    meanwhile find their ticket covered and return without a sync of their own. This is what
+    ``synchronous=FULL`` does (an fsync of the log at each commit), except that the next
+    writer no longer waits for the disk (3.5-4 ms a sync here) with the lock held.
+
+    Why it is as safe: the log is appended in commit order and an fsync writes all of it, so
+    a synced commit's frames and every earlier commit's are on disk before the answer is
+    sent. A later writer may read the commit before it is synced, but whatever it commits
+    lies after it in the log: a power cut keeps either both or the earlier one alone (SQLite
+    recovers the log up to its last valid commit). A checkpoint (``NORMAL`` still syncs the
+    log before and the database after each) may move the frames into the database file and
+    restart the log, and SQLite deletes the log when its last connection closes: the log is
+    opened by name for each sync, and when it is gone, the database file is synced instead.
+    Another process (``--workers N``) syncs its own commits. ``database`` None: nothing to sync
+    (an in-memory database).
+    """
+
+    def __init__(self, database: str | None) -> None:
+        self.database = database
+        self._count = threading.Lock()
+        self._syncing = threading.Lock()
+        self._committed = 0
+        self._synced = 0
+        self.syncs = 0  # fsyncs taken (for tests and benchmarks)
+
+    def committed(self) -> int:
+        """A ticket for a commit that has just been written (call with the gate held)."""
+        with self._count:
+            self._committed += 1
+            return self._committed
+
+    def sync(self, ticket: int) -> None:
+        """Return once commit ``ticket`` and every one before it are on disk."""
+        if self.database is None:
+            return
+        with self._syncing:
+            if self._synced >= ticket:
+                return  # a sync that started after this commit was written covered it
+            with self._count:
+                upto = self._committed  # each of these has finished its COMMIT
+            _fsync(self.database + "-wal", fallback=self.database)
+            self.syncs += 1
+            self._synced = upto
+
+
+def _fsync(path: str, *, fallback: str) -> None:
+    """fsync the file ``path``, or ``fallback`` when it does not exist."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:  # checkpointed and removed: the frames are in the database
+        fd = os.open(fallback, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def make_sessionmaker(engine: sa.Engine) -> sessionmaker[Session]:
@@ -202,12 +277,12 @@ def unit_of_work(
     requests never queue behind labelling writes.
 
     ``durable=False`` is for a lease, whose loss harms nothing: on SQLite its commit skips the
-    fsync (``synchronous=NORMAL`` in WAL mode), which was half of what a label held the write
-    lock for (3.5-3.7 ms an fsync here). It still survives the server being killed, since the
+    fsync of the log (3.5-4 ms here) that a durable commit waits for after it has handed on
+    the write lock (:class:`WalSync`). It still survives the server being killed, since the
     commit is in the operating system's hands; only a power cut or an OS crash can lose it,
-    and then no acknowledged answer goes with it, since every other commit is ``FULL`` and
-    its fsync writes the whole log up to it, in order, leases included. PostgreSQL commits
-    every transaction durably.
+    and then no acknowledged answer goes with it, since every durable commit's sync writes
+    the whole log up to it, in order, leases included. PostgreSQL commits every transaction
+    durably.
     """
     options = {READ_ONLY: read_only, NOT_DURABLE: not durable}
     session = factory(execution_options={k: v for k, v in options.items() if v})

@@ -42,9 +42,9 @@ from dataclasses import dataclass
 
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import Headers, State
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from starlette.types import ASGIApp, Receive, Scope, Send
 
-from server.body_limit import replay
+from server.body_limit import read_body, replay
 from server.scoring import service
 from server.scoring.grants import Grant
 from server.security import bearer_of, hash_token
@@ -93,7 +93,7 @@ class ScoreFastPath:
         if grant is None:
             await self.app(scope, receive, send)
             return
-        messages, body = await _read_body(receive)
+        messages, body = await read_body(receive)
         content = None if body is None else await self._answer(headers, grant, body)
         if content is None:
             await self.app(scope, replay(messages, receive), send)
@@ -190,21 +190,3 @@ def _plain_score(scope: Scope) -> uuid.UUID | None:
         return None if match is None else uuid.UUID(match[1])
     except ValueError:
         return None
-
-
-async def _read_body(receive: Receive) -> tuple[list[Message], bytes | None]:
-    """The messages received and the whole body, or None for the body on a disconnect.
-
-    The declared ``Content-Length`` was checked against the upload limit; the server (h11,
-    httptools) refuses a body longer than it declared.
-    """
-    messages: list[Message] = []
-    chunks: list[bytes] = []
-    while True:
-        message = await receive()
-        messages.append(message)
-        if message["type"] != "http.request":
-            return messages, None
-        chunks.append(message.get("body", b""))
-        if not message.get("more_body", False):
-            return messages, b"".join(chunks)

@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import json
 import uuid
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
 from server.annotation.service import PAIR_CHUNK
+from server.db import session as db_session
 from server.db.base import Base
 from server.db.models import Annotation, PresentedOrder, Query, Segment
 from server.db.session import READ_ONLY
@@ -342,29 +345,41 @@ def test_a_seed_draws_the_same_pairs_from_the_same_data_in_any_project(
 
 
 def test_a_lease_commits_without_fsync_and_an_answer_with_it_on_sqlite(
-    client: TestClient, app: FastAPI, database_url: str
+    client: TestClient, app: FastAPI, database_url: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """SQLite's ``synchronous`` at each write commit: NORMAL (no fsync) for the lease, FULL for
-    the answer, whose fsync writes the lease before it too (unit_of_work's docstring)."""
+    """On SQLite every commit skips SQLite's own fsync (``synchronous`` NORMAL); the answer's
+    unit of work syncs the write-ahead log before the response, the lease's does not
+    (``WalSync``; unit_of_work's docstring). PostgreSQL commits both durably."""
     _, project_id, token = labelling_setup(client, app, n_pairs=2)
     levels: list[object] = []
     sqlite = database_url.startswith("sqlite")
     ask = "PRAGMA synchronous" if sqlite else "SHOW synchronous_commit"
+    synced: list[str] = []
+    real = db_session._fsync
+
+    def spy(path: str, *, fallback: str) -> None:
+        synced.append(path)
+        real(path, fallback=fallback)
 
     def record(connection: sa.Connection) -> None:
         if not connection.get_execution_options().get(READ_ONLY):
             levels.append(connection.exec_driver_sql(ask).scalar_one())
 
+    monkeypatch.setattr(db_session, "_fsync", spy)
     sa.event.listen(app.state.engine, "commit", record)
     try:
         query = next_query(client, token, project_id)["query"]
-        lease_levels = list(levels)
+        lease_levels, lease_syncs = list(levels), list(synced)
         status, _ = _submit(client, token, query["query_id"], rationale="bigger")
         answer_levels = levels[len(lease_levels) :]
     finally:
         sa.event.remove(app.state.engine, "commit", record)
     assert status == 201
     if sqlite:
-        assert (lease_levels, answer_levels) == ([1], [2])  # NORMAL, FULL
+        assert (lease_levels, answer_levels) == ([1], [1])  # NORMAL
+        assert lease_syncs == []
+        database = Path(str(app.state.engine.url.database)).name
+        assert [Path(p).name for p in synced] == [database + "-wal"]
     else:  # PostgreSQL commits every transaction durably
         assert (lease_levels, answer_levels) == (["on"], ["on"])
+        assert synced == []

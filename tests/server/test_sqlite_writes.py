@@ -137,3 +137,97 @@ def test_engines_on_one_file_share_the_gate(
             other.exec_driver_sql("INSERT INTO t (v) VALUES ('second')")
     assert _count(second) == 1
     assert _insert_rows(second, threads=2, rows=5) == []
+
+
+def _spy_syncs(monkeypatch: pytest.MonkeyPatch, engine: sa.Engine, delay: float = 0.0) -> list:
+    """Record each fsync of the log: its file, whether the gate was free meanwhile, and the
+    commits written when it started. The real fsync still runs."""
+    gate, real, calls = db_session._gate_of(engine.url.database or ""), db_session._fsync, []
+
+    def spy(path: str, *, fallback: str) -> None:
+        free = gate._lock.acquire(blocking=False)
+        if free:
+            gate._lock.release()
+        calls.append((path, free, gate.log._committed))
+        time.sleep(delay)
+        real(path, fallback=fallback)
+
+    monkeypatch.setattr(db_session, "_fsync", spy)
+    return calls
+
+
+def test_a_durable_commit_returns_after_its_log_is_synced_with_the_gate_free(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every commit skips SQLite's own fsync (synchronous NORMAL); a durable unit of work
+    returns only after an fsync of the write-ahead log that began after its COMMIT, taken with
+    the writers' gate already handed on. A lease (durable=False) takes none."""
+    engine = _engine(tmp_path, busy_timeout_ms=0)
+    calls = _spy_syncs(monkeypatch, engine)
+    factory = make_sessionmaker(engine)
+    with unit_of_work(factory, NO_JOBS, durable=False) as session:
+        session.execute(sa.text("INSERT INTO t (v) VALUES ('lease')"))
+        level = session.execute(sa.text("PRAGMA synchronous")).scalar_one()
+    assert (level, calls) == (1, [])  # NORMAL, no sync
+    with unit_of_work(factory, NO_JOBS) as session:
+        session.execute(sa.text("INSERT INTO t (v) VALUES ('answer')"))
+        assert calls == []  # not before the commit
+    wal = str(tmp_path / "db.sqlite") + "-wal"
+    assert calls == [(db_session.os.path.realpath(wal), True, calls[0][2])]
+    assert calls[0][2] >= 1  # the answer's commit was written when the sync began
+    with unit_of_work(factory, NO_JOBS) as session:  # a failed one syncs nothing
+        session.execute(sa.text("INSERT INTO t (v) VALUES ('x')"))
+        session.rollback()
+    assert len(calls) == 1
+
+
+def test_concurrent_durable_commits_share_syncs_and_each_waits_for_one_covering_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Group commit: writers that commit while a sync runs are covered by the next one, so
+    there are fewer syncs than commits; yet no unit of work returns before a sync that began
+    after its own COMMIT has finished."""
+    engine = _engine(tmp_path, busy_timeout_ms=0)
+    calls = _spy_syncs(monkeypatch, engine, delay=0.01)
+    log = db_session._gate_of(engine.url.database or "").log
+    tickets, real_committed = threading.local(), log.committed
+    late: list[tuple[int, int]] = []
+
+    def committed() -> int:
+        tickets.last = real_committed()
+        return tickets.last
+
+    def synced_before_return(ticket: int) -> None:
+        if log._synced < ticket:
+            late.append((ticket, log._synced))
+
+    monkeypatch.setattr(log, "committed", committed)
+    factory, errors, before = make_sessionmaker(engine), [], log._committed  # the table's
+
+    def work() -> None:
+        try:
+            for _ in range(10):
+                with unit_of_work(factory, NO_JOBS) as session:
+                    session.execute(sa.text("INSERT INTO t (v) VALUES ('x')"))
+                synced_before_return(tickets.last)
+        except BaseException as exc:
+            errors.append(exc)
+
+    pool = [threading.Thread(target=work) for _ in range(8)]
+    for t in pool:
+        t.start()
+    for t in pool:
+        t.join()
+    assert (errors, late, _count(engine)) == ([], [], 80)
+    assert log._synced == before + 80
+    assert len(calls) < 80  # shared: 8 writers, a sync of 10 ms each
+    assert not all(free for _, free, _ in calls)  # others wrote during a sync
+
+
+def test_a_removed_log_syncs_the_database_file(tmp_path: Path) -> None:
+    """When SQLite has checkpointed and removed the log, the sync goes to the database file."""
+    target = tmp_path / "db.sqlite"
+    target.write_bytes(b"x")
+    db_session._fsync(str(target) + "-wal", fallback=str(target))  # no error: the fallback
+    with pytest.raises(FileNotFoundError):
+        db_session._fsync(str(target) + "-wal", fallback=str(tmp_path / "missing"))

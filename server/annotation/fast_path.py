@@ -1,0 +1,150 @@
+"""The labelling hot path: a known token's next-query and submit answered below FastAPI.
+
+Every label is two requests, ``POST /api/v1/projects/{id}/queries/next`` and ``POST
+/api/v1/queries/{id}/annotation``, so their fixed cost is what an annotation team's
+throughput is made of. As for ``/score`` (:mod:`server.scoring.fast_path`), FastAPI's
+middleware, routing and dependency layers cost a large share of a small request's CPU. This
+pure ASGI middleware answers the common case itself with the routes' own units of work
+(:func:`server.annotation.router.lease_work`, :func:`~server.annotation.router.answer_work`),
+so the bytes out are the routes':
+
+- one of the two paths, over HTTP, ``POST``;
+- an ``Authorization: Bearer`` token found in the app's :class:`server.deps.KnownTokens` (a
+  token's first request goes the full way and fills it; the unit of work loads the annotator
+  again, so a removed one is refused however fresh the entry);
+- ``Content-Type: application/json`` and a declared ``Content-Length`` within
+  ``max_json_bytes``;
+- a body that parses and validates as the route's body model (parsed as FastAPI parses it:
+  ``json.loads``, then the model's validation in Python mode).
+
+Anything else, and any request whose unit of work fails (an unknown query, a conflict, a
+busy database), goes on to the route with its body replayed; a failed unit of work rolled
+back, so the route then does the same work again and answers, or refuses, in its own words.
+Every refusal, its status and its wording, and the OpenAPI schema belong to the routes alone.
+Turn the path off with ``RECOUPLE_LABEL_FAST_PATH=false``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import uuid
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ValidationError
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import Headers, State
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from server.annotation.router import LEASE_IS_DURABLE, answer_work, lease_work
+from server.annotation.schemas import AnnotationCreate, NextQueryRequest
+from server.body_limit import read_body, replay
+from server.db.models import Annotator
+from server.deps import run_as_caller
+from server.security import bearer_of, hash_token
+
+_UUID = "([0-9a-fA-F-]{32,36})"
+_NEXT = re.compile(rf"^/api/v1/projects/{_UUID}/queries/next$")
+_ANSWER = re.compile(rf"^/api/v1/queries/{_UUID}/annotation$")
+M = TypeVar("M", bound=BaseModel)
+
+
+class LabelFastPath:
+    """Pure ASGI middleware in front of the app (see the module's docstring).
+
+    Args:
+        app: The application behind it.
+        state: The FastAPI app's state: its settings, sessions, known tokens and generator.
+
+    Attributes:
+        served: Requests answered here rather than by the routes.
+    """
+
+    def __init__(self, app: ASGIApp, state: State) -> None:
+        self.app, self.state = app, state
+        self.served = 0
+        state.label_fast_path = self  # where tests and benchmarks read ``served``
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        route = _label_route(scope)
+        caller_id = None if route is None else self._caller(Headers(scope=scope))
+        if route is None or caller_id is None:
+            await self.app(scope, receive, send)
+            return
+        messages, body = await read_body(receive)
+        answer = None if body is None else await self._answer(route, caller_id, body)
+        if answer is None:
+            await self.app(scope, replay(messages, receive), send)
+            return
+        self.served += 1
+        status, content = answer
+        out = [(b"content-type", b"application/json")]
+        out.append((b"content-length", str(len(content)).encode()))
+        await send({"type": "http.response.start", "status": status, "headers": out})
+        await send({"type": "http.response.body", "body": content})
+
+    def _caller(self, headers: Headers) -> uuid.UUID | None:
+        """The caller's id, when the request is one this path may answer."""
+        kind = headers.get("content-type", "")
+        if kind != "application/json" and not kind.startswith("application/json;"):
+            return None
+        length = headers.get("content-length", "")
+        if not length.isdigit() or int(length) > self.state.settings.max_json_bytes:
+            return None
+        token = bearer_of(headers.get("authorization", ""))
+        if token is None:
+            return None
+        caller: uuid.UUID | None = self.state.known_tokens.get(hash_token(token))
+        return caller
+
+    async def _answer(
+        self, route: tuple[str, uuid.UUID], caller_id: uuid.UUID, body: bytes
+    ) -> tuple[int, bytes] | None:
+        """The route's status and body for this request, or None where the route answers."""
+        kind, target = route
+        state = self.state
+        if kind == "next":
+            lease = _parse(NextQueryRequest, body)
+            if lease is None:
+                return None
+            work: Callable[[Session, Annotator], Any] = lease_work(
+                target, lease, state.settings, state.rng
+            )
+            durable = LEASE_IS_DURABLE
+        else:
+            answer = _parse(AnnotationCreate, body)
+            if answer is None:
+                return None
+            work, durable = answer_work(target, answer), True
+        try:
+            result = await run_in_threadpool(run_as_caller, state, caller_id, work, durable)
+        except Exception:  # rolled back: the route does it again, and answers in its own words
+            return None
+        if kind == "next":
+            return 200, result.model_dump_json().encode()
+        read, created = result
+        return (201 if created else 200), read.model_dump_json().encode()
+
+
+def _parse(model: type[M], body: bytes) -> M | None:
+    """``body`` as FastAPI reads a JSON body into ``model``, or None where it would refuse."""
+    try:
+        return model.model_validate(json.loads(body))
+    except (ValueError, ValidationError):  # JSONDecodeError and UnicodeDecodeError included
+        return None
+
+
+def _label_route(scope: Scope) -> tuple[str, uuid.UUID] | None:
+    """("next", project id) or ("answer", query id) for the two labelling POSTs over HTTP."""
+    if scope["type"] != "http" or scope["method"] != "POST":
+        return None
+    for kind, pattern in (("next", _NEXT), ("answer", _ANSWER)):
+        match = pattern.match(scope["path"])
+        if match is not None:
+            try:
+                return kind, uuid.UUID(match[1])
+            except ValueError:
+                return None
+    return None

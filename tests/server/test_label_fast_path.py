@@ -1,0 +1,147 @@
+"""The labelling hot path below FastAPI: the routes' answers, byte for byte, and only its cases."""
+
+from __future__ import annotations
+
+import uuid
+from typing import Any
+
+import pytest
+import sqlalchemy as sa
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+
+from server.config import Settings
+from server.db.models import Annotation, Annotator
+from server.db.session import unit_of_work
+from tests.server.conftest import build_app
+from tests.server.factories import auth, labelling_setup, next_query
+
+
+def served(app: FastAPI) -> int:
+    """Requests the fast path has answered so far."""
+    return int(app.state.label_fast_path.served)
+
+
+def _post(client: TestClient, path: str, token: str, body: dict[str, Any]) -> Any:
+    return client.post(f"/api/v1{path}", json=body, headers=auth(token))
+
+
+def _by_the_route(app: FastAPI, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Send the next requests past the fast path: no token is known to it."""
+    monkeypatch.setattr(app.state.known_tokens, "get", lambda digest: None)
+
+
+def test_a_known_token_labels_through_the_fast_path(client: TestClient, app: FastAPI) -> None:
+    """The token's first request goes the full way (and makes it known); then each lease and
+    answer is served below FastAPI, and what they write is what the routes write."""
+    _, project_id, token = labelling_setup(client, app, n_pairs=3)
+    first = next_query(client, token, project_id)
+    assert served(app) == 0  # the route: the token was not known yet
+    answered = []
+    for i, query in enumerate([first["query"], None, None]):
+        if query is None:
+            before = served(app)
+            query = next_query(client, token, project_id)["query"]
+            assert served(app) == before + 1
+        before = served(app)
+        resp = _post(client, f"/queries/{query['query_id']}/annotation", token, {"choice": "left"})
+        assert (resp.status_code, served(app)) == (201, before + 1)
+        assert resp.headers["content-type"] == "application/json"
+        answered.append(query["query_id"])
+        assert resp.json()["choice"] == "left" and resp.json()["query_id"] == query["query_id"]
+    done = next_query(client, token, project_id)
+    assert done["query"] is None and done["progress"] == {"answered": 3, "open": 0}
+    with unit_of_work(app.state.sessionmaker, app.state.dispatcher) as session:
+        rows = session.scalars(sa.select(Annotation).where(Annotation.choice.is_not(None)))
+        assert sorted(str(a.query_id) for a in rows) == sorted(answered)
+
+
+def test_the_fast_path_sends_the_routes_bytes(
+    client: TestClient, app: FastAPI, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An outstanding lease served again, and an answer replayed with its key: the same
+    request answered by the route and by the fast path gives the same status and bytes."""
+    _, project_id, token = labelling_setup(client, app, n_pairs=2)
+    next_path = f"/projects/{project_id}/queries/next"
+    query = _post(client, next_path, token, {"exclude": []}).json()["query"]
+    answer = {"choice": "right", "rationale": "it is  larger", "idempotency_key": "k-1"}
+    answer_path = f"/queries/{query['query_id']}/annotation"
+    fast = [_post(client, next_path, token, {"exclude": []})]  # the lease it holds
+    fast.append(_post(client, answer_path, token, answer))
+    fast.append(_post(client, answer_path, token, answer))  # a replay: 200
+    assert served(app) == 3
+    with monkeypatch.context() as patched:
+        _by_the_route(app, patched)
+        routed = [_post(client, answer_path, token, answer)]
+        routed.append(_post(client, next_path, token, {"exclude": []}))
+    assert served(app) == 3
+    routed.append(_post(client, next_path, token, {"exclude": []}))  # fast again: same lease
+    assert [r.status_code for r in fast] == [200, 201, 200]
+    assert fast[2].content == routed[0].content  # the replay, byte for byte
+    assert routed[1].status_code == 200 and routed[1].content == routed[2].content
+    assert served(app) == 4
+
+
+@pytest.mark.parametrize(
+    ("path", "body", "status", "field"),
+    [
+        ("answer", {"choice": "sideways"}, 422, "choice"),
+        ("answer", {"choice": "left", "replays": "many"}, 422, "replays"),
+        ("answer-unknown", {"choice": "left"}, 404, "query_id"),
+        ("next", {"exclude": ["not-a-uuid"]}, 422, "exclude"),
+        ("next-unknown", {"exclude": []}, 404, "project_id"),
+    ],
+)
+def test_what_the_fast_path_cannot_answer_the_route_refuses(
+    client: TestClient,
+    app: FastAPI,
+    monkeypatch: pytest.MonkeyPatch,
+    path: str,
+    body: dict[str, Any],
+    status: int,
+    field: str,
+) -> None:
+    """A body the route would refuse, or a unit of work that fails, is the route's to answer:
+    the same status and bytes as with the fast path off for this request."""
+    _, project_id, token = labelling_setup(client, app, n_pairs=2)
+    query = next_query(client, token, project_id)["query"]
+    target = {
+        "answer": f"/queries/{query['query_id']}/annotation",
+        "answer-unknown": f"/queries/{uuid.uuid4()}/annotation",
+        "next": f"/projects/{project_id}/queries/next",
+        "next-unknown": f"/projects/{uuid.uuid4()}/queries/next",
+    }[path]
+    before = served(app)
+    resp = _post(client, target, token, body)
+    assert (resp.status_code, served(app)) == (status, before)
+    assert field in resp.json()["detail"]
+    with monkeypatch.context() as patched:
+        _by_the_route(app, patched)
+        alone = _post(client, target, token, body)
+    assert (alone.status_code, alone.content) == (resp.status_code, resp.content)
+
+
+def test_a_removed_annotator_is_refused_however_fresh_its_known_token(
+    client: TestClient, app: FastAPI
+) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=2)
+    next_query(client, token, project_id)  # the token is now known
+    with unit_of_work(app.state.sessionmaker, app.state.dispatcher) as session:
+        session.execute(sa.delete(Annotation))
+        session.execute(sa.delete(Annotator).where(Annotator.name != "admin"))
+    resp = _post(client, f"/projects/{project_id}/queries/next", token, {"exclude": []})
+    assert resp.status_code == 401 and "unknown token" in resp.json()["detail"]
+    assert served(app) == 0
+
+
+def test_other_content_types_and_the_setting_go_to_the_route(
+    client: TestClient, app: FastAPI, settings: Settings
+) -> None:
+    _, project_id, token = labelling_setup(client, app, n_pairs=2)
+    path = f"/api/v1/projects/{project_id}/queries/next"
+    next_query(client, token, project_id)
+    headers = {**auth(token), "content-type": "application/problem+json"}  # FastAPI reads it
+    resp = client.post(path, content=b'{"exclude": []}', headers=headers)
+    assert (resp.status_code, served(app)) == (200, 0)
+    off = build_app(settings.model_copy(update={"label_fast_path": False}))
+    assert not hasattr(off.state, "label_fast_path")
