@@ -19,6 +19,8 @@ from typing import Annotated, Any, TypeVar
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import Headers
+from starlette.requests import cookie_parser
 
 from server.config import Settings
 from server.db.models import Annotator, Role
@@ -75,8 +77,15 @@ RngDep = Annotated[random.Random, Depends(get_rng)]
 
 
 def bearer_token(request: Request) -> str | None:
-    """The token from ``Authorization: Bearer`` or, for <video> requests, the session cookie."""
-    return bearer_of(request.headers.get("authorization", "")) or request.cookies.get(TOKEN_COOKIE)
+    """The token from ``Authorization: Bearer`` or, for the page and its <video> requests, the
+    session cookie."""
+    return token_of(request.headers)
+
+
+def token_of(headers: Headers) -> str | None:
+    """:func:`bearer_token` from the request's headers alone (the fast paths' ASGI scope)."""
+    bearer = bearer_of(headers.get("authorization", ""))
+    return bearer or cookie_parser(headers.get("cookie", "")).get(TOKEN_COOKIE)
 
 
 def get_current_annotator(request: Request, session: SessionDep) -> Annotator:

@@ -9,7 +9,8 @@ pure ASGI middleware answers the common case itself with the routes' own units o
 so the bytes out are the routes':
 
 - one of the two paths, over HTTP, ``POST``;
-- an ``Authorization: Bearer`` token found in the app's :class:`server.deps.KnownTokens` (a
+- a token (``Authorization: Bearer``, or the page's session cookie, as the routes take it)
+  found in the app's :class:`server.deps.KnownTokens` (a
   token's first request goes the full way and fills it; the unit of work loads the annotator
   again, so a removed one is refused however fresh the entry);
 - ``Content-Type: application/json`` and a declared ``Content-Length`` within
@@ -42,8 +43,8 @@ from server.annotation.router import LEASE_IS_DURABLE, answer_work, lease_work
 from server.annotation.schemas import AnnotationCreate, NextQueryRequest
 from server.body_limit import read_body, replay
 from server.db.models import Annotator
-from server.deps import run_as_caller
-from server.security import bearer_of, hash_token
+from server.deps import run_as_caller, token_of
+from server.security import hash_token
 
 _UUID = "([0-9a-fA-F-]{32,36})"
 _NEXT = re.compile(rf"^/api/v1/projects/{_UUID}/queries/next$")
@@ -93,8 +94,8 @@ class LabelFastPath:
         length = headers.get("content-length", "")
         if not length.isdigit() or int(length) > self.state.settings.max_json_bytes:
             return None
-        token = bearer_of(headers.get("authorization", ""))
-        if token is None:
+        token = token_of(headers)
+        if not token:
             return None
         caller: uuid.UUID | None = self.state.known_tokens.get(hash_token(token))
         return caller

@@ -38,7 +38,7 @@ def test_a_known_token_labels_through_the_fast_path(client: TestClient, app: Fas
     first = next_query(client, token, project_id)
     assert served(app) == 0  # the route: the token was not known yet
     answered = []
-    for i, query in enumerate([first["query"], None, None]):
+    for query in [first["query"], None, None]:
         if query is None:
             before = served(app)
             query = next_query(client, token, project_id)["query"]
@@ -145,3 +145,22 @@ def test_other_content_types_and_the_setting_go_to_the_route(
     assert (resp.status_code, served(app)) == (200, 0)
     off = build_app(settings.model_copy(update={"label_fast_path": False}))
     assert not hasattr(off.state, "label_fast_path")
+
+
+def test_the_pages_session_cookie_labels_through_the_fast_path(
+    client: TestClient, app: FastAPI
+) -> None:
+    """The annotator's page sends its token as the session cookie, not a header."""
+    _, project_id, token = labelling_setup(client, app, n_pairs=2)
+    assert client.post("/api/v1/auth/sign-in", json={"token": token}).status_code == 200
+    path = f"/api/v1/projects/{project_id}/queries/next"
+    first = client.post(path, json={"exclude": []})  # the route: the token becomes known
+    again = client.post(path, json={"exclude": []})
+    assert (first.status_code, again.status_code, served(app)) == (200, 200, 1)
+    assert again.content == first.content  # the lease it holds, as the route sent it
+    query_id = first.json()["query"]["query_id"]
+    resp = client.post(f"/api/v1/queries/{query_id}/annotation", json={"choice": "equal"})
+    assert (resp.status_code, served(app)) == (201, 2)
+    client.cookies.clear()
+    refused = client.post(path, json={"exclude": []})
+    assert (refused.status_code, served(app)) == (401, 2)
