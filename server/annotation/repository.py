@@ -11,6 +11,7 @@ import sqlalchemy as sa
 from sqlalchemy import func, select
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Mapped, Session
+from sqlalchemy.orm.attributes import set_committed_value
 
 from server.db.models import (
     FULL_PAIR_SHARDS,
@@ -110,7 +111,7 @@ def _count_full_pairs(
     """Add ``change`` to the project's count of pairs whose quota is answered, in the query's
     shard (:class:`FullPairCount`)."""
     params = {"project_id": project_id, "shard": full_pair_shard(query_id), "change": change}
-    session.execute(_COUNT_FULL[session.get_bind().dialect.name], params)
+    _run(session, _COUNT_FULL[session.get_bind().dialect.name], params)
 
 
 def full_pair_shard(query_id: uuid.UUID) -> int:
@@ -148,6 +149,18 @@ _PROJECT_ID = sa.bindparam("project_id", type_=Query.project_id.type)
 _EXCLUDE = sa.bindparam("exclude", type_=Query.id.type, expanding=True)
 
 
+def _run(session: Session, statement: Any, params: dict[str, Any]) -> Any:
+    """A prebuilt statement that returns no ORM objects, run on the session's connection.
+
+    The ORM's execution (``Session.execute``) of the same statement cost 2-4x as much: 282
+    against 91 µs for the answer count's ``UPDATE … RETURNING``, 410 against 95 µs for the
+    rationale upsert (SQLite, timed alone). Pending ORM changes are flushed first, as
+    ``Session.execute`` does (free when there are none).
+    """
+    session.flush()
+    return session.connection().execute(statement, params)
+
+
 _MINE = sa.case((Annotation.annotator_id == _ANNOTATOR_ID, 1), else_=0)
 _ROOM_FOR = (
     select(
@@ -166,7 +179,7 @@ def room_for(session: Session, query_id: uuid.UUID, annotator_id: uuid.UUID, now
     """Whether the query still needs this annotator: below its quota of active assignments
     and never served to it (one statement; the caller holds the query's row lock)."""
     params = {"query_id": query_id, "annotator_id": annotator_id, "now": now}
-    room, mine = session.execute(_ROOM_FOR, params).one()
+    room, mine = _run(session, _ROOM_FOR, params).one()
     return bool(room > 0 and not mine)
 
 
@@ -297,7 +310,7 @@ def key_used_elsewhere(
 ) -> bool:
     """Whether the annotator already used this idempotency key for another query."""
     params = {"annotator_id": annotator_id, "key": key, "query_id": query_id}
-    return session.scalar(_KEY_ELSEWHERE, params) is not None
+    return _run(session, _KEY_ELSEWHERE, params).first() is not None
 
 
 ANSWER_FIELDS = ("choice", "rationale", "replays", "answered_at", "idempotency_key", "shown_at")
@@ -313,8 +326,7 @@ _COMPLETE = (
             for name in ANSWER_FIELDS
         }
     )
-    .returning(Annotation)
-    .execution_options(synchronize_session=False, populate_existing=True)
+    .returning(Annotation.id)
 )
 
 
@@ -331,17 +343,19 @@ def complete_assignment(
     session: Session, assignment: Annotation, project_id: uuid.UUID, values: dict[str, object]
 ) -> bool:
     """Record the answer (every field of :data:`ANSWER_FIELDS`) unless one is already there;
-    True when this call recorded it. ``RETURNING`` refreshes the loaded assignment.
+    True when this call recorded it, and then the loaded assignment holds the values written.
 
     The query's ``answered_count`` goes up with it, and the project's full-pair count when
     this answer fills the query's quota; the query's row lock (PostgreSQL) or the write lock
     (SQLite) makes exactly one answer the one that fills it.
     """
     params = {f"new_{name}": values[name] for name in ANSWER_FIELDS}
-    done = session.scalars(_COMPLETE, {"assignment_id": assignment.id, **params}).first()
+    done = _run(session, _COMPLETE, {"assignment_id": assignment.id, **params}).first()
     if done is None:
         return False
-    answered, required = session.execute(_COUNT_ANSWER, {"query_id": assignment.query_id}).one()
+    for name in ANSWER_FIELDS:  # what the row now holds (the UPDATE wrote every one)
+        set_committed_value(assignment, name, values[name])
+    answered, required = _run(session, _COUNT_ANSWER, {"query_id": assignment.query_id}).one()
     if answered == required > 0:
         _count_full_pairs(session, project_id, assignment.query_id, 1)
     return True
@@ -405,7 +419,7 @@ def upsert_rationale(session: Session, project_id: uuid.UUID, text: str, now: da
     """Count one more use of ``text`` in the project's vocabulary (insert or increment)."""
     dialect = session.get_bind().dialect.name
     params = {"term_id": uuid.uuid4(), "project_id": project_id, "text": text, "now": now}
-    session.execute(_UPSERT_RATIONALE[dialect], params)
+    _run(session, _UPSERT_RATIONALE[dialect], params)
 
 
 def forget_rationale_use(session: Session, project_id: uuid.UUID, text: str) -> None:
@@ -526,7 +540,7 @@ def annotator_progress(
     by primary key: a join from the queries let SQLite's planner read the whole queue.
     """
     params = {"project_id": project_id, "annotator_id": annotator_id, "now": now}
-    row = session.execute(_PROGRESS, params).one()
+    row = _run(session, _PROGRESS, params).one()
     answered, holding, served, served_full, labelled, full, by_leases = (int(v or 0) for v in row)
     # Closed to the caller: served to it, filled by answers, or filled by answers and leases.
     closed = served + (full - served_full) + by_leases
