@@ -10,7 +10,7 @@ from typing import Any, cast
 import sqlalchemy as sa
 from sqlalchemy import func, select
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Mapped, Session
+from sqlalchemy.orm import Mapped, Session, make_transient_to_detached
 from sqlalchemy.orm.attributes import set_committed_value
 
 from server.db.models import (
@@ -271,6 +271,29 @@ def outstanding_assignment(
     """The annotator's oldest unanswered, unexpired assignment not in ``exclude``."""
     params = {"annotator_id": annotator_id, "now": now, "exclude": list(exclude)}
     return session.scalars(_OUTSTANDING, params).first()
+
+
+_INSERT_ASSIGNMENT = sa.insert(Annotation)
+ASSIGNMENT_DEFAULTS: dict[str, Any] = {
+    "choice": None,
+    "rationale": "",
+    "answered_at": None,
+    "replays": 0,
+    "idempotency_key": None,
+}
+"""Every column of a new assignment that its lease does not set: written explicitly, so the
+object attached by :func:`insert_assignment` holds what the row holds."""
+
+
+def insert_assignment(session: Session, **lease: Any) -> Annotation:
+    """Insert a new assignment (unanswered) with one Core statement and return it attached to
+    the session as persistent, as if loaded: no flush, no second INSERT."""
+    values = {"id": uuid.uuid4(), **ASSIGNMENT_DEFAULTS, **lease}
+    _run(session, _INSERT_ASSIGNMENT, values)
+    assignment = Annotation(**values)
+    make_transient_to_detached(assignment)
+    session.add(assignment)
+    return assignment
 
 
 def assignment(session: Session, query_id: uuid.UUID, annotator_id: uuid.UUID) -> Annotation | None:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session
+from sqlalchemy.orm.attributes import set_committed_value
 
 from server.annotation import queries
 from server.annotation import repository as repo
@@ -172,18 +173,23 @@ def _lease(
     lease: timedelta,
     rng: random.Random,
 ) -> Annotation:
-    """A new assignment with a coin-flip for which segment is shown on the left."""
+    """A new assignment with a coin-flip for which segment is shown on the left.
+
+    Inserted with one Core statement (:func:`repo.insert_assignment`), then attached to the
+    session as the row it wrote: the ORM's flush of one new object cost several times the
+    INSERT.
+    """
     order = PresentedOrder.AB if rng.random() < 0.5 else PresentedOrder.BA
-    assignment = Annotation(
+    assignment = repo.insert_assignment(
+        session,
         query_id=query.id,
         annotator_id=annotator.id,
         presented_order=order,
         shown_at=now,
         lease_until=now + lease,
     )
-    assignment.query = query  # held, so the session's weak identity map keeps it loaded
-    session.add(assignment)
-    session.flush()
+    # Held, so the session's weak identity map keeps it loaded (no history: nothing to flush).
+    set_committed_value(assignment, "query", query)
     return assignment
 
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import random
 import uuid
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
@@ -14,11 +16,20 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
+from server.annotation import service
 from server.annotation.service import PAIR_CHUNK
 from server.db import session as db_session
-from server.db.base import Base
-from server.db.models import Annotation, PresentedOrder, Query, Segment
-from server.db.session import READ_ONLY
+from server.db.base import Base, utcnow
+from server.db.models import (
+    Annotation,
+    Annotator,
+    PresentedOrder,
+    Project,
+    Query,
+    Role,
+    Segment,
+)
+from server.db.session import READ_ONLY, unit_of_work
 from tests.server.factories import (
     admin_token,
     auth,
@@ -383,3 +394,26 @@ def test_a_lease_commits_without_fsync_and_an_answer_with_it_on_sqlite(
     else:  # PostgreSQL commits every transaction durably
         assert (lease_levels, answer_levels) == (["on"], ["on"])
         assert synced == []
+
+
+def test_a_new_leases_object_holds_what_its_row_holds(client: TestClient, app: FastAPI) -> None:
+    """The lease is inserted by one Core statement and its object attached without a flush
+    (``repository.insert_assignment``): every column must match a fresh read of the row, and
+    the session has nothing left to write."""
+    _, project_id, token = labelling_setup(client, app, n_pairs=2)
+    next_query(client, token, project_id)
+    factory, jobs = app.state.sessionmaker, app.state.dispatcher
+    with unit_of_work(factory, jobs) as session:
+        caller = session.scalars(sa.select(Annotator).where(Annotator.role == Role.ANNOTATOR)).one()
+        project = session.get_one(Project, uuid.UUID(project_id))
+        lease = service.next_query(
+            session, project, caller, [], utcnow(), timedelta(minutes=5), random.Random(0)
+        )
+        assert lease is not None and lease.choice is None
+        assert not (session.new or session.dirty)
+        columns = [c.key for c in sa.inspect(Annotation).column_attrs]
+        held = {c: getattr(lease, c) for c in columns}
+        lease_id = lease.id
+    with unit_of_work(factory, jobs, read_only=True) as session:
+        row = session.get_one(Annotation, lease_id)
+        assert {c: getattr(row, c) for c in columns} == held
