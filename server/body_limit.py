@@ -97,3 +97,11 @@ async def read_body(receive: Receive) -> tuple[list[Message], bytes | None]:
         chunks.append(message.get("body", b""))
         if not message.get("more_body", False):
             return messages, b"".join(chunks)
+
+
+async def send_json(send: Send, status: int, content: bytes) -> None:
+    """A whole JSON response, as a route's ``Response(content, media_type=...)`` sends it."""
+    headers = [(b"content-type", b"application/json")]
+    headers.append((b"content-length", str(len(content)).encode()))
+    await send({"type": "http.response.start", "status": status, "headers": headers})
+    await send({"type": "http.response.body", "body": content})

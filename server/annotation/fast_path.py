@@ -41,7 +41,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.annotation.router import LEASE_IS_DURABLE, answer_work, lease_work
 from server.annotation.schemas import AnnotationCreate, NextQueryRequest
-from server.body_limit import read_body, replay
+from server.body_limit import read_body, replay, send_json
 from server.db.models import Annotator
 from server.deps import run_as_caller, token_of
 from server.security import hash_token
@@ -80,11 +80,7 @@ class LabelFastPath:
             await self.app(scope, replay(messages, receive), send)
             return
         self.served += 1
-        status, content = answer
-        out = [(b"content-type", b"application/json")]
-        out.append((b"content-length", str(len(content)).encode()))
-        await send({"type": "http.response.start", "status": status, "headers": out})
-        await send({"type": "http.response.body", "body": content})
+        await send_json(send, *answer)
 
     def _caller(self, headers: Headers) -> uuid.UUID | None:
         """The caller's id, when the request is one this path may answer."""

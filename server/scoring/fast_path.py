@@ -44,7 +44,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import Headers, State
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from server.body_limit import read_body, replay
+from server.body_limit import read_body, replay, send_json
 from server.scoring import service
 from server.scoring.grants import Grant
 from server.security import bearer_of, hash_token
@@ -99,10 +99,7 @@ class ScoreFastPath:
             await self.app(scope, replay(messages, receive), send)
             return
         self.served += 1
-        out = [(b"content-type", b"application/json")]
-        out.append((b"content-length", str(len(content)).encode()))
-        await send({"type": "http.response.start", "status": 200, "headers": out})
-        await send({"type": "http.response.body", "body": content})
+        await send_json(send, 200, content)
 
     def _grant(self, project_id: uuid.UUID, headers: Headers) -> Grant | None:
         """The caller's cached grant, when the request is one this path may answer."""
