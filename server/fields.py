@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import uuid
 from typing import Annotated, Any
 
-from pydantic import AfterValidator, BeforeValidator, Field, Strict
+from pydantic import AfterValidator, BeforeValidator, Field, Strict, TypeAdapter, ValidationError
 
 # The largest value an INTEGER column holds on PostgreSQL (and the bound of path numbers).
 MAX_INT32 = 2**31 - 1
@@ -55,3 +56,18 @@ NO_NUL = "^[^\\x00]*$"
 """A JSON Schema pattern for text without NUL (PostgreSQL cannot store or compare it)."""
 Text = Annotated[str, AfterValidator(storable_text), Field(json_schema_extra={"pattern": NO_NUL})]
 JsonObject = Annotated[dict[str, Any], AfterValidator(_storable_json)]
+
+
+_UUID_ADAPTER = TypeAdapter(uuid.UUID)
+
+
+def path_uuid(text: str) -> uuid.UUID | None:
+    """``text`` as FastAPI reads a ``uuid.UUID`` path parameter, or None where it answers 422.
+
+    pydantic is stricter than ``uuid.UUID(text)``, which takes dashes anywhere among 32 hex
+    digits: a fast path below FastAPI must not answer what the route refuses.
+    """
+    try:
+        return _UUID_ADAPTER.validate_python(text)
+    except ValidationError:
+        return None

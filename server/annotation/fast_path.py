@@ -44,6 +44,7 @@ from server.annotation.schemas import AnnotationCreate, NextQueryRequest
 from server.body_limit import read_body, replay, send_json
 from server.db.models import Annotator
 from server.deps import run_as_caller, token_of
+from server.fields import path_uuid
 from server.security import hash_token
 
 _UUID = "([0-9a-fA-F-]{32,36})"
@@ -140,8 +141,6 @@ def _label_route(scope: Scope) -> tuple[str, uuid.UUID] | None:
     for kind, pattern in (("next", _NEXT), ("answer", _ANSWER)):
         match = pattern.match(scope["path"])
         if match is not None:
-            try:
-                return kind, uuid.UUID(match[1])
-            except ValueError:
-                return None
+            target = path_uuid(match[1])
+            return None if target is None else (kind, target)
     return None

@@ -45,6 +45,7 @@ from starlette.datastructures import Headers, State
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.body_limit import read_body, replay, send_json
+from server.fields import path_uuid
 from server.scoring import service
 from server.scoring.grants import Grant
 from server.security import bearer_of, hash_token
@@ -183,7 +184,4 @@ def _plain_score(scope: Scope) -> uuid.UUID | None:
     if scope["type"] != "http" or scope["method"] != "POST" or scope["query_string"]:
         return None
     match = _SCORE_PATH.match(scope["path"])
-    try:
-        return None if match is None else uuid.UUID(match[1])
-    except ValueError:
-        return None
+    return None if match is None else path_uuid(match[1])

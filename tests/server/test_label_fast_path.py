@@ -31,6 +31,12 @@ def _by_the_route(app: FastAPI, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(app.state.known_tokens, "get", lambda digest: None)
 
 
+def _odd(uuid_text: str) -> str:
+    """The same 32 hex digits with one dash after the fourth."""
+    digits = uuid_text.replace("-", "")
+    return f"{digits[:4]}-{digits[4:]}"
+
+
 def test_a_known_token_labels_through_the_fast_path(client: TestClient, app: FastAPI) -> None:
     """The token's first request goes the full way (and makes it known); then each lease and
     answer is served below FastAPI, and what they write is what the routes write."""
@@ -90,6 +96,8 @@ def test_the_fast_path_sends_the_routes_bytes(
         ("answer-unknown", {"choice": "left"}, 404, "query_id"),
         ("next", {"exclude": ["not-a-uuid"]}, 422, "exclude"),
         ("next-unknown", {"exclude": []}, 404, "project_id"),
+        ("next-odd-id", {"exclude": []}, 422, "project_id"),
+        ("answer-odd-id", {"choice": "left"}, 422, "query_id"),
     ],
 )
 def test_what_the_fast_path_cannot_answer_the_route_refuses(
@@ -110,6 +118,9 @@ def test_what_the_fast_path_cannot_answer_the_route_refuses(
         "answer-unknown": f"/queries/{uuid.uuid4()}/annotation",
         "next": f"/projects/{project_id}/queries/next",
         "next-unknown": f"/projects/{uuid.uuid4()}/queries/next",
+        # uuid.UUID takes dashes anywhere among 32 hex digits; FastAPI's path parameter does not
+        "next-odd-id": f"/projects/{_odd(project_id)}/queries/next",
+        "answer-odd-id": f"/queries/{_odd(query['query_id'])}/annotation",
     }[path]
     before = served(app)
     resp = _post(client, target, token, body)

@@ -187,3 +187,21 @@ def test_requests_waiting_for_the_scorer_thread_share_one_round(
         np.testing.assert_allclose(b["step_rewards"], a["step_rewards"], rtol=1e-5, atol=1e-6)
         assert b["total"] == pytest.approx(a["total"], rel=1e-5, abs=1e-6)
     assert len({json.dumps(r.json()["items"][0]["step_rewards"]) for r in together}) == 6
+
+
+def test_a_project_id_the_route_refuses_is_the_routes_to_answer(
+    client: TestClient,
+    app: FastAPI,
+    trained: dict[str, Any],  # noqa: F811 - the fixture
+    rng: np.random.Generator,
+) -> None:
+    """``uuid.UUID`` takes dashes anywhere among 32 hex digits; FastAPI's path parameter does
+    not, and neither may the fast path."""
+    url, headers, body = plain_request(trained, rng)
+    assert client.post(url, content=body, headers=headers).status_code == 200  # fills the grant
+    odd = trained["pid"].replace("-", "")
+    odd = f"{odd[:4]}-{odd[4:]}"
+    before = served(app)
+    resp = client.post(url.replace(trained["pid"], odd), content=body, headers=headers)
+    assert (resp.status_code, served(app)) == (422, before)
+    assert "project_id" in resp.json()["detail"]
