@@ -1,11 +1,14 @@
-"""CPU time and SQL statements of one label in-process: next-query (with the progress count and
-the served pair's segments, as the route does) and submit, through the service layer.
+"""CPU time and SQLAlchemy-executed statements of one label in-process: next-query (with the
+progress count and the served pair's segments, as the route does) and submit, through the
+service layer.
 
 Seeds a project (as ``bench/api_latency.py`` does) with ``--labels`` + 200 open pairs and five
 annotators, who take turns; each step runs in its own transaction, as the API runs them. The
 first 10 labels are left out. SQLite runs in this process, so its work is in the CPU time: on a
-shared machine this is the steadier figure. Run it with ``PYTHONPATH`` at another checkout to
-measure that code side by side.
+shared machine this is the steadier figure. The statement counts are those the engine's
+``before_cursor_execute`` event sees: the serving path's prepared statements
+(``server.db.prepared``) run on the DB-API cursor and are not among them. Run it with
+``PYTHONPATH`` at another checkout to measure that code side by side.
 
     PYTHONPATH=. .venv/bin/python bench/label_cost.py [--labels 300 1200]
 """
@@ -101,7 +104,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--labels", type=int, nargs="+", default=[300, 1200])
     args = parser.parse_args()
-    print("| labels | next CPU ms | next statements | submit CPU ms | submit statements |")
+    print(
+        "| labels | next CPU ms | next SQLAlchemy statements | submit CPU ms"
+        " | submit SQLAlchemy statements |"
+    )
     print("|---|---|---|---|---|")
     for labels in args.labels:
         r = measure(labels)

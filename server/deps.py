@@ -24,6 +24,7 @@ from starlette.requests import cookie_parser
 
 from server.config import Settings
 from server.db.models import Annotator, Role
+from server.db.prepared import ByKey
 from server.db.session import unit_of_work
 from server.errors import Forbidden, Unauthorized
 from server.projects.repository import annotator_by_token_hash
@@ -185,13 +186,16 @@ async def as_caller(
     return await run_in_threadpool(run_as_caller, request.app.state, caller_id, work, durable)
 
 
+_ANNOTATOR = ByKey(Annotator)  # Session.get, without the ORM's per-call cost
+
+
 def run_as_caller(
     state: Any, caller_id: uuid.UUID, work: Callable[[Session, Annotator], T], durable: bool
 ) -> T:
     """:func:`as_caller`'s unit of work, on the calling thread (``state``: the app's)."""
     units = unit_of_work(state.sessionmaker, state.dispatcher, durable=durable)
     with units as session:
-        caller = session.get(Annotator, caller_id)
+        caller = _ANNOTATOR.get(session, caller_id)
         if caller is None:  # removed since its token was last seen
             raise Unauthorized("unknown token")
         return work(session, caller)

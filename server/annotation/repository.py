@@ -24,6 +24,7 @@ from server.db.models import (
     Segment,
     Trajectory,
 )
+from server.db.prepared import ByKey, Loader, Prepared, Rows, columns_of
 
 SegmentKey = tuple[uuid.UUID, int, int]  # (trajectory id, start, end)
 
@@ -149,16 +150,25 @@ _PROJECT_ID = sa.bindparam("project_id", type_=Query.project_id.type)
 _EXCLUDE = sa.bindparam("exclude", type_=Query.id.type, expanding=True)
 
 
-def _run(session: Session, statement: Any, params: dict[str, Any]) -> Any:
+def _run(session: Session, statement: Any, params: dict[str, Any]) -> Rows:
     """A prebuilt statement that returns no ORM objects, run on the session's connection.
 
-    The ORM's execution (``Session.execute``) of the same statement cost 2-4x as much: 282
-    against 91 µs for the answer count's ``UPDATE … RETURNING``, 410 against 95 µs for the
-    rationale upsert (SQLite, timed alone). Pending ORM changes are flushed first, as
-    ``Session.execute`` does (free when there are none).
+    Run as :class:`server.db.prepared.Prepared` (compiled once, executed on the DB-API
+    cursor): the ORM's execution (``Session.execute``) of the same statement cost 2-4x what
+    Core's did (282 against 91 µs for the answer count's ``UPDATE … RETURNING``, 410 against
+    95 µs for the rationale upsert, SQLite, timed alone), and Core's cost 50-90 µs more than
+    the driver's. Pending ORM changes are flushed first, as ``Session.execute`` does (free
+    when there are none).
     """
     session.flush()
-    return session.connection().execute(statement, params)
+    prepared = _PREPARED.get(id(statement))
+    if prepared is None or prepared.statement is not statement:
+        prepared = _PREPARED[id(statement)] = Prepared(statement)
+    return prepared.run(session.connection(), params)
+
+
+# The module's own statements (built once, kept for the process's life), by identity.
+_PREPARED: dict[int, Prepared] = {}
 
 
 _MINE = sa.case((Annotation.annotator_id == _ANNOTATOR_ID, 1), else_=0)
@@ -198,13 +208,13 @@ def segment_ready(
     )
 
 
-def _candidates(skip_locked: bool) -> sa.Select[Query]:
+def _candidates(selected: Sequence[Any], skip_locked: bool, excluding: bool) -> sa.Select[Any]:
     held = select(func.count()).where(Annotation.query_id == Query.id, _active(_NOW))
     mine = select(Annotation.id).where(
         Annotation.query_id == Query.id, Annotation.annotator_id == _ANNOTATOR_ID
     )
     return (
-        select(Query)
+        select(*selected)
         .where(
             Query.project_id == _PROJECT_ID,
             # First, and cheap: the queue's head fills with answered pairs as the day goes on,
@@ -214,7 +224,7 @@ def _candidates(skip_locked: bool) -> sa.Select[Query]:
             held.scalar_subquery() < Query.required_annotations,
             segment_ready(Query.segment_a_id),
             segment_ready(Query.segment_b_id),
-            Query.id.not_in(_EXCLUDE),
+            Query.id.not_in(_EXCLUDE) if excluding else sa.true(),
         )
         .order_by(Query.priority.desc(), Query.created_at, Query.id)
         .limit(sa.bindparam("limit", type_=sa.Integer))
@@ -222,7 +232,12 @@ def _candidates(skip_locked: bool) -> sa.Select[Query]:
     )
 
 
-_CANDIDATES = {skip: _candidates(skip) for skip in (True, False)}
+# By skip_locked. Without exclusions, the common case, the statement has no list parameter
+# and runs prepared (server.db.prepared); with them, through the ORM.
+_CANDIDATES = {
+    skip: Loader(Query, _candidates(columns_of(Query), skip, False)) for skip in (True, False)
+}
+_CANDIDATES_EXCLUDING = {skip: _candidates([Query], skip, True) for skip in (True, False)}
 
 
 def lock_candidates(
@@ -242,38 +257,44 @@ def lock_candidates(
     On PostgreSQL ``skip_locked`` passes over rows another request holds (``False`` waits for
     them); SQLite serialises writers instead. The caller re-checks the quota after locking.
     """
-    params = {
-        "project_id": project_id,
-        "annotator_id": annotator_id,
-        "now": now,
-        "exclude": list(exclude),
-        "limit": limit,
-    }
-    return list(session.scalars(_CANDIDATES[skip_locked], params))
+    params = {"project_id": project_id, "annotator_id": annotator_id, "now": now, "limit": limit}
+    if exclude:
+        statement = _CANDIDATES_EXCLUDING[skip_locked]
+        return list(session.scalars(statement, {**params, "exclude": list(exclude)}))
+    return _CANDIDATES[skip_locked].all(session, params)
 
 
-_OUTSTANDING = (
-    select(Annotation)
-    .where(
-        Annotation.annotator_id == _ANNOTATOR_ID,
-        Annotation.choice.is_(None),
-        Annotation.lease_until > _NOW,
-        Annotation.query_id.not_in(_EXCLUDE),
+def _outstanding(selected: Sequence[Any], excluding: bool) -> sa.Select[Any]:
+    return (
+        select(*selected)
+        .where(
+            Annotation.annotator_id == _ANNOTATOR_ID,
+            Annotation.choice.is_(None),
+            Annotation.lease_until > _NOW,
+            Annotation.query_id.not_in(_EXCLUDE) if excluding else sa.true(),
+        )
+        .order_by(Annotation.shown_at, Annotation.id)
+        .limit(1)
     )
-    .order_by(Annotation.shown_at, Annotation.id)
-    .limit(1)
-)
+
+
+_OUTSTANDING = Loader(Annotation, _outstanding(columns_of(Annotation), False))
+_OUTSTANDING_EXCLUDING = _outstanding([Annotation], True)
 
 
 def outstanding_assignment(
     session: Session, annotator_id: uuid.UUID, now: datetime, exclude: Sequence[uuid.UUID]
 ) -> Annotation | None:
     """The annotator's oldest unanswered, unexpired assignment not in ``exclude``."""
-    params = {"annotator_id": annotator_id, "now": now, "exclude": list(exclude)}
-    return session.scalars(_OUTSTANDING, params).first()
+    params = {"annotator_id": annotator_id, "now": now}
+    if exclude:
+        return session.scalars(_OUTSTANDING_EXCLUDING, {**params, "exclude": list(exclude)}).first()
+    return _OUTSTANDING.first(session, params)
 
 
-_INSERT_ASSIGNMENT = sa.insert(Annotation)
+_INSERT_ASSIGNMENT = sa.insert(Annotation).values(
+    {c.name: sa.bindparam(c.name, type_=c.type) for c in Annotation.__table__.columns}
+)
 ASSIGNMENT_DEFAULTS: dict[str, Any] = {
     "choice": None,
     "rationale": "",
@@ -304,10 +325,11 @@ def assignment(session: Session, query_id: uuid.UUID, annotator_id: uuid.UUID) -
     return session.scalar(stmt)
 
 
-_ASSIGNMENT_IN_PROJECT = (
-    select(Annotation, Query.project_id)
+_ASSIGNMENT_IN_PROJECT = Loader(
+    Annotation,
+    select(*columns_of(Annotation), Query.project_id)
     .join(Query, Query.id == Annotation.query_id)
-    .where(Annotation.query_id == _QUERY_ID, Annotation.annotator_id == _ANNOTATOR_ID)
+    .where(Annotation.query_id == _QUERY_ID, Annotation.annotator_id == _ANNOTATOR_ID),
 )
 
 
@@ -316,8 +338,8 @@ def assignment_in_project(
 ) -> tuple[Annotation, uuid.UUID] | None:
     """The annotator's assignment to the query and the query's project, if it was served."""
     params = {"query_id": query_id, "annotator_id": annotator_id}
-    row = session.execute(_ASSIGNMENT_IN_PROJECT, params).first()
-    return None if row is None else (row[0], row[1])
+    rows = _ASSIGNMENT_IN_PROJECT.rows(session, params)
+    return (rows[0][0], rows[0][1]) if rows else None
 
 
 _KEY = sa.bindparam("key", type_=Annotation.idempotency_key.type)
@@ -483,9 +505,30 @@ _SEGMENTS = select(Segment).where(
 )
 
 
+_SEGMENT_PAIR = Loader(
+    Segment,
+    select(*columns_of(Segment)).where(
+        Segment.id.in_([sa.bindparam(k, type_=Segment.id.type) for k in ("a", "b")])
+    ),
+)
+_QUERY_BY_ID = ByKey(Query)
+
+
 def segments_by_id(session: Session, ids: Sequence[uuid.UUID]) -> dict[uuid.UUID, Segment]:
-    """Segments keyed by id."""
-    return {s.id: s for s in session.scalars(_SEGMENTS, {"ids": list(ids)})}
+    """Segments keyed by id (a pair's two, the serving path's case, run prepared)."""
+    if len(ids) == 2:
+        found = _SEGMENT_PAIR.all(session, {"a": ids[0], "b": ids[1]})
+    else:
+        found = list(session.scalars(_SEGMENTS, {"ids": list(ids)}))
+    return {s.id: s for s in found}
+
+
+def query_by_id(session: Session, query_id: uuid.UUID) -> Query:
+    """The query with this id, which must exist (``Session.get_one``)."""
+    query = _QUERY_BY_ID.get(session, query_id)
+    if query is None:
+        raise sa.exc.NoResultFound(f"no query {query_id}")
+    return query
 
 
 def _in_project(project_id: uuid.UUID | sa.BindParameter[uuid.UUID]) -> sa.ColumnElement[bool]:

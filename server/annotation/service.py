@@ -195,7 +195,7 @@ def _lease(
 
 def shown_segments(session: Session, assignment: Annotation) -> tuple[Query, Segment, Segment]:
     """The query and its (left, right) segments in the order this annotator sees them."""
-    query = session.get_one(Query, assignment.query_id)
+    query = repo.query_by_id(session, assignment.query_id)
     segments = repo.segments_by_id(session, [query.segment_a_id, query.segment_b_id])
     seg_a, seg_b = segments[query.segment_a_id], segments[query.segment_b_id]
     if assignment.presented_order is PresentedOrder.AB:

@@ -7,6 +7,7 @@ import uuid
 from sqlalchemy.orm import Session
 
 from server.db.models import Annotator, Project, Role
+from server.db.prepared import ByKey
 from server.errors import Conflict, NotFound, Unauthorized
 from server.projects import repository as repo
 from server.projects.schemas import ProjectCreate, ProjectUpdate
@@ -37,9 +38,12 @@ def visible_projects(session: Session, caller: Annotator) -> list[Project]:
     return repo.projects(session, only=caller.project_id) if caller.project_id else []
 
 
+_PROJECT = ByKey(Project)  # Session.get, without the ORM's per-call cost
+
+
 def get_project(session: Session, project_id: uuid.UUID, caller: Annotator) -> Project:
     """The project, if the caller may see it; 404 otherwise (no existence leak)."""
-    project = session.get(Project, project_id)
+    project = _PROJECT.get(session, project_id)
     if project is None or (caller.role is not Role.ADMIN and caller.project_id != project_id):
         raise NotFound(f"project_id: no project {project_id}")
     return project

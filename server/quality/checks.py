@@ -111,9 +111,14 @@ def serve_check(
 def _repeat(
     session: Session, original: Annotation, annotator: Annotator, now: datetime, lease: timedelta
 ) -> Annotation | None:
-    """A new query on the original's segments, served with the sides swapped."""
+    """A new query on the original's segments, served with the sides swapped.
+
+    The query, its check and its lease are written in one flush (one savepoint): the ids are
+    set here, so nothing waits for another's INSERT.
+    """
     first = session.get_one(Query, original.query_id)
     query = Query(
+        id=uuid.uuid4(),
         project_id=first.project_id,
         segment_a_id=first.segment_a_id,
         segment_b_id=first.segment_b_id,
@@ -125,15 +130,15 @@ def _repeat(
     swapped = (
         PresentedOrder.BA if original.presented_order is PresentedOrder.AB else PresentedOrder.AB
     )
+    check = RepeatCheck(query_id=query.id, original_id=original.id)
+    assignment = _new_assignment(query, annotator, swapped, now, lease)
     try:
         with session.begin_nested():
-            session.add(query)
-            session.flush()
-            session.add(RepeatCheck(query_id=query.id, original_id=original.id))
+            session.add_all([query, check, assignment])
             session.flush()
     except IntegrityError:  # a concurrent request repeated the same answer first
         return None
-    return _assign(session, query, annotator, swapped, now, lease)
+    return assignment
 
 
 def _assign(
@@ -145,13 +150,7 @@ def _assign(
     lease: timedelta,
 ) -> Annotation | None:
     """Lease the query to the annotator (None if a concurrent request already did)."""
-    assignment = Annotation(
-        query_id=query.id,
-        annotator_id=annotator.id,
-        presented_order=order,
-        shown_at=now,
-        lease_until=now + lease,
-    )
+    assignment = _new_assignment(query, annotator, order, now, lease)
     try:
         with session.begin_nested():
             session.add(assignment)
@@ -159,3 +158,15 @@ def _assign(
     except IntegrityError:
         return None
     return assignment
+
+
+def _new_assignment(
+    query: Query, annotator: Annotator, order: PresentedOrder, now: datetime, lease: timedelta
+) -> Annotation:
+    return Annotation(
+        query_id=query.id,
+        annotator_id=annotator.id,
+        presented_order=order,
+        shown_at=now,
+        lease_until=now + lease,
+    )

@@ -18,6 +18,7 @@ from server.db.models import (
     RenderStatus,
     Trajectory,
 )
+from server.db.prepared import ByKey
 from server.db.quality_models import GoldPair, ProjectQuality, RepeatCheck
 
 LABELLED = (Choice.LEFT, Choice.RIGHT, Choice.EQUAL)
@@ -47,9 +48,12 @@ def answer_rows(session: Session, project_id: uuid.UUID) -> list[AnswerRow]:
     return [AnswerRow(*row) for row in session.execute(stmt).all()]
 
 
+_QUALITY = ByKey(ProjectQuality)  # read on every lease
+
+
 def quality_settings(session: Session, project_id: uuid.UUID) -> ProjectQuality | None:
     """The project's stored quality settings, if any were set."""
-    return session.get(ProjectQuality, project_id)
+    return _QUALITY.get(session, project_id)
 
 
 def gold_pairs(session: Session, project_id: uuid.UUID) -> list[GoldPair]:

@@ -1,0 +1,156 @@
+"""Prepared statements and loaders (server.db.prepared): the ORM's objects and errors, faster."""
+
+from __future__ import annotations
+
+import uuid
+from datetime import timedelta
+from typing import Any
+
+import pytest
+import sqlalchemy as sa
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+
+from server.annotation import repository as repo
+from server.db.base import utcnow
+from server.db.models import Annotation, Annotator, Project, Query, Role, Segment
+from server.db.prepared import ByKey, Loader, Prepared, columns_of
+from server.db.quality_models import ProjectQuality
+from tests.server.factories import auth, labelling_setup, next_query
+
+
+def _labelled(client: TestClient, app: FastAPI) -> tuple[str, str]:
+    """A project with one answered pair and a quality row: (project id, annotator token)."""
+    admin, project_id, token = labelling_setup(client, app)
+    served = next_query(client, token, project_id)["query"]
+    answer = {"choice": "left", "rationale": "the cube is larger", "idempotency_key": "k1"}
+    resp = client.post(
+        f"/api/v1/queries/{served['query_id']}/annotation", json=answer, headers=auth(token)
+    )
+    assert resp.status_code == 201, resp.text
+    body = {"gold_rate": 0.1, "repeat_rate": 0.0, "exclude_flagged": False}
+    resp = client.put(
+        f"/api/v1/projects/{project_id}/quality-settings", json=body, headers=auth(admin)
+    )
+    assert resp.status_code == 200, resp.text
+    next_query(client, token, project_id)  # a second, unanswered lease
+    return project_id, token
+
+
+def _columns(obj: Any) -> dict[str, Any]:
+    return {a.key: getattr(obj, a.key) for a in sa.inspect(type(obj)).column_attrs}
+
+
+MODELS = [Annotator, Project, Query, Segment, Annotation, ProjectQuality]
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: m.__name__)
+def test_a_loaded_object_is_the_orms_in_every_column_and_clean(
+    client: TestClient, app: FastAPI, model: type[Any]
+) -> None:
+    _labelled(client, app)
+    factory = app.state.sessionmaker
+    with factory() as session:
+        keys = list(session.scalars(sa.select(*sa.inspect(model).primary_key)))
+    assert keys
+    loader = ByKey(model)
+    for key in keys:
+        with factory() as orm:  # one session at a time: each takes SQLite's writers' gate
+            expected = _columns(orm.get_one(model, key))
+        with factory() as fast:
+            got = loader.get(fast, key)
+            assert got is not None and type(got) is model
+            assert _columns(got) == expected  # types too: UUIDs, enums, aware times
+            state = sa.inspect(got)
+            assert state.persistent and not state.modified and not fast.dirty and not fast.new
+            assert got is fast.get(model, key)  # in the identity map, as the ORM's would be
+            fast.flush()  # nothing to write
+
+
+def test_a_missing_key_is_none(client: TestClient, app: FastAPI) -> None:
+    with app.state.sessionmaker() as session:
+        assert ByKey(Project).get(session, uuid.uuid4()) is None
+
+
+def test_an_object_already_in_the_session_is_returned_with_its_changes(
+    client: TestClient, app: FastAPI
+) -> None:
+    project_id, _ = _labelled(client, app)
+    with app.state.sessionmaker() as session:
+        project = session.get_one(Project, uuid.UUID(project_id))
+        project.name = "changed, not flushed"
+        assert ByKey(Project).get(session, project.id) is project
+        loader = Loader(Project, sa.select(*columns_of(Project)))
+        assert loader.all(session, {}) == [project]  # the same object, flushed first
+        assert project.name == "changed, not flushed"
+
+
+def test_pending_objects_are_flushed_before_a_load(client: TestClient, app: FastAPI) -> None:
+    project_id, _ = _labelled(client, app)
+    with app.state.sessionmaker() as session:
+        new = Annotator(name="new", role=Role.ANNOTATOR, project_id=uuid.UUID(project_id))
+        new.token_hash = uuid.uuid4().hex
+        session.add(new)
+        by_name = Loader(
+            Annotator,
+            sa.select(*columns_of(Annotator)).where(Annotator.name == sa.bindparam("name")),
+        )
+        assert by_name.all(session, {"name": "new"}) == [new]
+        session.rollback()
+
+
+def test_the_serving_statements_match_the_orms(client: TestClient, app: FastAPI) -> None:
+    """The prepared lease statements select what their ORM forms (the ones with exclusions)
+    select: the outstanding lease and the candidates."""
+    project_id, _ = _labelled(client, app)
+    now = utcnow()
+    with app.state.sessionmaker() as session:
+        (who,) = session.scalars(
+            sa.select(Annotator).where(Annotator.project_id == uuid.UUID(project_id))
+        )
+        nobody = [uuid.uuid4()]  # an exclusion that excludes nothing: the ORM's statement
+        pid = uuid.UUID(project_id)
+        held = repo.outstanding_assignment(session, who.id, now, [])
+        assert held is not None
+        assert held is repo.outstanding_assignment(session, who.id, now, nobody)
+        fast = repo.lock_candidates(session, pid, who.id, now, [], 10)
+        assert fast and fast == repo.lock_candidates(session, pid, who.id, now, nobody, 10)
+        later = now + timedelta(days=1)  # every lease expired
+        assert repo.outstanding_assignment(session, who.id, later, []) is None
+
+
+def test_driver_errors_are_sqlalchemys(client: TestClient, app: FastAPI) -> None:
+    _labelled(client, app)
+    insert = Prepared(
+        sa.insert(Annotator).values(
+            {c.name: sa.bindparam(c.name, type_=c.type) for c in Annotator.__table__.columns}
+        )
+    )
+    with app.state.sessionmaker() as session:
+        who = session.scalars(sa.select(Annotator)).first()
+        assert who is not None
+        values = {**_columns(who), "id": uuid.uuid4()}  # the same token hash: unique
+        with pytest.raises(sa.exc.IntegrityError):
+            insert.run(session.connection(), values)
+
+
+def test_list_parameters_are_refused(client: TestClient, app: FastAPI) -> None:
+    ids = sa.bindparam("ids", type_=Query.id.type, expanding=True)
+    statement = Prepared(sa.select(Query.id).where(Query.id.in_(ids)))
+    with app.state.sessionmaker() as session, pytest.raises(ValueError, match="ids"):
+        statement.run(session.connection(), {"ids": []})
+
+
+def test_rows_read_as_results(client: TestClient, app: FastAPI) -> None:
+    _labelled(client, app)
+    count = Prepared(sa.select(sa.func.count()).select_from(Annotation))
+    many = Prepared(sa.select(Annotation.id))
+    none = Prepared(sa.select(Annotation.id).where(sa.false()))
+    with app.state.sessionmaker() as session:
+        connection = session.connection()
+        assert count.run(connection, {}).one() == (2,)
+        with pytest.raises(sa.exc.MultipleResultsFound):
+            many.run(connection, {}).one()
+        with pytest.raises(sa.exc.NoResultFound):
+            none.run(connection, {}).one()
+        assert none.run(connection, {}).first() is None
