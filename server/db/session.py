@@ -55,15 +55,17 @@ def _configure_sqlite(engine: sa.Engine) -> None:
 
     @sa.event.listens_for(engine, "begin")
     def _on_begin(conn: sa.Connection) -> None:
+        # BEGIN on the DB-API connection: SQLAlchemy's execution of it cost 70 µs a
+        # transaction, the driver's 5 (SQLAlchemy leaves pysqlite's transactions to us).
         options = conn.get_execution_options()
         if options.get(READ_ONLY):
-            conn.exec_driver_sql("BEGIN")  # WAL readers need neither the lock nor the gate
+            _begin(conn, "BEGIN")  # WAL readers need neither the lock nor the gate
             return
         if not gate.acquire(SQLITE_GATE_TIMEOUT):
             raise TimeoutError("the SQLite database stayed busy; try again")
         conn.info[_GATE_HELD] = True
         try:
-            conn.exec_driver_sql("BEGIN IMMEDIATE")
+            _begin(conn, "BEGIN IMMEDIATE")
         except BaseException:
             _release(conn)
             raise
@@ -95,6 +97,15 @@ def _configure_sqlite(engine: sa.Engine) -> None:
 
     sa.event.listen(engine, "commit", _ending("commit"))
     sa.event.listen(engine, "rollback", _ending("rollback"))
+
+
+def _begin(conn: sa.Connection, sql: str) -> None:
+    """``sql`` on the DB-API connection; a driver error raised as SQLAlchemy raises it."""
+    dbapi_error = conn.dialect.loaded_dbapi.Error
+    try:
+        _dbapi(conn).execute(sql)
+    except dbapi_error as error:
+        raise sa.exc.DBAPIError.instance(sql, (), error, dbapi_error) from error
 
 
 def _dbapi(conn: sa.Connection) -> Any:
