@@ -16,6 +16,7 @@ from sqlalchemy.orm.attributes import set_committed_value
 from server.db.models import (
     FULL_PAIR_SHARDS,
     Annotation,
+    AnnotatorCount,
     FullPairCount,
     Project,
     Query,
@@ -90,6 +91,9 @@ def set_required_annotations(session: Session, query: Query, required: int) -> N
     was_full, is_full = 0 < query.required_annotations <= answered, 0 < required <= answered
     if was_full != is_full:
         _count_full_pairs(session, query.project_id, query.id, 1 if is_full else -1)
+    # The counts of the annotators it was served to, last (AnnotatorCount).
+    served, full = int(asks) - int(asked), int(is_full) - int(was_full)
+    count_served_to(session, query.project_id, query.id, served=served, served_full=full)
     query.required_annotations = required
 
 
@@ -386,7 +390,7 @@ _COUNT_ANSWER = (
 
 def complete_assignment(
     session: Session, assignment: Annotation, project_id: uuid.UUID, values: dict[str, object]
-) -> bool:
+) -> bool | None:
     """Record the answer (every field of :data:`ANSWER_FIELDS`) unless one is already there;
     True when this call recorded it, and then the loaded assignment holds the values written.
 
@@ -397,13 +401,91 @@ def complete_assignment(
     params = {f"new_{name}": values[name] for name in ANSWER_FIELDS}
     done = _run(session, _COMPLETE, {"assignment_id": assignment.id, **params}).first()
     if done is None:
-        return False
+        return None
     for name in ANSWER_FIELDS:  # what the row now holds (the UPDATE wrote every one)
         set_committed_value(assignment, name, values[name])
     answered, required = _run(session, _COUNT_ANSWER, {"query_id": assignment.query_id}).one()
-    if answered == required > 0:
+    filled = bool(answered == required > 0)
+    if filled:
         _count_full_pairs(session, project_id, assignment.query_id, 1)
-    return True
+    return filled
+
+
+def _count_annotator(insert: Callable[..., Any]) -> Any:
+    names = ("answered", "served", "served_full")
+    stmt = insert(AnnotatorCount).values(
+        annotator_id=_ANNOTATOR_ID,
+        project_id=_PROJECT_ID,
+        **{name: sa.bindparam(name, type_=sa.Integer) for name in names},
+    )
+    return stmt.on_conflict_do_update(
+        index_elements=[AnnotatorCount.annotator_id, AnnotatorCount.project_id],
+        set_={name: getattr(AnnotatorCount, name) + getattr(stmt.excluded, name) for name in names},
+    )
+
+
+_COUNT_ANNOTATOR = {
+    "postgresql": _count_annotator(postgresql.insert),
+    "sqlite": _count_annotator(sqlite.insert),
+}
+
+
+def count_annotator(
+    session: Session,
+    project_id: uuid.UUID,
+    annotator_id: uuid.UUID,
+    *,
+    answered: int = 0,
+    served: int = 0,
+    served_full: int = 0,
+) -> None:
+    """Add to the annotator's counts in the project (:class:`AnnotatorCount`), the row made
+    when missing. Call it last in the transaction (the class's lock order)."""
+    if not (answered or served or served_full):
+        return
+    params = {
+        "annotator_id": annotator_id,
+        "project_id": project_id,
+        "answered": answered,
+        "served": served,
+        "served_full": served_full,
+    }
+    _run(session, _COUNT_ANNOTATOR[session.get_bind().dialect.name], params)
+
+
+_SERVED_TO = (
+    select(Annotation.annotator_id)
+    .where(Annotation.query_id == _QUERY_ID)
+    .order_by(Annotation.annotator_id)
+)
+
+
+def count_served_to(
+    session: Session,
+    project_id: uuid.UUID,
+    query_id: uuid.UUID,
+    *,
+    served: int = 0,
+    served_full: int = 0,
+    answered_by: uuid.UUID | None = None,
+) -> None:
+    """Add ``served`` and ``served_full`` to the counts of every annotator the query was
+    served to, and one answer to ``answered_by``'s; in order of annotator id, last in the
+    transaction (:class:`AnnotatorCount`)."""
+    if not (served or served_full):
+        if answered_by is not None:
+            count_annotator(session, project_id, answered_by, answered=1)
+        return
+    for (annotator_id,) in _run(session, _SERVED_TO, {"query_id": query_id}).rows:
+        answered = int(annotator_id == answered_by)
+        count_annotator(
+            session,
+            project_id,
+            annotator_id,
+            answered=answered,
+            served=served,
+            served_full=served_full,
+        )
 
 
 def last_answer_id(
@@ -539,22 +621,30 @@ def _in_project(project_id: uuid.UUID | sa.BindParameter[uuid.UUID]) -> sa.Colum
 
 
 def _progress_statement() -> sa.Select[Any]:
-    """:func:`annotator_progress` in one statement: the caller's answered and held counts, its
-    pairs that ask for labels and those of them filled by answers, the project's two counts,
-    and the pairs closed by live leases, never served to the caller."""
+    """:func:`annotator_progress` in one statement: the caller's counts (:class:`AnnotatorCount`:
+    answered, served pairs that ask for labels, those of them filled by answers), the leases it
+    holds, the project's two counts, and the pairs closed by live leases, never served to the
+    caller."""
     in_project = sa.and_(Query.id == Annotation.query_id, Query.project_id == _PROJECT_ID)
-    asks = select(sa.case((Query.required_annotations > 0, 1), else_=0)).where(in_project)
-    filled = sa.and_(
-        Query.required_annotations > 0, Query.answered_count >= Query.required_annotations
+    mine = sa.and_(
+        AnnotatorCount.annotator_id == _ANNOTATOR_ID, AnnotatorCount.project_id == _PROJECT_ID
     )
-    full = select(sa.case((filled, 1), else_=0)).where(in_project)
-    live = sa.and_(Annotation.choice.is_(None), Annotation.lease_until > _NOW)
-    mine = select(
-        func.count(Annotation.choice),
-        func.coalesce(func.sum(sa.case((live, 1), else_=0)), 0),
-        func.coalesce(func.sum(asks.scalar_subquery()), 0),
-        func.coalesce(func.sum(full.scalar_subquery()), 0),
-    ).where(Annotation.annotator_id == _ANNOTATOR_ID, _in_project(_PROJECT_ID))
+    counts = [
+        select(column).where(mine).scalar_subquery()
+        for column in (AnnotatorCount.answered, AnnotatorCount.served, AnnotatorCount.served_full)
+    ]
+    # Through ix_annotations_unanswered: the caller's unanswered leases, not its answers.
+    holding = (
+        select(func.count())
+        .select_from(Annotation)
+        .where(
+            Annotation.annotator_id == _ANNOTATOR_ID,
+            Annotation.choice.is_(None),
+            Annotation.lease_until > _NOW,
+            _in_project(_PROJECT_ID),
+        )
+        .scalar_subquery()
+    )
     # The pairs of the project that answers have not filled, with the live leases (read through
     # the index on the leases' end) that fill the rest of their quota.
     short = (
@@ -578,7 +668,11 @@ def _progress_statement() -> sa.Select[Any]:
     )
     by_leases = select(func.count()).select_from(leases).where(~sa.exists(served_to_me))
     of_project = Project.id == _PROJECT_ID
-    return mine.add_columns(
+    return select(
+        counts[0],
+        holding,
+        counts[1],
+        counts[2],
         select(Project.labelled_pair_count).where(of_project).scalar_subquery(),
         select(func.coalesce(func.sum(FullPairCount.pairs), 0))
         .where(FullPairCount.project_id == _PROJECT_ID)
@@ -596,14 +690,14 @@ def annotator_progress(
     """(queries the annotator answered, queries open to it: held by it or with room left).
 
     Open = the project's pairs that ask for labels (``Project.labelled_pair_count``) less those
-    closed to this annotator: ever served to it (read from its own annotations), filled by
+    closed to this annotator: ever served to it (its :class:`AnnotatorCount`), filled by
     answers (the sum of :class:`FullPairCount`'s shards, less those already counted as served),
     or filled by answers and live leases (read from the live leases through
     ``ix_annotations_lease_until``).
-    The cost follows the caller's own labels and the leases held now, not the queue's size or
-    the project's answers. Gold pairs and repeats ask for no label of their own, so they are
-    neither counted nor closed. The caller's annotations are read by annotator, each query
-    by primary key: a join from the queries let SQLite's planner read the whole queue.
+    The cost follows the leases held now, not the queue's size, the project's answers or the
+    caller's (it read all of them until the counts were kept: 2.3 ms at 600 answers each).
+    Gold pairs and repeats ask for no label of their own, so they are neither counted nor
+    closed.
     """
     params = {"project_id": project_id, "annotator_id": annotator_id, "now": now}
     row = _run(session, _PROGRESS, params).one()

@@ -190,6 +190,8 @@ def _lease(
     )
     # Held, so the session's weak identity map keeps it loaded (no history: nothing to flush).
     set_committed_value(assignment, "query", query)
+    asks = int(query.required_annotations > 0)  # a candidate has room, so it does
+    repo.count_annotator(session, query.project_id, annotator.id, served=asks)  # last
     return assignment
 
 
@@ -231,9 +233,13 @@ def submit_annotation(
         # A preloaded pair is leased before it is shown; the page reports when it really was.
         shown = now - timedelta(seconds=body.seconds_on_screen)
         values["shown_at"] = max(assignment.shown_at, shown)
-    if repo.complete_assignment(session, assignment, project_id, values):  # refreshes it
+    filled = repo.complete_assignment(session, assignment, project_id, values)  # refreshes it
+    if filled is not None:
         if rationale:
             repo.upsert_rationale(session, project_id, rationale[:500], now)
+        # Last: the annotators' counts, and every one it was served to when it fills the pair.
+        full, who = int(filled), annotator.id
+        repo.count_served_to(session, project_id, query_id, served_full=full, answered_by=who)
         return assignment, True
     session.refresh(assignment)
     same = assignment.choice == body.choice and assignment.rationale == rationale

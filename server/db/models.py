@@ -139,6 +139,10 @@ class Segment(IDMixin, Base):
     trajectory: Mapped[Trajectory] = relationship(lazy="raise")
 
 
+SERVING_WHERE = "answered_count < required_annotations"
+"""The pairs still asking for answers: the rows of the serving index (``ix_queries_serving``)."""
+
+
 class Query(IDMixin, TimestampMixin, Base):
     """A pair of segments to compare, how it was chosen and how many labels it needs."""
 
@@ -146,7 +150,18 @@ class Query(IDMixin, TimestampMixin, Base):
     __table_args__ = (
         # The serving order of lock_candidates, so a lease reads the head of the queue instead
         # of sorting every open pair (issue 18: next-query cost independent of the queue size).
-        sa.Index("ix_queries_serving", "project_id", sa.desc("priority"), "created_at", "id"),
+        # Partial: the pairs whose answers have filled their quota leave it, so the head does
+        # not fill with them as the day's answers come in (at 3000 answered, a lease's scan
+        # took 0.90 ms through the full index, 0.33 through this one).
+        sa.Index(
+            "ix_queries_serving",
+            "project_id",
+            sa.desc("priority"),
+            "created_at",
+            "id",
+            sqlite_where=sa.text(SERVING_WHERE),
+            postgresql_where=sa.text(SERVING_WHERE),
+        ),
     )
 
     project_id: Mapped[uuid.UUID] = mapped_column(
@@ -164,6 +179,10 @@ class Query(IDMixin, TimestampMixin, Base):
     segment_b: Mapped[Segment] = relationship(foreign_keys=[segment_b_id], lazy="raise")
 
 
+UNANSWERED_WHERE = "choice IS NULL"
+"""The rows of ``ix_annotations_unanswered``: leases without an answer."""
+
+
 class Annotation(IDMixin, Base):
     """One annotator's assignment to a query: leased when served, answered when submitted.
 
@@ -178,6 +197,15 @@ class Annotation(IDMixin, Base):
         sa.UniqueConstraint("annotator_id", "idempotency_key"),
         # The live leases (lease_until > now) for the "open" count, without reading the rest.
         sa.Index("ix_annotations_lease_until", "lease_until"),
+        # An annotator's unanswered leases (its outstanding one, the ones it holds), without
+        # reading its answers, which grow all day.
+        sa.Index(
+            "ix_annotations_unanswered",
+            "annotator_id",
+            "lease_until",
+            sqlite_where=sa.text(UNANSWERED_WHERE),
+            postgresql_where=sa.text(UNANSWERED_WHERE),
+        ),
     )
 
     query_id: Mapped[uuid.UUID] = mapped_column(
@@ -250,6 +278,35 @@ class FullPairCount(Base):
 
 
 FULL_PAIR_SHARDS = 16
+
+
+class AnnotatorCount(Base):
+    """An annotator's counts in one project, which its progress ("open") reads instead of
+    counting all its annotations on every next-query (that read grew with the day's answers:
+    2.3 ms a request at 600 answers each).
+
+    - ``answered``: its answered assignments (check queries included);
+    - ``served``: the pairs that ask for labels (``required_annotations > 0``) ever served to it;
+    - ``served_full``: of those, the pairs whose answers fill their quota.
+
+    Kept by the lease and the answer, and by ``set_required_annotations`` (a pair that starts or
+    stops asking for labels). The answer that fills a pair adds to every annotator it was
+    served to. Written last in each transaction, the rows in order of annotator id, so
+    that two answers filling pairs shared by the same annotators cannot deadlock on
+    PostgreSQL. A missing row counts zero.
+    """
+
+    __tablename__ = "annotator_counts"
+
+    annotator_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("annotators.id", ondelete="CASCADE"), primary_key=True
+    )
+    project_id: Mapped[uuid.UUID] = mapped_column(
+        sa.ForeignKey("projects.id", ondelete="CASCADE"), primary_key=True
+    )
+    answered: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    served: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    served_full: Mapped[int] = mapped_column(sa.Integer, nullable=False)
 
 
 class GuidelineExample(TimestampMixin, Base):

@@ -17,7 +17,7 @@ from tests.server.conftest import alembic_config
 #: only compare them approximately there; the test reads their definition from sqlite_master.
 DESC_INDEXES = {
     "ix_queries_serving": "CREATE INDEX ix_queries_serving ON queries "
-    "(project_id, priority DESC, created_at, id)",
+    "(project_id, priority DESC, created_at, id) WHERE answered_count < required_annotations",
 }
 
 

@@ -8,12 +8,15 @@ from datetime import datetime
 
 import pytest
 import sqlalchemy as sa
+from alembic import command
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
+from server.config import Settings
 from server.db.base import utcnow
-from server.db.models import Annotation, Annotator, FullPairCount, Query
+from server.db.models import Annotation, Annotator, AnnotatorCount, FullPairCount, Query
+from tests.server.conftest import alembic_config
 from tests.server.factories import auth, create_annotator_token, labelling_setup, make_pairs
 
 
@@ -45,6 +48,23 @@ def _open_by_scanning(session: Session, project_id: uuid.UUID, annotator_id: uui
         )
     )
     return int(room or 0) + int(holding or 0)
+
+
+def _answered_by_scanning(session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID) -> int:
+    """The annotator's answers in the project, counted."""
+    return int(
+        session.scalar(
+            sa.select(sa.func.count())
+            .select_from(Annotation)
+            .join(Query, Query.id == Annotation.query_id)
+            .where(
+                Query.project_id == project_id,
+                Annotation.annotator_id == annotator_id,
+                Annotation.choice.is_not(None),
+            )
+        )
+        or 0
+    )
 
 
 def _expire_one(app: FastAPI, rng: random.Random, now: datetime) -> None:
@@ -92,7 +112,9 @@ def test_open_count_matches_the_queue_scan_through_leases_answers_expiry_and_che
         name = ["ann", "second", "third"][i]
         with app.state.sessionmaker() as session:
             expected = _open_by_scanning(session, uuid.UUID(project_id), names[name])
+            answers = _answered_by_scanning(session, uuid.UUID(project_id), names[name])
         assert body["progress"]["open"] == expected, (step, name)
+        assert body["progress"]["answered"] == answers, (step, name)
         checked += 1
         query = body["query"]
         if query is not None and rng.random() < 0.7:
@@ -203,3 +225,50 @@ def test_answered_pairs_that_change_quota_keep_the_counts(client: TestClient, ap
     check(0)
     assert client.put(examples, json={"items": []}, headers=auth(admin)).status_code == 200
     check(1)
+
+
+def _kept_counts(app: FastAPI) -> dict[tuple[uuid.UUID, uuid.UUID], tuple[int, int, int]]:
+    columns = (AnnotatorCount.answered, AnnotatorCount.served, AnnotatorCount.served_full)
+    with app.state.sessionmaker() as session:
+        rows = session.execute(
+            sa.select(AnnotatorCount.annotator_id, AnnotatorCount.project_id, *columns)
+        ).all()
+    return {(a, p): (x, y, z) for a, p, x, y, z in rows if (x, y, z) != (0, 0, 0)}
+
+
+def test_the_kept_counts_are_the_migrations_count_from_the_annotations(
+    client: TestClient, app: FastAPI, settings: Settings
+) -> None:
+    """Leases, answers (some filling pairs that two annotators were served), expiries and
+    filled pairs marked gold: the counts kept since are what migration 0011 counts from the
+    annotations themselves."""
+    admin, project_id, first = labelling_setup(client, app, n_traj=4, n_pairs=6)
+    make_pairs(client, admin, project_id, 6, seed=3, required_annotations=2, priority=1)
+    tokens = [first, create_annotator_token(client, admin, project_id, name="second")]
+    rng, answered = random.Random(1), []
+    for step in range(30):
+        token = tokens[step % 2]
+        path = f"/api/v1/projects/{project_id}/queries/next"
+        resp = client.post(path, json={}, headers=auth(token))
+        assert resp.status_code == 200, resp.text
+        query = resp.json()["query"]
+        if query is not None and rng.random() < 0.8:
+            resp = client.post(
+                f"/api/v1/queries/{query['query_id']}/annotation",
+                json={"choice": "right"},
+                headers=auth(token),
+            )
+            assert resp.status_code == 201, resp.text
+            answered.append(query["query_id"])
+        if rng.random() < 0.2:
+            _expire_one(app, rng, utcnow())
+    gold = f"/api/v1/projects/{project_id}/gold-pairs"
+    for query_id in answered[:2]:
+        resp = client.post(gold, json={"query_id": query_id, "answer": "b"}, headers=auth(admin))
+        assert resp.status_code == 201, resp.text
+    kept = _kept_counts(app)
+    assert kept and any(served_full for _, _, served_full in kept.values())
+    cfg = alembic_config(settings.resolved_database_url)
+    command.downgrade(cfg, "0010")
+    command.upgrade(cfg, "head")
+    assert _kept_counts(app) == kept
