@@ -4,6 +4,9 @@
   project, which its "open" count read by counting all its annotations on every request
   (filled here from the annotations);
 - ``ix_annotations_unanswered``: an annotator's unanswered leases, without its answers;
+- ``ix_annotations_lease_until`` keeps only unanswered leases (answers keep their lease's end,
+  so it held the last ten minutes' answers too);
+- ``ix_annotations_answered``: an annotator's answers in the order they came;
 - ``ix_queries_serving`` keeps only the pairs still asking for answers.
 
 ``ix_queries_serving`` (project, priority descending, created, id) held every query, so a
@@ -63,6 +66,18 @@ def upgrade() -> None:
         sqlite_where=UNANSWERED,
         postgresql_where=UNANSWERED,
     )
+    op.drop_index("ix_annotations_lease_until", table_name="annotations")
+    op.create_index(
+        "ix_annotations_lease_until",
+        "annotations",
+        ["lease_until"],
+        unique=False,
+        sqlite_where=UNANSWERED,
+        postgresql_where=UNANSWERED,
+    )
+    op.create_index(
+        "ix_annotations_answered", "annotations", ["annotator_id", "answered_at"], unique=False
+    )
     op.drop_index("ix_queries_serving", table_name="queries")
     op.create_index(
         "ix_queries_serving",
@@ -78,5 +93,8 @@ def downgrade() -> None:
     """Downgrade schema."""
     op.drop_index("ix_queries_serving", table_name="queries")
     op.create_index("ix_queries_serving", "queries", COLUMNS, unique=False)
+    op.drop_index("ix_annotations_answered", table_name="annotations")
+    op.drop_index("ix_annotations_lease_until", table_name="annotations")
+    op.create_index("ix_annotations_lease_until", "annotations", ["lease_until"], unique=False)
     op.drop_index("ix_annotations_unanswered", table_name="annotations")
     op.drop_table("annotator_counts")

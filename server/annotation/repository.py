@@ -656,10 +656,14 @@ def _progress_statement() -> sa.Select[Any]:
         )
         .scalar_subquery()
     )
+    # Grouped by an expression of the query id, not the column: SQLite's planner otherwise
+    # read every annotation in query-id order (ix_annotations_query_id) to group them without a
+    # sort, instead of the few live leases through ix_annotations_lease_until.
+    lease_query = func.coalesce(Annotation.query_id, Annotation.query_id)
     leases = (
-        select(Annotation.query_id.label("query_id"))
+        select(lease_query.label("query_id"))
         .where(Annotation.lease_until > _NOW, Annotation.choice.is_(None))
-        .group_by(Annotation.query_id)
+        .group_by(lease_query)
         .having(func.count() >= func.max(short))
         .subquery("live_leases")
     )

@@ -195,8 +195,19 @@ class Annotation(IDMixin, Base):
     __table_args__ = (
         sa.UniqueConstraint("query_id", "annotator_id"),
         sa.UniqueConstraint("annotator_id", "idempotency_key"),
-        # The live leases (lease_until > now) for the "open" count, without reading the rest.
-        sa.Index("ix_annotations_lease_until", "lease_until"),
+        # The live leases (lease_until > now, unanswered) for the "open" count, without reading
+        # the rest: answers keep their lease's end (an answer is revisable until then), so a
+        # full index held the last ten minutes' answers too (6000 rows read a request at 6000
+        # answers in ten minutes).
+        sa.Index(
+            "ix_annotations_lease_until",
+            "lease_until",
+            sqlite_where=sa.text(UNANSWERED_WHERE),
+            postgresql_where=sa.text(UNANSWERED_WHERE),
+        ),
+        # An annotator's answers newest first (its last answer, the ones it may revise, the
+        # pool a repeat is drawn from), without sorting all of them.
+        sa.Index("ix_annotations_answered", "annotator_id", "answered_at"),
         # An annotator's unanswered leases (its outstanding one, the ones it holds), without
         # reading its answers, which grow all day.
         sa.Index(

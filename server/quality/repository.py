@@ -108,20 +108,27 @@ def unserved_gold(
     return list(session.scalars(stmt))
 
 
+REPEAT_POOL = 500
+"""How many of an annotator's answers, newest first after the gap, a repeat is drawn from."""
+
+
 def repeatable_answers(
     session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID, gap: int
 ) -> list[uuid.UUID]:
     """The annotator's labels on regular pairs that may be repeated, oldest first.
 
-    Left out: the ``gap`` most recent answers (a repeat comes later), answers already
-    repeated, answers to check queries (gold pairs, repeats), and answers to the guidelines'
-    example pairs (everyone was shown their answer, so a repeat tests nothing).
+    Drawn from its ``REPEAT_POOL`` answers before its ``gap`` most recent ones (a repeat comes
+    later), read newest first through ``ix_annotations_answered``: the whole history, read on
+    every repeat, cost 9 ms at 1200 answers. Left out of those: answers already repeated,
+    answers to check queries (gold pairs, repeats), and answers to the guidelines' example
+    pairs (everyone was shown their answer, so a repeat tests nothing).
     """
-    recent = (
+    pool = (
         sa.select(Annotation.id)
         .where(Annotation.annotator_id == annotator_id, Annotation.answered_at.is_not(None))
         .order_by(Annotation.answered_at.desc(), Annotation.id.desc())
-        .limit(gap)
+        .offset(gap)
+        .limit(REPEAT_POOL)
     )
     stmt = (
         sa.select(Annotation.id)
@@ -130,7 +137,7 @@ def repeatable_answers(
             Query.project_id == project_id,
             Annotation.annotator_id == annotator_id,
             Annotation.choice.in_(LABELLED),
-            Annotation.id.not_in(recent.scalar_subquery()),
+            Annotation.id.in_(pool.scalar_subquery()),
             ~sa.exists(
                 sa.select(RepeatCheck.query_id).where(RepeatCheck.original_id == Annotation.id)
             ),
