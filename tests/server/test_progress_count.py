@@ -17,7 +17,13 @@ from server.config import Settings
 from server.db.base import utcnow
 from server.db.models import Annotation, Annotator, AnnotatorCount, FullPairCount, Query
 from tests.server.conftest import alembic_config
-from tests.server.factories import auth, create_annotator_token, labelling_setup, make_pairs
+from tests.server.factories import (
+    auth,
+    create_annotator_token,
+    labelling_setup,
+    make_pairs,
+    next_query,
+)
 
 
 def _open_by_scanning(session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID) -> int:
@@ -36,35 +42,39 @@ def _open_by_scanning(session: Session, project_id: uuid.UUID, annotator_id: uui
             held.scalar_subquery() < Query.required_annotations,
         )
     )
-    holding = session.scalar(
-        sa.select(sa.func.count())
-        .select_from(Annotation)
-        .join(Query, Query.id == Annotation.query_id)
-        .where(
-            Query.project_id == project_id,
-            Annotation.annotator_id == annotator_id,
-            Annotation.choice.is_(None),
-            Annotation.lease_until > now,
-        )
+    holding = _count_mine(
+        session,
+        project_id,
+        annotator_id,
+        Annotation.choice.is_(None),
+        Annotation.lease_until > now,
     )
-    return int(room or 0) + int(holding or 0)
+    return int(room or 0) + holding
 
 
 def _answered_by_scanning(session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID) -> int:
     """The annotator's answers in the project, counted."""
-    return int(
-        session.scalar(
-            sa.select(sa.func.count())
-            .select_from(Annotation)
-            .join(Query, Query.id == Annotation.query_id)
-            .where(
-                Query.project_id == project_id,
-                Annotation.annotator_id == annotator_id,
-                Annotation.choice.is_not(None),
-            )
-        )
-        or 0
+    return _count_mine(session, project_id, annotator_id, Annotation.choice.is_not(None))
+
+
+def _count_mine(
+    session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID, *where: sa.ColumnElement[bool]
+) -> int:
+    """The annotator's annotations in the project that meet ``where``, counted."""
+    count = (
+        sa.select(sa.func.count())
+        .select_from(Annotation)
+        .join(Query, Query.id == Annotation.query_id)
+        .where(Query.project_id == project_id, Annotation.annotator_id == annotator_id, *where)
     )
+    return int(session.scalar(count) or 0)
+
+
+def _answer(client: TestClient, token: str, query_id: str, choice: str) -> None:
+    resp = client.post(
+        f"/api/v1/queries/{query_id}/annotation", json={"choice": choice}, headers=auth(token)
+    )
+    assert resp.status_code == 201, resp.text
 
 
 def _expire_one(app: FastAPI, rng: random.Random, now: datetime) -> None:
@@ -188,15 +198,8 @@ def test_answered_pairs_that_change_quota_keep_the_counts(client: TestClient, ap
     assert resp.status_code == 200, resp.text
     answered = []
     for _ in range(2):
-        query = client.post(
-            f"/api/v1/projects/{project_id}/queries/next", json={}, headers=auth(first)
-        ).json()["query"]
-        resp = client.post(
-            f"/api/v1/queries/{query['query_id']}/annotation",
-            json={"choice": "left"},
-            headers=auth(first),
-        )
-        assert resp.status_code == 201, resp.text
+        query = next_query(client, first, project_id)["query"]
+        _answer(client, first, query["query_id"], "left")
         answered.append(query["query_id"])
 
     def check(full: int) -> None:
@@ -248,17 +251,9 @@ def test_the_kept_counts_are_the_migrations_count_from_the_annotations(
     rng, answered = random.Random(1), []
     for step in range(30):
         token = tokens[step % 2]
-        path = f"/api/v1/projects/{project_id}/queries/next"
-        resp = client.post(path, json={}, headers=auth(token))
-        assert resp.status_code == 200, resp.text
-        query = resp.json()["query"]
+        query = next_query(client, token, project_id)["query"]
         if query is not None and rng.random() < 0.8:
-            resp = client.post(
-                f"/api/v1/queries/{query['query_id']}/annotation",
-                json={"choice": "right"},
-                headers=auth(token),
-            )
-            assert resp.status_code == 201, resp.text
+            _answer(client, token, query["query_id"], "right")
             answered.append(query["query_id"])
         if rng.random() < 0.2:
             _expire_one(app, rng, utcnow())
