@@ -43,9 +43,11 @@ class Rows:
         self.rows = rows
 
     def first(self) -> tuple[Any, ...] | None:
+        """The first row, or None."""
         return self.rows[0] if self.rows else None
 
     def one(self) -> tuple[Any, ...]:
+        """The one row; ``NoResultFound`` or ``MultipleResultsFound`` otherwise."""
         if len(self.rows) != 1:
             raise (
                 sa.exc.NoResultFound("no row")
@@ -55,6 +57,7 @@ class Rows:
         return self.rows[0]
 
     def all(self) -> list[tuple[Any, ...]]:
+        """Every row."""
         return self.rows
 
 
@@ -84,7 +87,7 @@ class _Plan:
         out = []
         for _, key, required, default, processor in self.params:
             value = given[key] if required or key in given else default
-            out.append(value if processor is None or value is None else processor(value))
+            out.append(value if processor is None else processor(value))  # None too, as SQLAlchemy
         if self.positional:
             return out
         return {name: value for (name, *_), value in zip(self.params, out, strict=True)}
