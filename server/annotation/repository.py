@@ -10,7 +10,7 @@ from typing import Any, cast
 import sqlalchemy as sa
 from sqlalchemy import func, select
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Mapped, Session, make_transient_to_detached
+from sqlalchemy.orm import Mapped, Session, SessionTransaction, make_transient_to_detached
 from sqlalchemy.orm.attributes import set_committed_value
 
 from server.db.models import (
@@ -91,7 +91,7 @@ def set_required_annotations(session: Session, query: Query, required: int) -> N
     was_full, is_full = 0 < query.required_annotations <= answered, 0 < required <= answered
     if was_full != is_full:
         _count_full_pairs(session, query.project_id, query.id, 1 if is_full else -1)
-    # The counts of the annotators it was served to, last (AnnotatorCount).
+    # The counts of the annotators it was served to (written at commit: count_annotator).
     served, full = int(asks) - int(asked), int(is_full) - int(was_full)
     count_served_to(session, query.project_id, query.id, served=served, served_full=full)
     query.required_annotations = required
@@ -439,25 +439,53 @@ def count_annotator(
     served: int = 0,
     served_full: int = 0,
 ) -> None:
-    """Add to the annotator's counts in the project (:class:`AnnotatorCount`), the row made
-    when missing. Call it last in the transaction (the class's lock order)."""
+    """Add to the annotator's counts in the project (:class:`AnnotatorCount`, the row made
+    when missing). The changes are written when the session commits (:func:`_write_counts`):
+    last in the transaction, whatever comes after this call, in one order of rows for every
+    transaction. Not for use inside a savepoint that may roll back alone."""
     if not (answered or served or served_full):
         return
-    params = {
-        "annotator_id": annotator_id,
-        "project_id": project_id,
-        "answered": answered,
-        "served": served,
-        "served_full": served_full,
-    }
-    _run(session, _COUNT_ANNOTATOR[session.get_bind().dialect.name], params)
+    session.connection()  # the changes belong to the transaction, begun if it was not
+    pending = session.info.setdefault(_PENDING_COUNTS, {})
+    key = (annotator_id, project_id)
+    was = pending.get(key, (0, 0, 0))
+    pending[key] = (was[0] + answered, was[1] + served, was[2] + served_full)
 
 
-_SERVED_TO = (
-    select(Annotation.annotator_id)
-    .where(Annotation.query_id == _QUERY_ID)
-    .order_by(Annotation.annotator_id)
-)
+_PENDING_COUNTS = "recouple.annotator_counts"  # session.info: (annotator, project) -> changes
+
+
+@sa.event.listens_for(Session, "before_commit")
+def _write_counts(session: Session) -> None:
+    """The transaction's changes to annotators' counts, its last writes, the rows in order of
+    (annotator id, project id): two transactions that change the same rows (answers filling
+    pairs served to the same annotators) then take their row locks in the same order and
+    cannot deadlock on PostgreSQL, and no count's lock is held while another lock is awaited."""
+    pending = session.info.pop(_PENDING_COUNTS, None)
+    if not pending:
+        return
+    statement = _COUNT_ANNOTATOR[session.get_bind().dialect.name]
+    for (annotator_id, project_id), (answered, served, full) in sorted(pending.items()):
+        if answered or served or full:
+            params = {
+                "annotator_id": annotator_id,
+                "project_id": project_id,
+                "answered": answered,
+                "served": served,
+                "served_full": full,
+            }
+            _run(session, statement, params)
+
+
+@sa.event.listens_for(Session, "after_transaction_end")
+def _forget_counts(session: Session, transaction: SessionTransaction) -> None:
+    # The session's transaction ended without its commit (rolled back, or the session
+    # closed): its changes go with it. A savepoint's end keeps them (see count_annotator).
+    if transaction.parent is None:
+        session.info.pop(_PENDING_COUNTS, None)
+
+
+_SERVED_TO = select(Annotation.annotator_id).where(Annotation.query_id == _QUERY_ID)
 
 
 def count_served_to(
@@ -470,8 +498,7 @@ def count_served_to(
     answered_by: uuid.UUID | None = None,
 ) -> None:
     """Add ``served`` and ``served_full`` to the counts of every annotator the query was
-    served to, and one answer to ``answered_by``'s; in order of annotator id, last in the
-    transaction (:class:`AnnotatorCount`)."""
+    served to, and one answer to ``answered_by``'s (:func:`count_annotator`)."""
     if not (served or served_full):
         if answered_by is not None:
             count_annotator(session, project_id, answered_by, answered=1)
@@ -706,6 +733,9 @@ def annotator_progress(
     params = {"project_id": project_id, "annotator_id": annotator_id, "now": now}
     row = _run(session, _PROGRESS, params).one()
     answered, holding, served, served_full, labelled, full, by_leases = (int(v or 0) for v in row)
+    # This transaction's own changes to the counts, written only when it commits.
+    mine = session.info.get(_PENDING_COUNTS, {}).get((annotator_id, project_id), (0, 0, 0))
+    answered, served, served_full = answered + mine[0], served + mine[1], served_full + mine[2]
     # Closed to the caller: served to it, filled by answers, or filled by answers and leases.
     closed = served + (full - served_full) + by_leases
     return answered, holding + labelled - closed

@@ -191,7 +191,7 @@ def _lease(
     # Held, so the session's weak identity map keeps it loaded (no history: nothing to flush).
     set_committed_value(assignment, "query", query)
     asks = int(query.required_annotations > 0)  # a candidate has room, so it does
-    repo.count_annotator(session, query.project_id, annotator.id, served=asks)  # last
+    repo.count_annotator(session, query.project_id, annotator.id, served=asks)
     return assignment
 
 
@@ -237,7 +237,7 @@ def submit_annotation(
     if filled is not None:
         if rationale:
             repo.upsert_rationale(session, project_id, rationale[:500], now)
-        # Last: the annotators' counts, and every one it was served to when it fills the pair.
+        # The annotator's counts, and every one it was served to when it fills the pair.
         full, who = int(filled), annotator.id
         repo.count_served_to(session, project_id, query_id, served_full=full, answered_by=who)
         return assignment, True

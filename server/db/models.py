@@ -302,9 +302,10 @@ class AnnotatorCount(Base):
 
     Kept by the lease and the answer, and by ``set_required_annotations`` (a pair that starts or
     stops asking for labels). The answer that fills a pair adds to every annotator it was
-    served to. Written last in each transaction, the rows in order of annotator id, so
-    that two answers filling pairs shared by the same annotators cannot deadlock on
-    PostgreSQL. A missing row counts zero.
+    served to. Written when the transaction commits, its last writes, the rows in order of
+    annotator id, so that two answers filling pairs shared by the same annotators cannot
+    deadlock on PostgreSQL (``server.annotation.repository.count_annotator``). A missing row
+    counts zero.
     """
 
     __tablename__ = "annotator_counts"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 import uuid
 from datetime import datetime
+from typing import Any
 
 import pytest
 import sqlalchemy as sa
@@ -13,6 +14,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
+from server.annotation import repository as repo
 from server.config import Settings
 from server.db.base import utcnow
 from server.db.models import Annotation, Annotator, AnnotatorCount, FullPairCount, Query
@@ -267,3 +269,46 @@ def test_the_kept_counts_are_the_migrations_count_from_the_annotations(
     command.downgrade(cfg, "0010")
     command.upgrade(cfg, "head")
     assert _kept_counts(app) == kept
+
+
+def test_count_changes_are_written_at_commit_in_one_order_and_dropped_on_rollback(
+    client: TestClient, app: FastAPI, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Whatever order a transaction changes annotators' counts in, they are its last writes,
+    in (annotator, project) order, so two transactions lock the rows in the same order."""
+    admin, project_id, _ = labelling_setup(client, app)
+    for name in ("b", "c"):
+        create_annotator_token(client, admin, project_id, name=name)
+    pid = uuid.UUID(project_id)
+    with app.state.sessionmaker() as session:
+        who = list(session.scalars(sa.select(Annotator.id).where(Annotator.project_id == pid)))
+    assert len(who) == 3
+    written: list[uuid.UUID] = []
+    run = repo._run
+
+    def spy(session: Session, statement: Any, params: dict[str, Any]) -> Any:
+        if "served_full" in params:
+            written.append(params["annotator_id"])
+        return run(session, statement, params)
+
+    monkeypatch.setattr(repo, "_run", spy)
+    with app.state.sessionmaker() as session:
+        for i, annotator_id in enumerate(reversed(sorted(who))):
+            repo.count_annotator(session, pid, annotator_id, served=i + 1)
+        assert written == []  # nothing yet
+        session.execute(sa.select(1))  # other work after the counts
+        session.commit()
+    assert written == sorted(who)
+    with app.state.sessionmaker() as session:
+        repo.count_annotator(session, pid, who[0], answered=5)
+        session.rollback()
+        session.commit()
+    with app.state.sessionmaker() as session:
+        kept = dict(
+            session.execute(
+                sa.select(AnnotatorCount.annotator_id, AnnotatorCount.answered).where(
+                    AnnotatorCount.project_id == pid
+                )
+            ).all()
+        )
+    assert set(kept) == set(who) and not any(kept.values())  # the rolled back 5 is gone
