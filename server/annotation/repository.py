@@ -391,8 +391,10 @@ _COUNT_ANSWER = (
 def complete_assignment(
     session: Session, assignment: Annotation, project_id: uuid.UUID, values: dict[str, object]
 ) -> bool | None:
-    """Record the answer (every field of :data:`ANSWER_FIELDS`) unless one is already there;
-    True when this call recorded it, and then the loaded assignment holds the values written.
+    """Record the answer (every field of :data:`ANSWER_FIELDS`) unless one is already there.
+
+    Returns None when one was there; otherwise whether this answer filled the query's quota,
+    and then the loaded assignment holds the values written.
 
     The query's ``answered_count`` goes up with it, and the project's full-pair count when
     this answer fills the query's quota; the query's row lock (PostgreSQL) or the write lock
