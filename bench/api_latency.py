@@ -153,9 +153,10 @@ def start_server(
 
 
 async def label(
-    base: str, project_id: str, token: str, n: int, times: dict[str, list[float]], errors: list[int]
+    base: str, project_id: str, token: str, n: int, times: Latencies, errors: list[int]
 ) -> None:
-    """Label ``n`` queries on one keep-alive connection, recording each request's latency in s."""
+    """Label ``n`` queries on one keep-alive connection, recording each request's (label
+    number, latency in s)."""
     headers = {"authorization": f"Bearer {token}", "content-type": "application/json"}
     async with Connection(base) as conn:
         for i in range(n):
@@ -163,7 +164,7 @@ async def label(
             status, body = await conn.post(
                 f"/api/v1/projects/{project_id}/queries/next", b'{"exclude": []}', headers
             )
-            times["next"].append(time.perf_counter() - t0)
+            times["next"].append((i, time.perf_counter() - t0))
             query = json.loads(body).get("query") if status == 200 else None
             if query is None:
                 errors.append(status)
@@ -172,7 +173,7 @@ async def label(
             t0 = time.perf_counter()
             path = f"/api/v1/queries/{query['query_id']}/annotation"
             status, _ = await conn.post(path, json.dumps(answer).encode(), headers)
-            times["submit"].append(time.perf_counter() - t0)
+            times["submit"].append((i, time.perf_counter() - t0))
             if status != 201:
                 errors.append(status)
 
@@ -186,11 +187,14 @@ def create_pairs(base: str, project_id: str, admin: str, n: int, out: list[str])
     out.append(f"creation of {n} pairs: {resp.status_code} in {time.perf_counter() - t0:.1f} s")
 
 
-def run_level(base: str, project_id: str, tokens: list[str], labels: int) -> dict[str, list[float]]:
+Latencies = dict[str, list[tuple[int, float]]]  # endpoint -> (the client's label number, s)
+
+
+def run_level(base: str, project_id: str, tokens: list[str], labels: int) -> Latencies:
     """All clients label concurrently (one asyncio task each); returns the latencies per
     endpoint. The raw client (bench/rawhttp.py) keeps the load generator's CPU small beside the
     server's: httpx clients in threads were what saturated first."""
-    times: dict[str, list[float]] = {"next": [], "submit": []}
+    times: Latencies = {"next": [], "submit": []}
     errors: list[int] = []
 
     async def level() -> None:
@@ -230,7 +234,7 @@ def main() -> int:
             )
             print(
                 f"{'clients':>7} {'endpoint':>8} {'n':>5} {'p50 ms':>8} {'p99 ms':>8}"
-                f" {'labels/s':>9} {'server CPU ms/label':>14}"
+                f" {'labels/s':>9} {'server CPU ms/label':>14} {'p99 ms, 1st left out':>14}"
             )
             offset = 0
             for n in args.clients:
@@ -247,11 +251,16 @@ def main() -> int:
                 rate = len(times["submit"]) / (time.perf_counter() - start)
                 per_label = (cpu_seconds(server.pid) - cpu) / len(times["submit"]) * 1000
                 for name, values in times.items():
-                    ms = np.array(values) * 1000
+                    ms = np.array([s for _, s in values]) * 1000
                     p50, p99 = np.percentile(ms, 50), np.percentile(ms, 99)
+                    # Each client's first label left out: the clients start together, cold (the
+                    # token not yet known to the fast path), and at 20 clients those 20 first
+                    # next-queries alone are the slowest 1.7%.
+                    warm = np.array([s for i, s in values if i > 0]) * 1000
+                    p99_warm = np.percentile(warm, 99) if len(warm) else float("nan")
                     print(
                         f"{n:>7} {name:>8} {len(ms):>5} {p50:>8.1f} {p99:>8.1f} {rate:>9.1f}"
-                        f" {per_label:>14.2f}"
+                        f" {per_label:>14.2f} {p99_warm:>14.1f}"
                     )
                 if args.during_pairs:
                     creator.join()
