@@ -42,6 +42,11 @@ class Settings(BaseSettings):
         default=True,
         description="answer a known token's next-query and submit below FastAPI (same answers)",
     )
+    label_inline_writes: bool = Field(
+        default=True,
+        description="SQLite: the fast path runs a label's transaction on the event loop while "
+        "the write gate is free (no thread hop; the fsync still waits off the loop)",
+    )
     lease_seconds: int = Field(default=600, gt=0, description="how long a served query is held")
     video_fps: int = Field(default=20, gt=0, le=120)
     render_threads: int = Field(default=1, ge=1, le=16)

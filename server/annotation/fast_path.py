@@ -23,13 +23,19 @@ busy database), goes on to the route with its body replayed; a failed unit of wo
 back, so the route then does the same work again and answers, or refuses, in its own words.
 Every refusal, its status and its wording, and the OpenAPI schema belong to the routes alone.
 Turn the path off with ``RECOUPLE_LABEL_FAST_PATH=false``.
+
+On SQLite the unit of work runs on the event loop's thread, with the writers' gate taken
+without waiting (:meth:`LabelFastPath._inline`; ``RECOUPLE_LABEL_INLINE_WRITES=false`` keeps
+worker threads); on PostgreSQL on a worker thread, as the routes run it.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
 import re
 import uuid
+import weakref
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -43,6 +49,7 @@ from server.annotation.router import LEASE_IS_DURABLE, answer_work, lease_work
 from server.annotation.schemas import AnnotationCreate, NextQueryRequest
 from server.body_limit import read_body, replay, send_json
 from server.db.models import Annotator
+from server.db.session import SQLITE_GATE_TIMEOUT, InlineWrite, WriteGate, write_gate
 from server.deps import run_as_caller, token_of
 from server.fields import path_uuid
 from server.security import hash_token
@@ -67,6 +74,11 @@ class LabelFastPath:
     def __init__(self, app: ASGIApp, state: State) -> None:
         self.app, self.state = app, state
         self.served = 0
+        self.inline = 0  # of which on the loop's thread
+        self._locks: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, asyncio.Lock] = (
+            weakref.WeakKeyDictionary()
+        )
+        self.gate = write_gate(state.engine) if state.settings.label_inline_writes else None
         state.label_fast_path = self  # where tests and benchmarks read ``served``
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -117,13 +129,78 @@ class LabelFastPath:
                 return None
             work, durable = answer_work(target, answer), True
         try:
-            result = await run_in_threadpool(run_as_caller, state, caller_id, work, durable)
+            result = await self._run(caller_id, work, durable)
         except Exception:  # rolled back: the route does it again, and answers in its own words
             return None
         if kind == "next":
             return 200, result.model_dump_json().encode()
         read, created = result
         return (201 if created else 200), read.model_dump_json().encode()
+
+    async def _run(
+        self, caller_id: uuid.UUID, work: Callable[[Session, Annotator], Any], durable: bool
+    ) -> Any:
+        """The unit of work: on PostgreSQL on a worker thread, as the routes run it; on
+        SQLite on this loop's thread (see :meth:`_inline`)."""
+        if self.gate is None:
+            return await run_in_threadpool(run_as_caller, self.state, caller_id, work, durable)
+        return await self._inline(self.gate, caller_id, work, durable)
+
+    async def _inline(
+        self,
+        gate: WriteGate,
+        caller_id: uuid.UUID,
+        work: Callable[[Session, Annotator], Any],
+        durable: bool,
+    ) -> Any:
+        """The unit of work on this loop's thread, with SQLite's gate held.
+
+        SQLite runs one write transaction at a time, so with several on worker threads, the
+        one holding the gate shared the interpreter with the others and with this loop, and
+        every statement that let go of it (the driver does, for each step) could make it wait:
+        at 20 annotators that doubled the time the gate was held (2.0 against 1.1 ms a
+        transaction). Here the transaction runs from its ``BEGIN`` to its ``COMMIT`` without
+        a switch. The labelling requests queue in an asyncio lock; only the first waits for a
+        gate that another thread or process holds, on a worker thread, and the fsync of a
+        durable commit is waited for on a worker thread too (:class:`InlineWrite`).
+        """
+        async with self._writers():
+            if not gate.try_acquire():
+                await _take(gate)
+            self.inline += 1
+            inline = InlineWrite(gate)
+            with inline.running():
+                result = run_as_caller(self.state, caller_id, work, durable)
+        if inline.ticket:
+            await run_in_threadpool(inline.sync)
+        return result
+
+    def _writers(self) -> asyncio.Lock:
+        """The queue of this loop's labelling writes (a lock per loop: tests run several)."""
+        loop = asyncio.get_running_loop()
+        lock = self._locks.get(loop)
+        if lock is None:
+            lock = self._locks[loop] = asyncio.Lock()
+        return lock
+
+
+async def _take(gate: WriteGate) -> None:
+    """Wait for ``gate`` on a worker thread, for this loop's thread to hold (a thread lock
+    may be released by another thread, an ``flock`` belongs to the process)."""
+    taken: list[bool] = []
+
+    def take() -> None:
+        if gate.acquire(SQLITE_GATE_TIMEOUT):
+            taken.append(True)
+
+    try:
+        await run_in_threadpool(take)  # not abandoned when cancelled: it returns first
+    except BaseException:
+        if taken:
+            gate.release()
+        raise
+    if not taken:
+        raise TimeoutError("the SQLite database stayed busy; try again")
 
 
 def _parse(model: type[M], body: bytes) -> M | None:

@@ -144,19 +144,22 @@ def next_query(
     check = serve_check(session, project, annotator, now, lease, rng)
     if check is not None:
         return check
+    # SQLite runs one write transaction at a time, and this one began before the scan: its
+    # first candidate still has room when it is leased, so one is read and not re-checked.
+    serialised = session.get_bind().dialect.name == "sqlite"
     tried: list[uuid.UUID] = list(exclude)
     while True:
         args = (session, project.id, annotator.id, now, tried)
         # Skipping locked rows keeps concurrent annotators apart; when every candidate is
         # locked, wait for one instead of wrongly answering "nothing left".
-        candidates = repo.lock_candidates(*args, LOCK_BATCH) or repo.lock_candidates(
-            *args, 1, skip_locked=False
-        )
+        candidates = repo.lock_candidates(
+            *args, 1 if serialised else LOCK_BATCH
+        ) or repo.lock_candidates(*args, 1, skip_locked=False)
         if not candidates:
             return None
         for query in candidates:
             tried.append(query.id)
-            if _has_room(session, query, annotator, now):
+            if serialised or _has_room(session, query, annotator, now):
                 return _lease(session, query, annotator, now, lease, rng)
 
 

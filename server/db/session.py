@@ -6,6 +6,7 @@ import fcntl
 import logging
 import os
 import threading
+import weakref
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -30,7 +31,15 @@ def make_engine(url: str) -> sa.Engine:
     """An engine for ``url``; SQLite gets WAL, foreign keys and serialised write transactions."""
     if not url.startswith("sqlite"):
         return sa.create_engine(url, pool_size=10, max_overflow=30, pool_pre_ping=True)
-    engine = sa.create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+    # No limit on overflow connections: an inline write (InlineWrite) takes the gate before
+    # its connection, the other writers take theirs first, so a checkout that waited for a
+    # connection while holding the gate could wait on a writer waiting for the gate.
+    engine = sa.create_engine(
+        url,
+        connect_args={"check_same_thread": False, "timeout": 30},
+        pool_size=20,
+        max_overflow=-1,
+    )
     _configure_sqlite(engine)
     return engine
 
@@ -52,6 +61,7 @@ def _configure_sqlite(engine: sa.Engine) -> None:
         cursor.close()
 
     gate = _gate_of(engine.url.database or "")
+    _ENGINE_GATES[engine] = gate
 
     @sa.event.listens_for(engine, "begin")
     def _on_begin(conn: sa.Connection) -> None:
@@ -61,7 +71,10 @@ def _configure_sqlite(engine: sa.Engine) -> None:
         if options.get(READ_ONLY):
             _begin(conn, "BEGIN")  # WAL readers need neither the lock nor the gate
             return
-        if not gate.acquire(SQLITE_GATE_TIMEOUT):
+        inline = getattr(_INLINE, "write", None)
+        if inline is not None and inline.gate is gate:
+            inline.claim()  # the caller took the gate already, without waiting
+        elif not gate.acquire(SQLITE_GATE_TIMEOUT):
             raise TimeoutError("the SQLite database stayed busy; try again")
         conn.info[_GATE_HELD] = True
         try:
@@ -91,7 +104,11 @@ def _configure_sqlite(engine: sa.Engine) -> None:
             finally:
                 _release(conn)
             if ticket:
-                gate.log.sync(ticket)
+                inline = getattr(_INLINE, "write", None)
+                if inline is not None and inline.gate is gate:
+                    inline.ticket = ticket  # the caller syncs, off its thread
+                else:
+                    gate.log.sync(ticket)
 
         return end
 
@@ -115,6 +132,56 @@ def _dbapi(conn: sa.Connection) -> Any:
 
 
 _GATES: dict[str, WriteGate] = {}
+_ENGINE_GATES: weakref.WeakKeyDictionary[sa.Engine, WriteGate] = weakref.WeakKeyDictionary()
+_INLINE = threading.local()  # .write: the InlineWrite this thread is running, if any
+
+
+def write_gate(engine: sa.Engine) -> WriteGate | None:
+    """The gate ``engine``'s write transactions take (None: not SQLite)."""
+    return _ENGINE_GATES.get(engine)
+
+
+class InlineWrite:
+    """One write transaction run on a thread that must never wait for the gate: an event
+    loop's (:mod:`server.annotation.fast_path`).
+
+    :meth:`WriteGate.try_acquire` took the gate; inside :meth:`running`, the transaction's
+    ``BEGIN`` claims it instead of waiting, and a durable commit leaves its :attr:`ticket`
+    for the caller to sync on another thread (``await`` :meth:`synced`), so the loop waits
+    neither for the gate nor for the disk. A second write transaction inside raises
+    :class:`InlineWriteSpent` rather than wait. An unclaimed gate is released on exit.
+    """
+
+    def __init__(self, gate: WriteGate) -> None:
+        self.gate = gate
+        self.claimed = False
+        self.ticket = 0
+
+    def claim(self) -> None:
+        if self.claimed:
+            raise InlineWriteSpent("an inline write runs one write transaction")
+        self.claimed = True
+
+    @contextmanager
+    def running(self) -> Iterator[InlineWrite]:
+        _INLINE.write = self
+        try:
+            yield self
+        finally:
+            _INLINE.write = None
+            if not self.claimed:
+                self.gate.release()
+
+    def sync(self) -> None:
+        """Wait until the commit is on disk (on a thread that may block)."""
+        if self.ticket:
+            self.gate.log.sync(self.ticket)
+
+
+class InlineWriteSpent(RuntimeError):
+    """An inline write tried a second write transaction, which would wait for the gate."""
+
+
 _GATES_LOCK = threading.Lock()
 
 
@@ -184,6 +251,25 @@ class WriteGate:
                 self._fd, self._pid = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644), os.getpid()
             assert self._fd is not None
             fcntl.flock(self._fd, fcntl.LOCK_EX)
+        except BaseException:
+            self._lock.release()
+            raise
+        return True
+
+    def try_acquire(self) -> bool:
+        """Take the gate if no thread or process holds it; never waits."""
+        if not self._lock.acquire(blocking=False):
+            return False
+        if self.path is None:
+            return True
+        try:
+            if self._pid != os.getpid():
+                self._fd, self._pid = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644), os.getpid()
+            assert self._fd is not None
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._lock.release()
+            return False
         except BaseException:
             self._lock.release()
             raise

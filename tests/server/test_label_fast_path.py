@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+import time
 import uuid
 from typing import Any
 
@@ -12,7 +14,7 @@ from fastapi.testclient import TestClient
 
 from server.config import Settings
 from server.db.models import Annotation, Annotator
-from server.db.session import unit_of_work
+from server.db.session import unit_of_work, write_gate
 from tests.server.conftest import build_app
 from tests.server.factories import auth, labelling_setup, next_query
 
@@ -175,3 +177,54 @@ def test_the_pages_session_cookie_labels_through_the_fast_path(
     client.cookies.clear()
     refused = client.post(path, json={"exclude": []})
     assert (refused.status_code, served(app)) == (401, 2)
+
+
+def test_on_sqlite_labels_are_written_on_the_loop_and_wait_there_for_a_busy_gate(
+    client: TestClient, app: FastAPI, settings: Settings
+) -> None:
+    """SQLite: the fast path runs each label's transaction on the event loop's thread, and
+    when another thread (a route, a job) holds the writers' gate it waits for it without
+    blocking the loop. PostgreSQL keeps worker threads (no gate: rows are locked instead)."""
+    _, project_id, token = labelling_setup(client, app, n_pairs=3)
+    fast, gate = app.state.label_fast_path, write_gate(app.state.engine)
+    assert (gate is not None) == settings.resolved_database_url.startswith("sqlite")
+    first = next_query(client, token, project_id)["query"]  # the route: the token is known now
+    path = f"/queries/{first['query_id']}/annotation"
+    assert _post(client, path, token, {"choice": "left"}).status_code == 201
+    assert (fast.served, fast.inline) == (1, 0 if gate is None else 1)
+    if gate is None:
+        return
+    assert gate.acquire(1.0)  # another thread of the process is writing
+    done: dict[str, Any] = {}
+    waiting = threading.Thread(
+        target=lambda: done.update(resp=next_query(client, token, project_id))
+    )
+    waiting.start()
+    try:
+        time.sleep(0.3)
+        assert done == {}  # waits for the gate
+        assert client.get("/api/v1/health").status_code == 200  # the loop still answers
+    finally:
+        gate.release()
+    waiting.join(10)
+    assert done["resp"]["query"] is not None and (fast.served, fast.inline) == (2, 2)
+
+
+def test_an_answer_on_the_loop_is_acknowledged_after_its_fsync_and_a_lease_without_one(
+    client: TestClient, app: FastAPI, settings: Settings
+) -> None:
+    """The loop does not wait for the disk, but the answer's response still does: the sync
+    of the log that holds it has finished before the response is sent. A lease takes none."""
+    _, project_id, token = labelling_setup(client, app, n_pairs=3)
+    gate = write_gate(app.state.engine)
+    next_query(client, token, project_id)  # the route: the token is known now
+    if gate is None:  # PostgreSQL commits durably itself
+        assert not settings.resolved_database_url.startswith("sqlite")
+        return
+    syncs = gate.log.syncs
+    query = next_query(client, token, project_id)["query"]  # the lease it holds, served again
+    resp = _post(client, f"/queries/{query['query_id']}/annotation", token, {"choice": "right"})
+    assert resp.status_code == 201 and app.state.label_fast_path.inline == 2
+    assert gate.log.syncs == syncs + 1 and gate.log._synced == gate.log._committed
+    lease = next_query(client, token, project_id)
+    assert lease["query"] is not None and gate.log.syncs == syncs + 1

@@ -231,3 +231,91 @@ def test_a_removed_log_syncs_the_database_file(tmp_path: Path) -> None:
     db_session._fsync(str(target) + "-wal", fallback=str(target))  # no error: the fallback
     with pytest.raises(FileNotFoundError):
         db_session._fsync(str(target) + "-wal", fallback=str(tmp_path / "missing"))
+
+
+def test_try_acquire_never_waits_for_a_thread_or_a_process(tmp_path: Path) -> None:
+    """The event loop's way in: the gate when it is free, False at once when a thread of this
+    process or another process holds it."""
+    path = str(tmp_path / "db.sqlite-writer.lock")
+    gate = WriteGate(path)
+    holder = threading.Thread(target=lambda: gate.acquire(1.0))
+    holder.start()
+    holder.join()
+    started = time.monotonic()
+    assert not gate.try_acquire()
+    assert time.monotonic() - started < 0.1
+    gate.release()  # a thread lock may be released by another thread
+    context = multiprocessing.get_context("fork")
+    held, done = context.Event(), context.Event()
+    child = context.Process(target=_hold_in_child, args=(path, held, done))
+    child.start()
+    assert held.wait(10)
+    assert not gate.try_acquire()  # the child's lock file
+    done.set()
+    child.join(10)
+    assert gate.try_acquire()
+    gate.release()
+    assert gate.acquire(0.1)  # nothing was left held
+    gate.release()
+
+
+def _hold_in_child(path: str, held: Any, done: Any) -> None:
+    gate = WriteGate(path)
+    gate.acquire(5.0)
+    held.set()
+    done.wait(10)
+    gate.release()
+
+
+def test_an_inline_write_claims_the_gate_and_leaves_the_sync_to_its_caller(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Inside :meth:`InlineWrite.running` the transaction's BEGIN takes the gate the caller
+    already holds (waiting would block an event loop), the COMMIT hands it on, and the fsync
+    a durable commit needs is left for the caller: nothing is synced until it asks."""
+    engine = _engine(tmp_path, busy_timeout_ms=0)
+    calls, factory = _spy_syncs(monkeypatch, engine), make_sessionmaker(engine)
+    gate = db_session.write_gate(engine)
+    assert gate is db_session._gate_of(engine.url.database or "")
+    assert gate.try_acquire()
+    inline = db_session.InlineWrite(gate)
+    with inline.running():
+        with unit_of_work(factory, NO_JOBS) as session:
+            session.execute(sa.text("INSERT INTO t (v) VALUES ('answer')"))
+        assert gate.try_acquire()  # handed on at the COMMIT
+        gate.release()
+    assert calls == [] and inline.ticket == gate.log._committed
+    inline.sync()
+    assert len(calls) == 1 and calls[0][2] >= inline.ticket
+    assert _count(engine) == 1
+
+
+def test_an_inline_write_runs_one_transaction_and_never_keeps_the_gate(tmp_path: Path) -> None:
+    """A second write transaction inside is refused (it would wait for the gate on the loop);
+    a gate taken but never claimed is released on the way out."""
+    engine = _engine(tmp_path)
+    factory, gate = make_sessionmaker(engine), db_session.write_gate(engine)
+    assert gate is not None and gate.try_acquire()
+    with pytest.raises(db_session.InlineWriteSpent), db_session.InlineWrite(gate).running():
+        with unit_of_work(factory, NO_JOBS, durable=False) as session:
+            session.execute(sa.text("INSERT INTO t (v) VALUES ('first')"))
+        with unit_of_work(factory, NO_JOBS, durable=False) as session:
+            session.execute(sa.text("INSERT INTO t (v) VALUES ('second')"))
+    assert _count(engine) == 1
+    assert gate.try_acquire()
+    with db_session.InlineWrite(gate).running():
+        pass  # nothing began: the gate is released here
+    assert gate.acquire(0.1)
+    gate.release()
+    assert db_session.write_gate(make_engine("postgresql+psycopg://u@127.0.0.1/x")) is None
+
+
+def test_an_sqlite_checkout_never_waits_for_a_connection(tmp_path: Path) -> None:
+    """An inline write takes the gate before its connection, the others the other way round:
+    a pool that made a checkout wait could leave both waiting, so SQLite's has no limit."""
+    engine = _engine(tmp_path)
+    started = time.monotonic()
+    held = [engine.connect() for _ in range(60)]
+    assert time.monotonic() - started < 10
+    for conn in held:
+        conn.close()
