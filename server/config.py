@@ -47,6 +47,13 @@ class Settings(BaseSettings):
         description="SQLite: the fast path runs a label's transaction on the event loop while "
         "the write gate is free (no thread hop; the fsync still waits off the loop)",
     )
+    label_db_threads: int = Field(
+        default=3,
+        ge=1,
+        le=64,
+        description="PostgreSQL: the worker threads the fast path's labelling units of work "
+        "share (more threads queue for the interpreter)",
+    )
     lease_seconds: int = Field(default=600, gt=0, description="how long a served query is held")
     video_fps: int = Field(default=20, gt=0, le=120)
     render_threads: int = Field(default=1, ge=1, le=16)

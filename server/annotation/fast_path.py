@@ -26,7 +26,8 @@ Turn the path off with ``RECOUPLE_LABEL_FAST_PATH=false``.
 
 On SQLite the unit of work runs on the event loop's thread, with the writers' gate taken
 without waiting (:meth:`LabelFastPath._inline`; ``RECOUPLE_LABEL_INLINE_WRITES=false`` keeps
-worker threads); on PostgreSQL on a worker thread, as the routes run it.
+worker threads); on PostgreSQL on one of ``RECOUPLE_LABEL_DB_THREADS`` worker threads
+(:meth:`LabelFastPath._threads`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ import weakref
 from collections.abc import Callable
 from typing import Any, TypeVar
 
+import anyio
+import anyio.to_thread
 from pydantic import BaseModel, ValidationError
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
@@ -78,6 +81,9 @@ class LabelFastPath:
         self._locks: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, asyncio.Lock] = (
             weakref.WeakKeyDictionary()
         )
+        self._limiters: weakref.WeakKeyDictionary[
+            asyncio.AbstractEventLoop, anyio.CapacityLimiter
+        ] = weakref.WeakKeyDictionary()
         self.gate = write_gate(state.engine) if state.settings.label_inline_writes else None
         state.label_fast_path = self  # where tests and benchmarks read ``served``
 
@@ -140,10 +146,12 @@ class LabelFastPath:
     async def _run(
         self, caller_id: uuid.UUID, work: Callable[[Session, Annotator], Any], durable: bool
     ) -> Any:
-        """The unit of work: on PostgreSQL on a worker thread, as the routes run it; on
-        SQLite on this loop's thread (see :meth:`_inline`)."""
+        """The unit of work: on PostgreSQL on one of a few worker threads (:meth:`_threads`);
+        on SQLite on this loop's thread (:meth:`_inline`)."""
         if self.gate is None:
-            return await run_in_threadpool(run_as_caller, self.state, caller_id, work, durable)
+            return await anyio.to_thread.run_sync(
+                run_as_caller, self.state, caller_id, work, durable, limiter=self._threads()
+            )
         return await self._inline(self.gate, caller_id, work, durable)
 
     async def _inline(
@@ -174,6 +182,22 @@ class LabelFastPath:
         if inline.ticket:
             await run_in_threadpool(inline.sync)
         return result
+
+    def _threads(self) -> anyio.CapacityLimiter:
+        """The worker threads this loop's labelling units of work share (PostgreSQL).
+
+        A few, not the thread pool's 40: each thread that waits for a round trip lets go of
+        the interpreter, and with 20 of them the others queued for it (a GIL convoy: 8.6 ms
+        of CPU a label, with PostgreSQL mostly waiting on us). Measured at 20 annotators: 1
+        thread 93 labels/s, 2 125, 3 151, 4 135, 6 126, 8 105, the pool's 40 98.
+        """
+        loop = asyncio.get_running_loop()
+        limiter = self._limiters.get(loop)
+        if limiter is None:
+            limiter = self._limiters[loop] = anyio.CapacityLimiter(
+                self.state.settings.label_db_threads
+            )
+        return limiter
 
     def _writers(self) -> asyncio.Lock:
         """The queue of this loop's labelling writes (a lock per loop: tests run several)."""

@@ -30,7 +30,10 @@ _GATE_HELD = "recouple.sqlite_gate"
 def make_engine(url: str) -> sa.Engine:
     """An engine for ``url``; SQLite gets WAL, foreign keys and serialised write transactions."""
     if not url.startswith("sqlite"):
-        return sa.create_engine(url, pool_size=10, max_overflow=30, pool_pre_ping=True)
+        engine = sa.create_engine(url, pool_size=10, max_overflow=30, pool_pre_ping=True)
+        if engine.dialect.name == "postgresql":
+            _configure_postgresql(engine)
+        return engine
     # No limit on overflow connections: an inline write (InlineWrite) takes the gate before
     # its connection, the other writers take theirs first, so a checkout that waited for a
     # connection while holding the gate could wait on a writer waiting for the gate.
@@ -114,6 +117,16 @@ def _configure_sqlite(engine: sa.Engine) -> None:
 
     sa.event.listen(engine, "commit", _ending("commit"))
     sa.event.listen(engine, "rollback", _ending("rollback"))
+
+
+def _configure_postgresql(engine: sa.Engine) -> None:
+    # A lease (NOT_DURABLE) commits without waiting for its WAL flush, as on SQLite: it
+    # survives the server being killed, and a power cut can lose it but never an acknowledged
+    # answer, since PostgreSQL flushes the log in order and an answer waits for its flush.
+    @sa.event.listens_for(engine, "begin")
+    def _on_begin(conn: sa.Connection) -> None:
+        if conn.get_execution_options().get(NOT_DURABLE):
+            _begin(conn, "SET LOCAL synchronous_commit TO OFF")
 
 
 def _begin(conn: sa.Connection, sql: str) -> None:
@@ -378,8 +391,8 @@ def unit_of_work(
     the write lock (:class:`WalSync`). It still survives the server being killed, since the
     commit is in the operating system's hands; only a power cut or an OS crash can lose it,
     and then no acknowledged answer goes with it, since every durable commit's sync writes
-    the whole log up to it, in order, leases included. PostgreSQL commits every transaction
-    durably.
+    the whole log up to it, in order, leases included. On PostgreSQL it commits with
+    ``synchronous_commit`` off (the same guarantee: the WAL is flushed in order).
     """
     options = {READ_ONLY: read_only, NOT_DURABLE: not durable}
     session = factory(execution_options={k: v for k, v in options.items() if v})

@@ -12,6 +12,7 @@ import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
+from server.annotation import fast_path
 from server.config import Settings
 from server.db.models import Annotation, Annotator
 from server.db.session import unit_of_work, write_gate
@@ -228,3 +229,53 @@ def test_an_answer_on_the_loop_is_acknowledged_after_its_fsync_and_a_lease_witho
     assert gate.log.syncs == syncs + 1 and gate.log._synced == gate.log._committed
     lease = next_query(client, token, project_id)
     assert lease["query"] is not None and gate.log.syncs == syncs + 1
+
+
+def test_labelling_units_of_work_run_one_at_a_time_on_sqlite_and_on_a_few_threads_on_postgres(
+    settings: Settings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SQLite: on the loop, so one at a time. PostgreSQL: on ``label_db_threads`` worker
+    threads, not the thread pool's 40 (the interpreter is shared: more threads queue for it)."""
+    app = build_app(settings.model_copy(update={"label_db_threads": 2}))
+    running, most, lock = [0], [0], threading.Lock()
+    real = fast_path.run_as_caller
+
+    def counted(*args: Any) -> Any:
+        with lock:
+            running[0] += 1
+            most[0] = max(most[0], running[0])
+        try:
+            time.sleep(0.05)
+            return real(*args)
+        finally:
+            with lock:
+                running[0] -= 1
+
+    with TestClient(app) as client:
+        _, project_id, token = labelling_setup(client, app, n_pairs=3)
+        next_query(client, token, project_id)  # the route: the token is known now
+        monkeypatch.setattr(fast_path, "run_as_caller", counted)
+        pool = [
+            threading.Thread(target=next_query, args=(client, token, project_id)) for _ in range(6)
+        ]
+        for t in pool:
+            t.start()
+        for t in pool:
+            t.join(20)
+    sqlite = settings.resolved_database_url.startswith("sqlite")
+    assert (served(app), most[0]) == (6, 1 if sqlite else 2)
+
+
+def test_a_lease_commits_without_waiting_for_the_disk_and_an_answer_waits(
+    app: FastAPI, settings: Settings
+) -> None:
+    """A lease's loss in a power cut harms nothing: SQLite skips its fsync (the log is synced
+    for answers, in order), PostgreSQL commits it with ``synchronous_commit`` off."""
+    sqlite = settings.resolved_database_url.startswith("sqlite")
+    show = sa.text("PRAGMA synchronous" if sqlite else "SHOW synchronous_commit")
+    levels = []
+    for durable in (False, True):
+        with unit_of_work(app.state.sessionmaker, app.state.dispatcher, durable=durable) as s:
+            s.execute(sa.select(Annotator.id).limit(1))
+            levels.append(s.execute(show).scalar_one())
+    assert levels == ([1, 1] if sqlite else ["off", "on"])  # SQLite: NORMAL, synced by WalSync
