@@ -152,18 +152,19 @@ async def get_caller_id(request: Request) -> uuid.UUID:
     digest, known = hash_token(token), request.app.state.known_tokens
     annotator_id = known.get(digest)
     if annotator_id is None:
-
-        def lookup() -> uuid.UUID | None:
-            state = request.app.state
-            with unit_of_work(state.sessionmaker, state.dispatcher, read_only=True) as session:
-                annotator = annotator_by_token_hash(session, digest)
-                return None if annotator is None else annotator.id
-
-        annotator_id = await run_in_threadpool(lookup)
+        annotator_id = await run_in_threadpool(holder_of, request.app.state, digest)
         if annotator_id is None:
             raise Unauthorized("unknown token")
         known.put(digest, annotator_id)
     return annotator_id
+
+
+def holder_of(state: Any, digest: str) -> uuid.UUID | None:
+    """The id of the annotator whose token has this digest, read without the write lock
+    (``state``: the app's)."""
+    with unit_of_work(state.sessionmaker, state.dispatcher, read_only=True) as session:
+        annotator = annotator_by_token_hash(session, digest)
+        return None if annotator is None else annotator.id
 
 
 CallerIdDep = Annotated[uuid.UUID, Depends(get_caller_id)]

@@ -10,9 +10,9 @@ so the bytes out are the routes':
 
 - one of the two paths, over HTTP, ``POST``;
 - a token (``Authorization: Bearer``, or the page's session cookie, as the routes take it)
-  found in the app's :class:`server.deps.KnownTokens` (a
-  token's first request goes the full way and fills it; the unit of work loads the annotator
-  again, so a removed one is refused however fresh the entry);
+  found in the app's :class:`server.deps.KnownTokens`, or looked up as the routes look it up
+  and put there (an unknown token goes to the route, which refuses it; the unit of work
+  loads the annotator again, so a removed one is refused however fresh the entry);
 - ``Content-Type: application/json`` and a declared ``Content-Length`` within
   ``max_json_bytes``;
 - a body that parses and validates as the route's body model (parsed as FastAPI parses it:
@@ -53,7 +53,7 @@ from server.annotation.schemas import AnnotationCreate, NextQueryRequest
 from server.body_limit import read_body, replay, send_json
 from server.db.models import Annotator
 from server.db.session import SQLITE_GATE_TIMEOUT, InlineWrite, WriteGate, write_gate
-from server.deps import run_as_caller, token_of
+from server.deps import holder_of, run_as_caller, token_of
 from server.fields import path_uuid
 from server.security import hash_token
 
@@ -89,7 +89,8 @@ class LabelFastPath:
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         route = _label_route(scope)
-        caller_id = None if route is None else self._caller(Headers(scope=scope))
+        digest = None if route is None else self._digest(Headers(scope=scope))
+        caller_id = None if digest is None else await self._caller(digest)
         if route is None or caller_id is None:
             await self.app(scope, receive, send)
             return
@@ -101,8 +102,8 @@ class LabelFastPath:
         self.served += 1
         await send_json(send, *answer)
 
-    def _caller(self, headers: Headers) -> uuid.UUID | None:
-        """The caller's id, when the request is one this path may answer."""
+    def _digest(self, headers: Headers) -> str | None:
+        """The token's digest, when the request is one this path may answer."""
         kind = headers.get("content-type", "")
         if kind != "application/json" and not kind.startswith("application/json;"):
             return None
@@ -110,10 +111,26 @@ class LabelFastPath:
         if not length.isdigit() or int(length) > self.state.settings.max_json_bytes:
             return None
         token = token_of(headers)
-        if not token:
-            return None
-        caller: uuid.UUID | None = self.state.known_tokens.get(hash_token(token))
+        return hash_token(token) if token else None
+
+    async def _caller(self, digest: str) -> uuid.UUID | None:
+        """The token holder's id: from :class:`server.deps.KnownTokens`, else looked up as
+        :func:`server.deps.get_caller_id` does (read-only, on this loop's thread on SQLite)
+        and remembered there. None (an unknown token): the route refuses it."""
+        known = self.state.known_tokens
+        caller: uuid.UUID | None = known.get(digest)
+        if caller is None:
+            caller = await self._lookup(digest)
+            if caller is not None:
+                known.put(digest, caller)
         return caller
+
+    async def _lookup(self, digest: str) -> uuid.UUID | None:
+        if self.gate is not None:  # a WAL reader: no gate, no wait
+            return holder_of(self.state, digest)
+        return await anyio.to_thread.run_sync(
+            holder_of, self.state, digest, limiter=self._threads()
+        )
 
     async def _answer(
         self, route: tuple[str, uuid.UUID], caller_id: uuid.UUID, body: bytes

@@ -355,12 +355,13 @@ def test_a_seed_draws_the_same_pairs_from_the_same_data_in_any_project(
     assert drawn[0] == drawn[1]
 
 
-def test_a_lease_commits_without_fsync_and_an_answer_with_it_on_sqlite(
+def test_a_lease_commits_without_waiting_for_the_disk_and_an_answer_waits(
     client: TestClient, app: FastAPI, database_url: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """On SQLite every commit skips SQLite's own fsync (``synchronous`` NORMAL); the answer's
     unit of work syncs the write-ahead log before the response, the lease's does not
-    (``WalSync``; unit_of_work's docstring). PostgreSQL commits both durably."""
+    (``WalSync``; unit_of_work's docstring). PostgreSQL commits the lease with
+    ``synchronous_commit`` off and the answer durably."""
     _, project_id, token = labelling_setup(client, app, n_pairs=2)
     levels: list[object] = []
     sqlite = database_url.startswith("sqlite")
@@ -391,8 +392,8 @@ def test_a_lease_commits_without_fsync_and_an_answer_with_it_on_sqlite(
         assert lease_syncs == []
         database = Path(str(app.state.engine.url.database)).name
         assert [Path(p).name for p in synced] == [database + "-wal"]
-    else:  # PostgreSQL commits every transaction durably
-        assert (lease_levels, answer_levels) == (["on"], ["on"])
+    else:  # PostgreSQL: the lease without waiting for its WAL flush, the answer durably
+        assert (lease_levels, answer_levels) == (["off"], ["on"])
         assert synced == []
 
 

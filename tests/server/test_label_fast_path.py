@@ -16,6 +16,7 @@ from server.annotation import fast_path
 from server.config import Settings
 from server.db.models import Annotation, Annotator
 from server.db.session import unit_of_work, write_gate
+from server.security import hash_token as token_digest
 from tests.server.conftest import build_app
 from tests.server.factories import auth, labelling_setup, next_query
 
@@ -30,8 +31,13 @@ def _post(client: TestClient, path: str, token: str, body: dict[str, Any]) -> An
 
 
 def _by_the_route(app: FastAPI, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Send the next requests past the fast path: no token is known to it."""
+    """Send the next requests past the fast path: no token is known to it or found by it."""
     monkeypatch.setattr(app.state.known_tokens, "get", lambda digest: None)
+    monkeypatch.setattr(app.state.label_fast_path, "_lookup", _found_nobody)
+
+
+async def _found_nobody(digest: str) -> None:
+    return None
 
 
 def _odd(uuid_text: str) -> str:
@@ -40,12 +46,13 @@ def _odd(uuid_text: str) -> str:
     return f"{digits[:4]}-{digits[4:]}"
 
 
-def test_a_known_token_labels_through_the_fast_path(client: TestClient, app: FastAPI) -> None:
-    """The token's first request goes the full way (and makes it known); then each lease and
-    answer is served below FastAPI, and what they write is what the routes write."""
+def test_a_token_labels_through_the_fast_path(client: TestClient, app: FastAPI) -> None:
+    """From the token's first request (looked up as the routes do, then remembered), each
+    lease and answer is served below FastAPI, and what they write is what the routes write."""
     _, project_id, token = labelling_setup(client, app, n_pairs=3)
+    assert token_digest(token) not in app.state.known_tokens._ids
     first = next_query(client, token, project_id)
-    assert served(app) == 0  # the route: the token was not known yet
+    assert served(app) == 1 and token_digest(token) in app.state.known_tokens._ids
     answered = []
     for query in [first["query"], None, None]:
         if query is None:
@@ -78,17 +85,17 @@ def test_the_fast_path_sends_the_routes_bytes(
     fast = [_post(client, next_path, token, {"exclude": []})]  # the lease it holds
     fast.append(_post(client, answer_path, token, answer))
     fast.append(_post(client, answer_path, token, answer))  # a replay: 200
-    assert served(app) == 3
+    assert served(app) == 4  # the first lease too
     with monkeypatch.context() as patched:
         _by_the_route(app, patched)
         routed = [_post(client, answer_path, token, answer)]
         routed.append(_post(client, next_path, token, {"exclude": []}))
-    assert served(app) == 3
+    assert served(app) == 4
     routed.append(_post(client, next_path, token, {"exclude": []}))  # fast again: same lease
     assert [r.status_code for r in fast] == [200, 201, 200]
     assert fast[2].content == routed[0].content  # the replay, byte for byte
     assert routed[1].status_code == 200 and routed[1].content == routed[2].content
-    assert served(app) == 4
+    assert served(app) == 5
 
 
 @pytest.mark.parametrize(
@@ -145,7 +152,7 @@ def test_a_removed_annotator_is_refused_however_fresh_its_known_token(
         session.execute(sa.delete(Annotator).where(Annotator.name != "admin"))
     resp = _post(client, f"/projects/{project_id}/queries/next", token, {"exclude": []})
     assert resp.status_code == 401 and "unknown token" in resp.json()["detail"]
-    assert served(app) == 0
+    assert served(app) == 1  # the first lease only
 
 
 def test_other_content_types_and_the_setting_go_to_the_route(
@@ -154,9 +161,10 @@ def test_other_content_types_and_the_setting_go_to_the_route(
     _, project_id, token = labelling_setup(client, app, n_pairs=2)
     path = f"/api/v1/projects/{project_id}/queries/next"
     next_query(client, token, project_id)
+    before = served(app)
     headers = {**auth(token), "content-type": "application/problem+json"}  # FastAPI reads it
     resp = client.post(path, content=b'{"exclude": []}', headers=headers)
-    assert (resp.status_code, served(app)) == (200, 0)
+    assert (resp.status_code, served(app)) == (200, before)
     off = build_app(settings.model_copy(update={"label_fast_path": False}))
     assert not hasattr(off.state, "label_fast_path")
 
@@ -168,16 +176,16 @@ def test_the_pages_session_cookie_labels_through_the_fast_path(
     _, project_id, token = labelling_setup(client, app, n_pairs=2)
     assert client.post("/api/v1/auth/sign-in", json={"token": token}).status_code == 200
     path = f"/api/v1/projects/{project_id}/queries/next"
-    first = client.post(path, json={"exclude": []})  # the route: the token becomes known
+    first = client.post(path, json={"exclude": []})
     again = client.post(path, json={"exclude": []})
-    assert (first.status_code, again.status_code, served(app)) == (200, 200, 1)
-    assert again.content == first.content  # the lease it holds, as the route sent it
+    assert (first.status_code, again.status_code, served(app)) == (200, 200, 2)
+    assert again.content == first.content  # the lease it holds
     query_id = first.json()["query"]["query_id"]
     resp = client.post(f"/api/v1/queries/{query_id}/annotation", json={"choice": "equal"})
-    assert (resp.status_code, served(app)) == (201, 2)
+    assert (resp.status_code, served(app)) == (201, 3)
     client.cookies.clear()
     refused = client.post(path, json={"exclude": []})
-    assert (refused.status_code, served(app)) == (401, 2)
+    assert (refused.status_code, served(app)) == (401, 3)
 
 
 def test_on_sqlite_labels_are_written_on_the_loop_and_wait_there_for_a_busy_gate(
@@ -189,10 +197,10 @@ def test_on_sqlite_labels_are_written_on_the_loop_and_wait_there_for_a_busy_gate
     _, project_id, token = labelling_setup(client, app, n_pairs=3)
     fast, gate = app.state.label_fast_path, write_gate(app.state.engine)
     assert (gate is not None) == settings.resolved_database_url.startswith("sqlite")
-    first = next_query(client, token, project_id)["query"]  # the route: the token is known now
+    first = next_query(client, token, project_id)["query"]
     path = f"/queries/{first['query_id']}/annotation"
     assert _post(client, path, token, {"choice": "left"}).status_code == 201
-    assert (fast.served, fast.inline) == (1, 0 if gate is None else 1)
+    assert (fast.served, fast.inline) == (2, 0 if gate is None else 2)
     if gate is None:
         return
     assert gate.acquire(1.0)  # another thread of the process is writing
@@ -208,7 +216,7 @@ def test_on_sqlite_labels_are_written_on_the_loop_and_wait_there_for_a_busy_gate
     finally:
         gate.release()
     waiting.join(10)
-    assert done["resp"]["query"] is not None and (fast.served, fast.inline) == (2, 2)
+    assert done["resp"]["query"] is not None and (fast.served, fast.inline) == (3, 3)
 
 
 def test_an_answer_on_the_loop_is_acknowledged_after_its_fsync_and_a_lease_without_one(
@@ -218,14 +226,14 @@ def test_an_answer_on_the_loop_is_acknowledged_after_its_fsync_and_a_lease_witho
     of the log that holds it has finished before the response is sent. A lease takes none."""
     _, project_id, token = labelling_setup(client, app, n_pairs=3)
     gate = write_gate(app.state.engine)
-    next_query(client, token, project_id)  # the route: the token is known now
+    next_query(client, token, project_id)
     if gate is None:  # PostgreSQL commits durably itself
         assert not settings.resolved_database_url.startswith("sqlite")
         return
     syncs = gate.log.syncs
     query = next_query(client, token, project_id)["query"]  # the lease it holds, served again
     resp = _post(client, f"/queries/{query['query_id']}/annotation", token, {"choice": "right"})
-    assert resp.status_code == 201 and app.state.label_fast_path.inline == 2
+    assert resp.status_code == 201 and app.state.label_fast_path.inline == 3
     assert gate.log.syncs == syncs + 1 and gate.log._synced == gate.log._committed
     lease = next_query(client, token, project_id)
     assert lease["query"] is not None and gate.log.syncs == syncs + 1
@@ -253,7 +261,7 @@ def test_labelling_units_of_work_run_one_at_a_time_on_sqlite_and_on_a_few_thread
 
     with TestClient(app) as client:
         _, project_id, token = labelling_setup(client, app, n_pairs=3)
-        next_query(client, token, project_id)  # the route: the token is known now
+        next_query(client, token, project_id)  # before the count
         monkeypatch.setattr(fast_path, "run_as_caller", counted)
         pool = [
             threading.Thread(target=next_query, args=(client, token, project_id)) for _ in range(6)
@@ -263,19 +271,15 @@ def test_labelling_units_of_work_run_one_at_a_time_on_sqlite_and_on_a_few_thread
         for t in pool:
             t.join(20)
     sqlite = settings.resolved_database_url.startswith("sqlite")
-    assert (served(app), most[0]) == (6, 1 if sqlite else 2)
+    assert (served(app), most[0]) == (7, 1 if sqlite else 2)
 
 
-def test_a_lease_commits_without_waiting_for_the_disk_and_an_answer_waits(
-    app: FastAPI, settings: Settings
+def test_an_unknown_token_is_looked_up_once_then_refused_by_the_route(
+    client: TestClient, app: FastAPI
 ) -> None:
-    """A lease's loss in a power cut harms nothing: SQLite skips its fsync (the log is synced
-    for answers, in order), PostgreSQL commits it with ``synchronous_commit`` off."""
-    sqlite = settings.resolved_database_url.startswith("sqlite")
-    show = sa.text("PRAGMA synchronous" if sqlite else "SHOW synchronous_commit")
-    levels = []
-    for durable in (False, True):
-        with unit_of_work(app.state.sessionmaker, app.state.dispatcher, durable=durable) as s:
-            s.execute(sa.select(Annotator.id).limit(1))
-            levels.append(s.execute(show).scalar_one())
-    assert levels == ([1, 1] if sqlite else ["off", "on"])  # SQLite: NORMAL, synced by WalSync
+    """A token nobody holds: the fast path's read-only lookup finds no one, the route looks
+    again and answers 401 in its own words, and nothing is remembered."""
+    _, project_id, _token = labelling_setup(client, app, n_pairs=2)
+    resp = _post(client, f"/projects/{project_id}/queries/next", "nobody-holds-this", {})
+    assert resp.status_code == 401 and "unknown token" in resp.json()["detail"]
+    assert served(app) == 0 and token_digest("nobody-holds-this") not in app.state.known_tokens._ids
