@@ -35,6 +35,7 @@ from __future__ import annotations
 import asyncio
 import json
 import re
+import threading
 import uuid
 import weakref
 from collections.abc import Callable
@@ -52,7 +53,7 @@ from server.annotation.router import LEASE_IS_DURABLE, answer_work, lease_work
 from server.annotation.schemas import AnnotationCreate, NextQueryRequest
 from server.body_limit import read_body, replay, send_json
 from server.db.models import Annotator
-from server.db.session import SQLITE_GATE_TIMEOUT, InlineWrite, WriteGate, write_gate
+from server.db.session import SQLITE_GATE_TIMEOUT, InlineWrite, WalSync, WriteGate, write_gate
 from server.deps import holder_of, run_as_caller, token_of
 from server.fields import path_uuid
 from server.security import hash_token
@@ -79,6 +80,9 @@ class LabelFastPath:
         self.served = 0
         self.inline = 0  # of which on the loop's thread
         self._locks: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, asyncio.Lock] = (
+            weakref.WeakKeyDictionary()
+        )
+        self._syncers: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, LoopSyncs] = (
             weakref.WeakKeyDictionary()
         )
         self._limiters: weakref.WeakKeyDictionary[
@@ -187,7 +191,7 @@ class LabelFastPath:
         transaction). Here the transaction runs from its ``BEGIN`` to its ``COMMIT`` without
         a switch. The labelling requests queue in an asyncio lock; only the first waits for a
         gate that another thread or process holds, on a worker thread, and the fsync of a
-        durable commit is waited for on a worker thread too (:class:`InlineWrite`).
+        durable commit is waited for on another thread too (:class:`LoopSyncs`).
         """
         async with self._writers():
             if not gate.try_acquire():
@@ -197,8 +201,16 @@ class LabelFastPath:
             with inline.running():
                 result = run_as_caller(self.state, caller_id, work, durable)
         if inline.ticket:
-            await run_in_threadpool(inline.sync)
+            await self._syncs(gate).wait(inline.ticket)
         return result
+
+    def _syncs(self, gate: WriteGate) -> LoopSyncs:
+        """This loop's syncer for the gate's log (a forked child has a log of its own)."""
+        loop = asyncio.get_running_loop()
+        syncs = self._syncers.get(loop)
+        if syncs is None or syncs.log is not gate.log:
+            syncs = self._syncers[loop] = LoopSyncs(gate.log, loop)
+        return syncs
 
     def _threads(self) -> anyio.CapacityLimiter:
         """The worker threads this loop's labelling units of work share (PostgreSQL).
@@ -223,6 +235,61 @@ class LabelFastPath:
         if lock is None:
             lock = self._locks[loop] = asyncio.Lock()
         return lock
+
+
+class LoopSyncs:
+    """The fsyncs that an event loop's durable commits wait for, taken by one thread.
+
+    Each answer committed on the loop leaves a ticket (:class:`server.db.session.WalSync`);
+    the thread syncs the log once for every ticket waiting when it starts, then wakes the loop
+    once to settle all their futures. A worker thread per answer cost a thread-pool hop each
+    and, at 20 annotators, a queue of threads taking turns on the interpreter to find their
+    commit already synced. The thread ends when its loop has closed and nothing waits.
+    """
+
+    IDLE_CHECK_S = 5.0
+
+    def __init__(self, log: WalSync, loop: asyncio.AbstractEventLoop) -> None:
+        self.log, self.loop = log, loop
+        self._ready = threading.Condition()
+        self._waiting: list[tuple[int, asyncio.Future[None]]] = []
+        self._thread = threading.Thread(target=self._run, name="recouple-wal-sync", daemon=True)
+        self._thread.start()
+
+    def wait(self, ticket: int) -> asyncio.Future[None]:
+        """A future (of this loop) settled once commit ``ticket`` is on disk."""
+        future = self.loop.create_future()
+        with self._ready:
+            self._waiting.append((ticket, future))
+            self._ready.notify()
+        return future
+
+    def _run(self) -> None:
+        while True:
+            with self._ready:
+                while not self._waiting:
+                    if not self._ready.wait(self.IDLE_CHECK_S) and self.loop.is_closed():
+                        return
+                batch, self._waiting = self._waiting, []
+            error: BaseException | None = None
+            try:
+                self.log.sync(max(ticket for ticket, _ in batch))
+            except BaseException as exc:  # each waiting answer fails with it
+                error = exc
+            try:
+                self.loop.call_soon_threadsafe(_settle, batch, error)
+            except RuntimeError:  # the loop has closed: nobody waits any more
+                return
+
+
+def _settle(batch: list[tuple[int, asyncio.Future[None]]], error: BaseException | None) -> None:
+    for _, future in batch:
+        if future.done():  # its request was cancelled
+            continue
+        if error is None:
+            future.set_result(None)
+        else:
+            future.set_exception(error)
 
 
 async def _take(gate: WriteGate) -> None:

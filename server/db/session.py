@@ -160,7 +160,7 @@ class InlineWrite:
 
     :meth:`WriteGate.try_acquire` took the gate; inside :meth:`running`, the transaction's
     ``BEGIN`` claims it instead of waiting, and a durable commit leaves its :attr:`ticket`
-    for the caller to sync on another thread (``await`` :meth:`synced`), so the loop waits
+    for the caller to sync on another thread, so the loop waits
     neither for the gate nor for the disk. A second write transaction inside raises
     :class:`InlineWriteSpent` rather than wait. An unclaimed gate is released on exit.
     """
@@ -184,11 +184,6 @@ class InlineWrite:
             _INLINE.write = None
             if not self.claimed:
                 self.gate.release()
-
-    def sync(self) -> None:
-        """Wait until the commit is on disk (on a thread that may block)."""
-        if self.ticket:
-            self.gate.log.sync(self.ticket)
 
 
 class InlineWriteSpent(RuntimeError):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import multiprocessing
 import threading
 import time
@@ -11,6 +12,7 @@ from typing import Any
 import pytest
 import sqlalchemy as sa
 
+from server.annotation.fast_path import LoopSyncs
 from server.db import session as db_session
 from server.db.session import WriteGate, make_engine, make_sessionmaker, unit_of_work
 from server.jobs import ThreadDispatcher
@@ -285,7 +287,7 @@ def test_an_inline_write_claims_the_gate_and_leaves_the_sync_to_its_caller(
         assert gate.try_acquire()  # handed on at the COMMIT
         gate.release()
     assert calls == [] and inline.ticket == gate.log._committed
-    inline.sync()
+    gate.log.sync(inline.ticket)
     assert len(calls) == 1 and calls[0][2] >= inline.ticket
     assert _count(engine) == 1
 
@@ -319,3 +321,32 @@ def test_an_sqlite_checkout_never_waits_for_a_connection(tmp_path: Path) -> None
     assert time.monotonic() - started < 10
     for conn in held:
         conn.close()
+
+
+def test_a_loops_durable_commits_share_one_sync_thread_and_its_errors(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The answers committed on an event loop wait for their fsync on one thread: the tickets
+    waiting when it starts share one sync, and settle together; a failed sync fails each of
+    them; the thread ends once its loop has closed."""
+    engine = _engine(tmp_path)
+    calls = _spy_syncs(monkeypatch, engine)
+    gate = db_session.write_gate(engine)
+    assert gate is not None
+    monkeypatch.setattr(LoopSyncs, "IDLE_CHECK_S", 0.05)
+
+    async def three(syncs: LoopSyncs) -> list[Any]:
+        with syncs._ready:  # all three wait before the thread looks
+            futures = [syncs.wait(gate.log.committed()) for _ in range(3)]
+        return await asyncio.gather(*futures, return_exceptions=True)
+
+    loop = asyncio.new_event_loop()
+    syncs = LoopSyncs(gate.log, loop)
+    assert loop.run_until_complete(three(syncs)) == [None, None, None]
+    assert len(calls) == 1 and gate.log._synced == gate.log._committed
+    failing = OSError("the disk is gone")
+    monkeypatch.setattr(gate.log, "sync", lambda ticket: (_ for _ in ()).throw(failing))
+    assert loop.run_until_complete(three(syncs)) == [failing] * 3
+    loop.close()
+    syncs._thread.join(5)
+    assert not syncs._thread.is_alive()
