@@ -73,9 +73,11 @@ def test_example_pairs_loop_in_the_guidelines_with_their_answer_and_reason(
     for now, start, end, paused in [v for s in samples for v in s]:
         assert start - 0.05 <= now <= end + 0.1 and not paused, (now, start, end)
     assert any(b[0] < a[0] for a, b in itertools.pairwise(lefts))  # it looped
-    assert (
-        abs(samples[-1][0][0] - samples[-1][0][1] - (samples[-1][1][0] - samples[-1][1][1])) < 0.2
-    )
+    # In step: the two sides' offsets into their windows agree, modulo the window (a sample
+    # can land as one side has looped and the other is about to).
+    (now_l, start_l, end_l, _), (now_r, start_r, _, _) = samples[-1]
+    apart = abs((now_l - start_l) - (now_r - start_r)) % (end_l - start_l)
+    assert min(apart, end_l - start_l - apart) < 0.2, samples[-1]
     assert _serious_axe(page) == []
     page.keyboard.press("Escape")
     assert page.is_hidden("#help")
