@@ -250,32 +250,22 @@ class WriteGate:
         self._fd, self._pid = None, 0
 
     def acquire(self, timeout: float) -> bool:
-        if not self._lock.acquire(timeout=timeout):
-            return False
-        if self.path is None:
-            return True
-        try:
-            if self._pid != os.getpid():
-                self._fd, self._pid = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644), os.getpid()
-            assert self._fd is not None
-            fcntl.flock(self._fd, fcntl.LOCK_EX)
-        except BaseException:
-            self._lock.release()
-            raise
-        return True
+        return self._lock.acquire(timeout=timeout) and self._file(fcntl.LOCK_EX)
 
     def try_acquire(self) -> bool:
         """Take the gate if no thread or process holds it; never waits."""
-        if not self._lock.acquire(blocking=False):
-            return False
+        return self._lock.acquire(blocking=False) and self._file(fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+    def _file(self, how: int) -> bool:
+        """The lock file, with the thread lock held (released again if the file is not had)."""
         if self.path is None:
             return True
         try:
             if self._pid != os.getpid():
                 self._fd, self._pid = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644), os.getpid()
             assert self._fd is not None
-            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+            fcntl.flock(self._fd, how)
+        except BlockingIOError:  # LOCK_NB: another process holds it
             self._lock.release()
             return False
         except BaseException:
