@@ -27,7 +27,7 @@ Turn the path off with ``RECOUPLE_LABEL_FAST_PATH=false``.
 On SQLite the unit of work runs on the event loop's thread, with the writers' gate taken
 without waiting (:meth:`LabelFastPath._inline`; ``RECOUPLE_LABEL_INLINE_WRITES=false`` keeps
 worker threads); on PostgreSQL on one of ``RECOUPLE_LABEL_DB_THREADS`` worker threads
-(:meth:`LabelFastPath._threads`).
+(:class:`_PerLoop`).
 """
 
 from __future__ import annotations
@@ -79,15 +79,9 @@ class LabelFastPath:
         self.app, self.state = app, state
         self.served = 0
         self.inline = 0  # of which on the loop's thread
-        self._locks: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, asyncio.Lock] = (
+        self._loops: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, _PerLoop] = (
             weakref.WeakKeyDictionary()
         )
-        self._syncers: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, LoopSyncs] = (
-            weakref.WeakKeyDictionary()
-        )
-        self._limiters: weakref.WeakKeyDictionary[
-            asyncio.AbstractEventLoop, anyio.CapacityLimiter
-        ] = weakref.WeakKeyDictionary()
         self.gate = write_gate(state.engine) if state.settings.label_inline_writes else None
         state.label_fast_path = self  # where tests and benchmarks read ``served``
 
@@ -133,7 +127,7 @@ class LabelFastPath:
         if self.gate is not None:  # a WAL reader: no gate, no wait
             return holder_of(self.state, digest)
         return await anyio.to_thread.run_sync(
-            holder_of, self.state, digest, limiter=self._threads()
+            holder_of, self.state, digest, limiter=self._here().threads
         )
 
     async def _answer(
@@ -167,11 +161,11 @@ class LabelFastPath:
     async def _run(
         self, caller_id: uuid.UUID, work: Callable[[Session, Annotator], Any], durable: bool
     ) -> Any:
-        """The unit of work: on PostgreSQL on one of a few worker threads (:meth:`_threads`);
+        """The unit of work: on PostgreSQL on one of a few worker threads (:class:`_PerLoop`);
         on SQLite on this loop's thread (:meth:`_inline`)."""
         if self.gate is None:
             return await anyio.to_thread.run_sync(
-                run_as_caller, self.state, caller_id, work, durable, limiter=self._threads()
+                run_as_caller, self.state, caller_id, work, durable, limiter=self._here().threads
             )
         return await self._inline(self.gate, caller_id, work, durable)
 
@@ -193,7 +187,8 @@ class LabelFastPath:
         gate that another thread or process holds, on a worker thread, and the fsync of a
         durable commit is waited for on another thread too (:class:`LoopSyncs`).
         """
-        async with self._writers():
+        here = self._here()
+        async with here.writers:
             if not gate.try_acquire():
                 await _take(gate)
             self.inline += 1
@@ -201,40 +196,42 @@ class LabelFastPath:
             with inline.running():
                 result = run_as_caller(self.state, caller_id, work, durable)
         if inline.ticket:
-            await self._syncs(gate).wait(inline.ticket)
+            await here.syncs_for(gate.log).wait(inline.ticket)
         return result
 
-    def _syncs(self, gate: WriteGate) -> LoopSyncs:
-        """This loop's syncer for the gate's log (a forked child has a log of its own)."""
+    def _here(self) -> _PerLoop:
+        """What this path keeps for the running loop (tests run several)."""
         loop = asyncio.get_running_loop()
-        syncs = self._syncers.get(loop)
-        if syncs is None or syncs.log is not gate.log:
-            syncs = self._syncers[loop] = LoopSyncs(gate.log, loop)
-        return syncs
+        here = self._loops.get(loop)
+        if here is None:
+            here = self._loops[loop] = _PerLoop(self.state.settings.label_db_threads)
+        return here
 
-    def _threads(self) -> anyio.CapacityLimiter:
-        """The worker threads this loop's labelling units of work share (PostgreSQL).
 
-        A few, not the thread pool's 40: each thread that waits for a round trip lets go of
-        the interpreter, and with 20 of them the others queued for it (a GIL convoy: 8.6 ms
-        of CPU a label, with PostgreSQL mostly waiting on us). Measured at 20 annotators: 1
-        thread 93 labels/s, 2 125, 3 151, 4 135, 6 126, 8 105, the pool's 40 98.
-        """
-        loop = asyncio.get_running_loop()
-        limiter = self._limiters.get(loop)
-        if limiter is None:
-            limiter = self._limiters[loop] = anyio.CapacityLimiter(
-                self.state.settings.label_db_threads
-            )
-        return limiter
+class _PerLoop:
+    """The labelling path's state for one event loop.
 
-    def _writers(self) -> asyncio.Lock:
-        """The queue of this loop's labelling writes (a lock per loop: tests run several)."""
-        loop = asyncio.get_running_loop()
-        lock = self._locks.get(loop)
-        if lock is None:
-            lock = self._locks[loop] = asyncio.Lock()
-        return lock
+    Attributes:
+        writers: The queue of the loop's labelling writes (SQLite).
+        threads: The worker threads its units of work share (PostgreSQL). A few, not the
+            thread pool's 40: each thread that waits for a round trip lets go of the
+            interpreter, and with 20 of them the others queued for it (a GIL convoy: 8.6 ms
+            of CPU a label, with PostgreSQL mostly waiting on us). Measured at 20
+            annotators: 1 thread 93 labels/s, 2 125, 3 151, 4 135, 6 126, 8 105, the pool's
+            40 98.
+    """
+
+    def __init__(self, threads: int) -> None:
+        self.writers = asyncio.Lock()
+        self.threads = anyio.CapacityLimiter(threads)
+        self._syncs: LoopSyncs | None = None
+
+    def syncs_for(self, log: WalSync) -> LoopSyncs:
+        """The loop's syncer for ``log`` (a forked child has a log of its own); called on
+        the loop. The syncer holds the loop weakly: the map of loops is a weak one."""
+        if self._syncs is None or self._syncs.log is not log:
+            self._syncs = LoopSyncs(log, asyncio.get_running_loop())
+        return self._syncs
 
 
 class LoopSyncs:
@@ -250,15 +247,16 @@ class LoopSyncs:
     IDLE_CHECK_S = 5.0
 
     def __init__(self, log: WalSync, loop: asyncio.AbstractEventLoop) -> None:
-        self.log, self.loop = log, loop
+        self.log, self._loop = log, weakref.ref(loop)
         self._ready = threading.Condition()
         self._waiting: list[tuple[int, asyncio.Future[None]]] = []
         self._thread = threading.Thread(target=self._run, name="recouple-wal-sync", daemon=True)
         self._thread.start()
 
     def wait(self, ticket: int) -> asyncio.Future[None]:
-        """A future (of this loop) settled once commit ``ticket`` is on disk."""
-        future = self.loop.create_future()
+        """A future (of the running loop, this syncer's) settled once commit ``ticket`` is
+        on disk."""
+        future = asyncio.get_running_loop().create_future()
         with self._ready:
             self._waiting.append((ticket, future))
             self._ready.notify()
@@ -268,7 +266,7 @@ class LoopSyncs:
         while True:
             with self._ready:
                 while not self._waiting:
-                    if not self._ready.wait(self.IDLE_CHECK_S) and self.loop.is_closed():
+                    if not self._ready.wait(self.IDLE_CHECK_S) and self._gone():
                         return
                 batch, self._waiting = self._waiting, []
             error: BaseException | None = None
@@ -276,10 +274,15 @@ class LoopSyncs:
                 self.log.sync(max(ticket for ticket, _ in batch))
             except BaseException as exc:  # each waiting answer fails with it
                 error = exc
+            loop = batch[0][1].get_loop()
             try:
-                self.loop.call_soon_threadsafe(_settle, batch, error)
+                loop.call_soon_threadsafe(_settle, batch, error)
             except RuntimeError:  # the loop has closed: nobody waits any more
                 return
+
+    def _gone(self) -> bool:
+        loop = self._loop()
+        return loop is None or loop.is_closed()
 
 
 def _settle(batch: list[tuple[int, asyncio.Future[None]]], error: BaseException | None) -> None:
