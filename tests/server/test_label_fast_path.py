@@ -222,21 +222,22 @@ def test_on_sqlite_labels_are_written_on_the_loop_and_wait_there_for_a_busy_gate
 def test_an_answer_on_the_loop_is_acknowledged_after_its_fsync_and_a_lease_without_one(
     client: TestClient, app: FastAPI, settings: Settings
 ) -> None:
-    """The loop does not wait for the disk, but the answer's response still does: the sync
-    of the log that holds it has finished before the response is sent. A lease takes none."""
+    """SQLite: the loop does not wait for the disk, but the answer's response still does: the
+    sync of the log that holds it has finished before the response is sent. A lease takes
+    none. PostgreSQL: both on worker threads (its durability: test_annotation_api)."""
     _, project_id, token = labelling_setup(client, app, n_pairs=3)
     gate = write_gate(app.state.engine)
+    assert (gate is None) != settings.resolved_database_url.startswith("sqlite")
     next_query(client, token, project_id)
-    if gate is None:  # PostgreSQL commits durably itself
-        assert not settings.resolved_database_url.startswith("sqlite")
-        return
-    syncs = gate.log.syncs
+    syncs = 0 if gate is None else gate.log.syncs
     query = next_query(client, token, project_id)["query"]  # the lease it holds, served again
     resp = _post(client, f"/queries/{query['query_id']}/annotation", token, {"choice": "right"})
-    assert resp.status_code == 201 and app.state.label_fast_path.inline == 3
-    assert gate.log.syncs == syncs + 1 and gate.log._synced == gate.log._committed
+    fast = app.state.label_fast_path
+    assert resp.status_code == 201 and (fast.served, fast.inline) == (3, 0 if gate is None else 3)
     lease = next_query(client, token, project_id)
-    assert lease["query"] is not None and gate.log.syncs == syncs + 1
+    assert lease["query"] is not None and lease["query"]["query_id"] != query["query_id"]
+    if gate is not None:
+        assert gate.log.syncs == syncs + 1 and gate.log._synced == gate.log._committed
 
 
 def test_labelling_units_of_work_run_one_at_a_time_on_sqlite_and_on_a_few_threads_on_postgres(
