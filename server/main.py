@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import random
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -46,6 +47,7 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        freeze_startup_heap()
         yield
         if owned is not None:
             owned.shutdown()
@@ -72,6 +74,27 @@ def create_app(
         return RedirectResponse("/web/")
 
     return app
+
+
+_heap_frozen = False
+
+
+def freeze_startup_heap() -> None:
+    """Take what the process holds when its first app starts out of the garbage collector's
+    view (``gc.freeze``), once per process.
+
+    The imports (torch, SQLAlchemy, pydantic, FastAPI) leave about 300k tracked objects, and
+    every full collection walked them all: about 200 ms, during which the event loop stood
+    still. A 10,000-pair creation set off two, each a 200 ms stall in every annotator's next
+    request (results/annotation/README.md). Frozen objects are never collected, so this runs
+    once: later apps in the same process (tests) are collected as usual.
+    """
+    global _heap_frozen
+    if _heap_frozen:
+        return
+    _heap_frozen = True
+    gc.collect()
+    gc.freeze()
 
 
 def _api_router() -> APIRouter:
