@@ -1,6 +1,6 @@
 """api_latency --during-pairs, with the creation in another process (or a thread) and absolute times."""
-import subprocess, sys, time, threading
-sys.path.insert(0, "/work/runs")
+import os, subprocess, sys, time, threading
+sys.path.insert(0, __import__("os").path.dirname(os.path.abspath(__file__)))  # instr.py
 import bench.api_latency as b
 mode = sys.argv.pop(1)  # thread | process
 if "--instr" in sys.argv:
