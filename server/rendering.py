@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+import sqlalchemy as sa
 from sqlalchemy.orm import Session, sessionmaker
 
 from server.config import Settings
@@ -129,7 +130,33 @@ def render_trajectory(
             )
         else:
             traj.render_status, traj.render_error = RenderStatus.FAILED, error
+        project_id = traj.project_id
+    refresh_statistics_when_rendered(factory, project_id)
     return outcome
+
+
+def refresh_statistics_when_rendered(factory: sessionmaker[Session], project_id: uuid.UUID) -> None:
+    """``ANALYZE trajectories`` on PostgreSQL once the project has no render left pending.
+
+    Pairs are usually made right after an upload, while the videos are still rendering, and
+    that creation's ``ANALYZE`` (:func:`server.annotation.repository.refresh_statistics`) then
+    records every trajectory as pending. The planner, believing no segment servable, built the
+    lease's candidate scan around that filter, read every open pair and sorted them: 1.36 ms
+    a lease at 2,000 open pairs, the most expensive statement of a label (pg_stat_statements;
+    0.34 ms with fresh statistics, which read ``ix_queries_serving`` in order and stop at the
+    first servable pair). Autovacuum never corrects it: a project's trajectories are far fewer
+    than its analyse threshold (50 changed rows). Run after this render's own commit, so the
+    last render of a batch to commit always sees none pending; SQLite needs nothing.
+    """
+    with factory() as session, session.begin():
+        if session.get_bind().dialect.name != "postgresql":
+            return
+        pending = sa.select(Trajectory.id).where(
+            Trajectory.project_id == project_id, Trajectory.render_status == RenderStatus.PENDING
+        )
+        if session.scalar(sa.select(pending.exists())):
+            return
+        session.execute(sa.text("ANALYZE trajectories"))
 
 
 def _load(

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import av
 import numpy as np
 import pytest
+import sqlalchemy as sa
 from fastapi.testclient import TestClient
 
 from server import demo
@@ -16,8 +18,9 @@ from server.config import Settings
 from server.db.models import Project, RenderStatus, Trajectory
 from server.rendering import requeue_pending, video_path
 from server.video import count_frames, encode_mp4
-from tests.server.conftest import InlineDispatcher, build_app
+from tests.server.conftest import PG_ENV, InlineDispatcher, build_app, migrated_pg_schema
 from tests.server.factories import admin_token, auth, create_project, make_pairs, next_query
+from tests.services import require_env
 
 
 def _states_traj(rng: np.random.Generator, steps: int = 10) -> dict[str, Any]:
@@ -127,6 +130,52 @@ def test_pending_renders_are_requeued(settings: Settings) -> None:
     dispatcher.sent.clear()
     assert requeue_pending(app.state.sessionmaker, dispatcher) == 1
     assert dispatcher.sent == [("recouple.render_trajectory", {"trajectory_id": traj_id})]
+
+
+def _render_status_stats(session: Any) -> str | None:
+    """What PostgreSQL's planner believes of ``trajectories.render_status`` (None: no stats)."""
+    stmt = sa.text(
+        "SELECT most_common_vals::text FROM pg_stats WHERE schemaname = current_schema()"
+        " AND tablename = 'trajectories' AND attname = 'render_status'"
+    )
+    found = session.execute(stmt).scalar()
+    return None if found is None else str(found)
+
+
+@pytest.fixture
+def pg_settings(tmp_path: Path) -> Iterator[Settings]:
+    """Settings on a private, migrated PostgreSQL schema (its planner statistics its own)."""
+    (base,) = require_env(PG_ENV)
+    with migrated_pg_schema(base, "render_stats") as url:
+        yield Settings(database_url=url, data_dir=tmp_path / "data", seed=0)
+
+
+@pytest.mark.postgres
+def test_the_last_render_of_a_batch_refreshes_the_planner_s_statistics(
+    pg_settings: Settings,
+) -> None:
+    app = build_app(pg_settings)
+    dispatcher = app.state.dispatcher
+    assert isinstance(dispatcher, InlineDispatcher)
+    render = dispatcher.jobs["recouple.render_trajectory"]
+    dispatcher.jobs = {"recouple.render_trajectory": lambda trajectory_id: None}  # held back
+    with TestClient(app) as client:
+        admin = admin_token(app)
+        project = create_project(client, admin, simulator="metaworld:push")
+        rng = np.random.default_rng(4)
+        ids = _upload(client, admin, project["id"], [_states_traj(rng) for _ in range(3)])
+        factory = app.state.sessionmaker
+        with factory() as session, session.begin():
+            # What a pair creation's ANALYZE records while the videos are still rendering.
+            session.execute(sa.text("ANALYZE trajectories"))
+            assert _render_status_stats(session) == "{pending}"
+        render(trajectory_id=ids[0])
+        with factory() as session:
+            assert _render_status_stats(session) == "{pending}"  # two still pending
+        render(trajectory_id=ids[1])
+        render(trajectory_id=ids[2])
+        with factory() as session:
+            assert _render_status_stats(session) == "{ready}"
 
 
 def test_encode_pads_odd_sizes_and_rejects_bad_frames(tmp_path: Path) -> None:
