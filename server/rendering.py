@@ -141,12 +141,14 @@ def refresh_statistics_when_rendered(factory: sessionmaker[Session], project_id:
     Pairs are usually made right after an upload, while the videos are still rendering, and
     that creation's ``ANALYZE`` (:func:`server.annotation.repository.refresh_statistics`) then
     records every trajectory as pending. The planner, believing no segment servable, built the
-    lease's candidate scan around that filter, read every open pair and sorted them: 1.36 ms
-    a lease at 2,000 open pairs, the most expensive statement of a label (pg_stat_statements;
-    0.34 ms with fresh statistics, which read ``ix_queries_serving`` in order and stop at the
-    first servable pair). Autovacuum never corrects it: a project's trajectories are far fewer
-    than its analyse threshold (50 changed rows). Run after this render's own commit, so the
-    last render of a batch to commit always sees none pending; SQLite needs nothing.
+    lease's candidate scan around that filter, read every open pair and sorted them: 0.88-0.97
+    ms a lease at 6,000 open pairs and 20 annotators, the most expensive statement of a label
+    (pg_stat_statements), against 0.09-0.11 ms with fresh statistics, which read
+    ``ix_queries_serving`` in order and stop at the first servable pair
+    (results/annotation/README.md). Autovacuum never corrects it: a project's trajectories are
+    far fewer than its analyse threshold (50 changed rows). Run after this render's own
+    commit, so the last render of a batch to commit always sees none pending; SQLite needs
+    nothing.
     """
     with factory() as session, session.begin():
         if session.get_bind().dialect.name != "postgresql":
