@@ -73,7 +73,15 @@ def refresh_statistics(session: Session) -> None:
     not depend on statistics, so nothing is done there.
     """
     if session.get_bind().dialect.name == "postgresql":
-        session.execute(sa.text("ANALYZE queries, segments, annotations, trajectories"))
+        # Not an empty annotations table: statistics saying "empty" made the plans that the
+        # first labels cache (psycopg prepares a statement after five runs) scan the whole
+        # table for each candidate's room as it grew, until autovacuum came; never analysed,
+        # the planner assumes a table of some size and uses its indexes. At 20 annotators on
+        # a fresh database: the candidate scan 0.84-0.88 against 0.08 ms, the progress count
+        # 0.54-0.57 against 0.14 ms (results/annotation/README.md).
+        answered = session.execute(select(Annotation.id).limit(1)).first() is not None
+        tables = ["queries", "segments", "trajectories"] + (["annotations"] if answered else [])
+        session.execute(sa.text(f"ANALYZE {', '.join(tables)}"))
 
 
 def set_required_annotations(session: Session, query: Query, required: int) -> None:

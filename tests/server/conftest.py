@@ -78,6 +78,15 @@ def database_url(
 
 
 @pytest.fixture
+def pg_settings(tmp_path: Path) -> Iterator[Settings]:
+    """Settings on a private, migrated PostgreSQL schema of this test alone (its planner
+    statistics its own)."""
+    (base,) = require_env(PG_ENV)
+    with migrated_pg_schema(base, "alone") as url:
+        yield Settings(database_url=url, data_dir=tmp_path / "data", seed=0)
+
+
+@pytest.fixture
 def clean_db(database_url: str) -> Iterator[str]:
     """The database, emptied after the test."""
     yield database_url

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import uuid
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +17,8 @@ from server.config import Settings
 from server.db.models import Project, RenderStatus, Trajectory
 from server.rendering import requeue_pending, video_path
 from server.video import count_frames, encode_mp4
-from tests.server.conftest import PG_ENV, InlineDispatcher, build_app, migrated_pg_schema
+from tests.server.conftest import InlineDispatcher, build_app
 from tests.server.factories import admin_token, auth, create_project, make_pairs, next_query
-from tests.services import require_env
 
 
 def _states_traj(rng: np.random.Generator, steps: int = 10) -> dict[str, Any]:
@@ -140,14 +138,6 @@ def _render_status_stats(session: Any) -> str | None:
     )
     found = session.execute(stmt).scalar()
     return None if found is None else str(found)
-
-
-@pytest.fixture
-def pg_settings(tmp_path: Path) -> Iterator[Settings]:
-    """Settings on a private, migrated PostgreSQL schema (its planner statistics its own)."""
-    (base,) = require_env(PG_ENV)
-    with migrated_pg_schema(base, "render_stats") as url:
-        yield Settings(database_url=url, data_dir=tmp_path / "data", seed=0)
 
 
 @pytest.mark.postgres
