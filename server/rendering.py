@@ -131,7 +131,9 @@ def render_trajectory(
         else:
             traj.render_status, traj.render_error = RenderStatus.FAILED, error
         project_id = traj.project_id
-    refresh_statistics_when_rendered(factory, project_id)
+        postgresql = session.get_bind().dialect.name == "postgresql"
+    if postgresql:  # SQLite's plans need no statistics: no second transaction there
+        refresh_statistics_when_rendered(factory, project_id)
     return outcome
 
 
@@ -147,12 +149,9 @@ def refresh_statistics_when_rendered(factory: sessionmaker[Session], project_id:
     ``ix_queries_serving`` in order and stop at the first servable pair
     (results/annotation/README.md). Autovacuum never corrects it: a project's trajectories are
     far fewer than its analyse threshold (50 changed rows). Run after this render's own
-    commit, so the last render of a batch to commit always sees none pending; SQLite needs
-    nothing.
+    commit, so the last render of a batch to commit always sees none pending. PostgreSQL only.
     """
     with factory() as session, session.begin():
-        if session.get_bind().dialect.name != "postgresql":
-            return
         pending = sa.select(Trajectory.id).where(
             Trajectory.project_id == project_id, Trajectory.render_status == RenderStatus.PENDING
         )
