@@ -228,8 +228,11 @@ class ByKey(Loader[M]):
         super().__init__(model, statement)
 
     def get(self, session: Session, ident: Any) -> M | None:
-        """The object with primary key ``ident``, or None."""
+        """The object with primary key ``ident``, or None.
+
+        Loaded means every column loaded: a relationship never loaded (a ``Query``'s
+        segments) does not send the statement again, as it did for every lease's query."""
         known = session.identity_map.get(self.mapper.identity_key_from_primary_key([ident]))
-        if known is not None and not sa.inspect(known).unloaded:
+        if known is not None and sa.inspect(known).unloaded.isdisjoint(self.keys):
             return cast(M, known)
         return self.first(session, {"id": ident})

@@ -85,6 +85,28 @@ def test_an_object_already_in_the_session_is_returned_with_its_changes(
         assert project.name == "changed, not flushed"
 
 
+def test_a_loaded_object_with_unloaded_relationships_needs_no_statement(
+    client: TestClient, app: FastAPI, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A query's segments are relationships never loaded: the serving path's second read of
+    the query it had just locked came from the identity map, not the database."""
+    _labelled(client, app)
+    loader = ByKey(Query)
+    with app.state.sessionmaker() as session:
+        key = session.scalars(sa.select(Query.id)).first()
+        query = loader.get(session, key)
+        assert query is not None and "segment_a" in sa.inspect(query).unloaded
+
+        def refuse(*args: Any) -> None:
+            raise AssertionError("a statement for an object already loaded")
+
+        monkeypatch.setattr(loader, "first", refuse)
+        assert loader.get(session, key) is query
+        session.expire(query, ["priority"])  # an expired column is read again
+        monkeypatch.undo()
+        assert loader.get(session, key) is query and query.priority is not None
+
+
 def test_pending_objects_are_flushed_before_a_load(client: TestClient, app: FastAPI) -> None:
     project_id, _ = _labelled(client, app)
     with app.state.sessionmaker() as session:
