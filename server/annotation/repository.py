@@ -183,28 +183,6 @@ def _run(session: Session, statement: Any, params: dict[str, Any]) -> Rows:
 _PREPARED: dict[int, Prepared] = {}
 
 
-_MINE = sa.case((Annotation.annotator_id == _ANNOTATOR_ID, 1), else_=0)
-_ROOM_FOR = (
-    select(
-        Query.required_annotations
-        - func.coalesce(func.sum(sa.case((_active(_NOW), 1), else_=0)), 0),
-        func.sum(_MINE),
-    )
-    .select_from(Query)
-    .outerjoin(Annotation, Annotation.query_id == Query.id)
-    .where(Query.id == _QUERY_ID)
-    .group_by(Query.id)
-)
-
-
-def room_for(session: Session, query_id: uuid.UUID, annotator_id: uuid.UUID, now: datetime) -> bool:
-    """Whether the query still needs this annotator: below its quota of active assignments
-    and never served to it (one statement; the caller holds the query's row lock)."""
-    params = {"query_id": query_id, "annotator_id": annotator_id, "now": now}
-    room, mine = _run(session, _ROOM_FOR, params).one()
-    return bool(room > 0 and not mine)
-
-
 def segment_ready(
     segment_id: sa.ColumnElement[uuid.UUID] | Mapped[uuid.UUID],
 ) -> sa.ColumnElement[bool]:
@@ -304,9 +282,28 @@ def outstanding_assignment(
     return _OUTSTANDING.first(session, params)
 
 
-_INSERT_ASSIGNMENT = sa.insert(Annotation).values(
-    {c.name: sa.bindparam(c.name, type_=c.type) for c in Annotation.__table__.columns}
-)
+_LEASE_VALUES = {c.name: sa.bindparam(c.name, type_=c.type) for c in Annotation.__table__.columns}
+_INSERT_ASSIGNMENT = sa.insert(Annotation).values(_LEASE_VALUES)
+
+
+def _insert_if_room() -> sa.Insert:
+    """The lease's ``INSERT``, made only while the query needs this annotator: below its quota
+    of active assignments and never served to it (what the serving path re-checks under the
+    row lock, in the same statement)."""
+    held = select(func.count()).where(
+        Annotation.query_id == _LEASE_VALUES["query_id"], _active(_LEASE_VALUES["shown_at"])
+    )
+    required = select(Query.required_annotations).where(Query.id == _LEASE_VALUES["query_id"])
+    mine = sa.exists().where(
+        Annotation.query_id == _LEASE_VALUES["query_id"],
+        Annotation.annotator_id == _LEASE_VALUES["annotator_id"],
+    )
+    room = required.scalar_subquery() - held.scalar_subquery() > 0
+    values = select(*_LEASE_VALUES.values()).where(room, ~mine)
+    return sa.insert(Annotation).from_select(list(_LEASE_VALUES), values).returning(Annotation.id)
+
+
+_INSERT_IF_ROOM = _insert_if_room()
 ASSIGNMENT_DEFAULTS: dict[str, Any] = {
     "choice": None,
     "rationale": "",
@@ -318,11 +315,22 @@ ASSIGNMENT_DEFAULTS: dict[str, Any] = {
 object attached by :func:`insert_assignment` holds what the row holds."""
 
 
-def insert_assignment(session: Session, **lease: Any) -> Annotation:
+def insert_assignment(
+    session: Session, *, if_room: bool = False, **lease: Any
+) -> Annotation | None:
     """Insert a new assignment (unanswered) with one Core statement and return it attached to
-    the session as persistent, as if loaded: no flush, no second INSERT."""
+    the session as persistent, as if loaded: no flush, no second INSERT.
+
+    With ``if_room``, only while the query still needs this annotator (below its quota of
+    active assignments counted at ``shown_at``, and never served to it), else None: the check
+    a concurrent lease may have changed since the candidate scan, in the same round trip.
+    """
     values = {"id": uuid.uuid4(), **ASSIGNMENT_DEFAULTS, **lease}
-    _run(session, _INSERT_ASSIGNMENT, values)
+    if if_room:
+        if _run(session, _INSERT_IF_ROOM, values).first() is None:
+            return None
+    else:
+        _run(session, _INSERT_ASSIGNMENT, values)
     assignment = Annotation(**values)
     make_transient_to_detached(assignment)
     session.add(assignment)

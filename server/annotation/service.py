@@ -159,13 +159,9 @@ def next_query(
             return None
         for query in candidates:
             tried.append(query.id)
-            if serialised or _has_room(session, query, annotator, now):
-                return _lease(session, query, annotator, now, lease, rng)
-
-
-def _has_room(session: Session, query: Query, annotator: Annotator, now: datetime) -> bool:
-    """Re-check, under the row lock, that the query still needs this annotator."""
-    return repo.room_for(session, query.id, annotator.id, now)
+            assignment = _lease(session, query, annotator, now, lease, rng, not serialised)
+            if assignment is not None:
+                return assignment
 
 
 def _lease(
@@ -175,22 +171,27 @@ def _lease(
     now: datetime,
     lease: timedelta,
     rng: random.Random,
-) -> Annotation:
+    if_room: bool,
+) -> Annotation | None:
     """A new assignment with a coin-flip for which segment is shown on the left.
 
     Inserted with one Core statement (:func:`repo.insert_assignment`), then attached to the
     session as the row it wrote: the ORM's flush of one new object cost several times the
-    INSERT.
+    INSERT. With ``if_room`` the statement re-checks, under the row lock, that the query still
+    needs this annotator (None when it does not), in the same round trip as the insert.
     """
     order = PresentedOrder.AB if rng.random() < 0.5 else PresentedOrder.BA
     assignment = repo.insert_assignment(
         session,
+        if_room=if_room,
         query_id=query.id,
         annotator_id=annotator.id,
         presented_order=order,
         shown_at=now,
         lease_until=now + lease,
     )
+    if assignment is None:
+        return None
     # Held, so the session's weak identity map keeps it loaded (no history: nothing to flush).
     set_committed_value(assignment, "query", query)
     asks = int(query.required_annotations > 0)  # a candidate has room, so it does

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import random
 import uuid
-from datetime import timedelta
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +16,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
+from server.annotation import repository as repo
 from server.annotation import service
 from server.annotation.service import PAIR_CHUNK
 from server.db import session as db_session
@@ -395,6 +396,48 @@ def test_a_lease_commits_without_waiting_for_the_disk_and_an_answer_waits(
     else:  # PostgreSQL: the lease without waiting for its WAL flush, the answer durably
         assert (lease_levels, answer_levels) == (["off"], ["on"])
         assert synced == []
+
+
+def test_a_lease_is_inserted_only_while_its_query_needs_the_annotator(
+    client: TestClient, app: FastAPI
+) -> None:
+    """The serving path's insert re-checks the quota and "never served to you" in the same
+    statement (``repository.insert_assignment(if_room=True)``): what a lease committed after
+    the candidate scan changes. Unexpired leases and answers count; expired leases do not."""
+    admin, project_id, first = labelling_setup(
+        client, app, n_traj=2, n_pairs=1, required_annotations=3
+    )
+    for name in ("b", "c", "d"):
+        create_annotator_token(client, admin, project_id, name=name)
+    query_id = uuid.UUID(next_query(client, first, project_id)["query"]["query_id"])
+    pid = uuid.UUID(project_id)
+    now = utcnow()
+
+    def lease(session: Session, who: Annotator, at: datetime) -> Annotation | None:
+        values = {"presented_order": PresentedOrder.AB, "shown_at": at}
+        return repo.insert_assignment(
+            session,
+            if_room=True,
+            query_id=query_id,
+            annotator_id=who.id,
+            lease_until=at + timedelta(minutes=5),
+            **values,
+        )
+
+    with unit_of_work(app.state.sessionmaker, app.state.dispatcher) as session:
+        found = session.scalars(sa.select(Annotator).where(Annotator.project_id == pid))
+        people = {a.name: a for a in found}
+        holder = people["ann"]  # labelling_setup's annotator
+        assert lease(session, holder, now) is None  # served to it already
+        assert lease(session, people["b"], now) is not None
+        assert lease(session, people["c"], now) is not None
+        assert lease(session, people["d"], now) is None  # three active: the quota is full
+        later = now + timedelta(hours=1)  # every lease expired: room again
+        assert lease(session, people["d"], later) is not None
+        assert lease(session, holder, later) is None  # still served to it once
+    with app.state.sessionmaker() as session:
+        held = session.scalars(sa.select(Annotation).where(Annotation.query_id == query_id))
+        assert sorted(a.annotator_id == holder.id for a in held) == [False, False, False, True]
 
 
 def test_a_new_leases_object_holds_what_its_row_holds(client: TestClient, app: FastAPI) -> None:
