@@ -47,6 +47,7 @@ from server.deps import (
 from server.fields import NO_NUL
 from server.projects.examples import shown_side
 from server.projects.service import get_project
+from server.quality.checks import project_for_lease
 
 router = APIRouter(tags=["annotation"])
 
@@ -100,10 +101,10 @@ def lease_work(
     fast path's, :mod:`server.annotation.fast_path`)."""
 
     def work(session: Session, caller: Annotator) -> NextQuery:
-        project = get_project(session, project_id, caller)
-        now = utcnow()
+        project, quality = project_for_lease(session, project_id, caller)
+        now, exclude = utcnow(), body.exclude
         lease = timedelta(seconds=settings.lease_seconds)
-        assignment = service.next_query(session, project, caller, body.exclude, now, lease, rng)
+        assignment = service.next_query(session, project, caller, exclude, now, lease, rng, quality)
         answered, open_ = repo.annotator_progress(session, project.id, caller.id, now)
         progress = Progress(answered=answered, open=open_)
         if assignment is None:

@@ -35,6 +35,7 @@ from server.db.models import (
 )
 from server.errors import Conflict, InvalidInput, NotFound
 from server.quality.checks import serve_check
+from server.quality.schemas import QualitySettings
 
 LOCK_BATCH = 5
 PAIR_CHUNK = 500  # pairs per write transaction of a large pair creation
@@ -131,8 +132,10 @@ def next_query(
     now: datetime,
     lease: timedelta,
     rng: random.Random,
+    quality: QualitySettings | None = None,
 ) -> Annotation | None:
-    """The annotator's next assignment: an outstanding one, a quality check, or a new lease.
+    """The annotator's next assignment: an outstanding one, a quality check (at the
+    project's ``quality`` settings, read when not given), or a new lease.
 
     A new lease randomises which segment is shown on the left and records it. The quota is
     re-counted after the row lock is taken, because the candidate scan may have read before a
@@ -141,7 +144,7 @@ def next_query(
     held = repo.outstanding_assignment(session, annotator.id, now, exclude)
     if held is not None:
         return held
-    check = serve_check(session, project, annotator, now, lease, rng)
+    check = serve_check(session, project, annotator, now, lease, rng, quality)
     if check is not None:
         return check
     # SQLite runs one write transaction at a time, and this one began before the scan: its

@@ -43,7 +43,12 @@ _PROJECT = ByKey(Project)  # Session.get, without the ORM's per-call cost
 
 def get_project(session: Session, project_id: uuid.UUID, caller: Annotator) -> Project:
     """The project, if the caller may see it; 404 otherwise (no existence leak)."""
-    project = _PROJECT.get(session, project_id)
+    return visible_project(_PROJECT.get(session, project_id), project_id, caller)
+
+
+def visible_project(project: Project | None, project_id: uuid.UUID, caller: Annotator) -> Project:
+    """``project`` (read by ``project_id``), if it exists and the caller may see it; 404
+    otherwise, the same answer for both (no existence leak)."""
     if project is None or (caller.role is not Role.ADMIN and caller.project_id != project_id):
         raise NotFound(f"project_id: no project {project_id}")
     return project

@@ -21,6 +21,7 @@ from server.db.models import Annotation, Annotator, PresentedOrder, Project, Que
 from server.db.quality_models import GoldPair, GoldSource, ProjectQuality, RepeatCheck
 from server.errors import InvalidInput
 from server.projects.examples import is_example
+from server.projects.service import visible_project
 from server.quality import repository as repo
 from server.quality.schemas import (
     GOLD_ANSWERS,
@@ -42,6 +43,23 @@ def read_settings(session: Session, project_id: uuid.UUID) -> QualitySettings:
     return QualitySettings(
         gold_rate=row.gold_rate, repeat_rate=row.repeat_rate, exclude_flagged=row.exclude_flagged
     )
+
+
+def project_for_lease(
+    session: Session, project_id: uuid.UUID, caller: Annotator
+) -> tuple[Project, QualitySettings]:
+    """The project (404 as :func:`~server.projects.service.get_project`) and its quality
+    settings, read in one statement for :func:`serve_check`."""
+    found = repo.project_and_quality(session, project_id)
+    project = visible_project(found[0] if found else None, project_id, caller)
+    stored = found[1] if found else None
+    if stored is None:
+        return project, QualitySettings()
+    gold_rate, repeat_rate, exclude_flagged = stored
+    config = QualitySettings.model_construct(  # stored values, validated when written
+        gold_rate=gold_rate, repeat_rate=repeat_rate, exclude_flagged=exclude_flagged
+    )
+    return project, config
 
 
 def write_settings(session: Session, project_id: uuid.UUID, body: QualitySettings) -> None:
@@ -84,9 +102,12 @@ def serve_check(
     now: datetime,
     lease: timedelta,
     rng: random.Random,
+    config: QualitySettings | None = None,
 ) -> Annotation | None:
-    """A gold pair or a repeat at the project's rates, or None for a regular query."""
-    config = read_settings(session, project.id)
+    """A gold pair or a repeat at the project's rates (``config``, read when not given), or
+    None for a regular query."""
+    if config is None:
+        config = read_settings(session, project.id)
     if not config.gold_rate and not config.repeat_rate:
         return None
     # The coin first, then only the pool it landed on is read: most leases read neither.

@@ -14,11 +14,12 @@ from server.db.models import (
     Annotator,
     Choice,
     GuidelineExample,
+    Project,
     Query,
     RenderStatus,
     Trajectory,
 )
-from server.db.prepared import ByKey
+from server.db.prepared import ByKey, Loader, columns_of
 from server.db.quality_models import GoldPair, ProjectQuality, RepeatCheck
 
 LABELLED = (Choice.LEFT, Choice.RIGHT, Choice.EQUAL)
@@ -54,6 +55,33 @@ _QUALITY = ByKey(ProjectQuality)  # read on every lease
 def quality_settings(session: Session, project_id: uuid.UUID) -> ProjectQuality | None:
     """The project's stored quality settings, if any were set."""
     return _QUALITY.get(session, project_id)
+
+
+_PROJECT_AND_QUALITY = Loader(
+    Project,
+    sa.select(
+        *columns_of(Project),
+        ProjectQuality.gold_rate,
+        ProjectQuality.repeat_rate,
+        ProjectQuality.exclude_flagged,
+    )
+    .outerjoin(ProjectQuality, ProjectQuality.project_id == Project.id)
+    .where(Project.id == sa.bindparam("project_id", type_=Project.id.type)),
+)
+
+
+def project_and_quality(
+    session: Session, project_id: uuid.UUID
+) -> tuple[Project, tuple[float, float, bool] | None] | None:
+    """The project and its stored (gold rate, repeat rate, exclude flagged), None where never
+    set, in one statement (a lease reads both: one round trip fewer on PostgreSQL)."""
+    rows = _PROJECT_AND_QUALITY.rows(session, {"project_id": project_id})
+    if not rows:
+        return None
+    project, gold_rate, repeat_rate, exclude_flagged = rows[0]
+    if gold_rate is None:
+        return project, None
+    return project, (gold_rate, repeat_rate, bool(exclude_flagged))
 
 
 def gold_pairs(session: Session, project_id: uuid.UUID) -> list[GoldPair]:

@@ -176,3 +176,29 @@ def test_rows_read_as_results(client: TestClient, app: FastAPI) -> None:
         with pytest.raises(sa.exc.NoResultFound):
             none.run(connection, {}).one()
         assert none.run(connection, {}).first() is None
+
+
+def test_the_lease_reads_the_project_and_its_quality_settings_as_the_two_reads_do(
+    client: TestClient, app: FastAPI
+) -> None:
+    from server.errors import NotFound
+    from server.projects.service import get_project
+    from server.quality.checks import project_for_lease, read_settings
+
+    project_id, _ = _labelled(client, app)  # quality settings stored
+    admin, bare_id, token = labelling_setup(client, app)  # never set: the defaults
+    with app.state.sessionmaker() as session:
+        annotator = session.scalars(sa.select(Annotator).where(Annotator.role == Role.ADMIN)).first()
+        assert annotator is not None
+        for pid in (uuid.UUID(project_id), uuid.UUID(bare_id)):
+            project, config = project_for_lease(session, pid, annotator)
+            assert project is get_project(session, pid, annotator)
+            assert config == read_settings(session, pid)
+        assert project_for_lease(session, uuid.UUID(project_id), annotator)[1].gold_rate == 0.1
+        own = session.scalars(
+            sa.select(Annotator).where(Annotator.project_id == uuid.UUID(bare_id))
+        ).one()
+        with pytest.raises(NotFound, match="project_id"):  # another project's: as if missing
+            project_for_lease(session, uuid.UUID(project_id), own)
+        with pytest.raises(NotFound, match="project_id"):
+            project_for_lease(session, uuid.uuid4(), annotator)
