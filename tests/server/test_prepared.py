@@ -16,6 +16,9 @@ from server.db.base import utcnow
 from server.db.models import Annotation, Annotator, Project, Query, Role, Segment
 from server.db.prepared import ByKey, Loader, Prepared, columns_of
 from server.db.quality_models import ProjectQuality
+from server.errors import NotFound
+from server.projects.service import get_project
+from server.quality.checks import project_for_lease, read_settings
 from tests.server.factories import auth, labelling_setup, next_query
 
 
@@ -181,14 +184,11 @@ def test_rows_read_as_results(client: TestClient, app: FastAPI) -> None:
 def test_the_lease_reads_the_project_and_its_quality_settings_as_the_two_reads_do(
     client: TestClient, app: FastAPI
 ) -> None:
-    from server.errors import NotFound
-    from server.projects.service import get_project
-    from server.quality.checks import project_for_lease, read_settings
-
     project_id, _ = _labelled(client, app)  # quality settings stored
-    admin, bare_id, token = labelling_setup(client, app)  # never set: the defaults
+    _, bare_id, _ = labelling_setup(client, app)  # never set: the defaults
     with app.state.sessionmaker() as session:
-        annotator = session.scalars(sa.select(Annotator).where(Annotator.role == Role.ADMIN)).first()
+        admins = sa.select(Annotator).where(Annotator.role == Role.ADMIN)
+        annotator = session.scalars(admins).first()
         assert annotator is not None
         for pid in (uuid.UUID(project_id), uuid.UUID(bare_id)):
             project, config = project_for_lease(session, pid, annotator)
