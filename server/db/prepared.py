@@ -93,7 +93,9 @@ class _Plan:
         return {name: value for (name, *_), value in zip(self.params, out, strict=True)}
 
     def result(self, dialect: sa.Dialect, cursor: Any) -> Rows:
-        if cursor.description is None:
+        # Known from the statement: psycopg builds the description's column objects anew at
+        # every read (a fifth of this layer's own CPU), so it is read once, for the processors.
+        if not self.column_types:
             return Rows([])
         if self.processors is None:
             self.processors = [
@@ -175,7 +177,7 @@ class Loader(Generic[M]):
 
     def __init__(self, model: type[M], statement: Any) -> None:
         mapper = sa.inspect(model)
-        self.model, self.mapper = model, mapper
+        self.model, self.mapper, self.manager = model, mapper, mapper.class_manager
         self.keys = [attribute.key for attribute in mapper.column_attrs]
         columns = columns_of(model)
         self.pk = [columns.index(column) for column in mapper.primary_key]
@@ -208,10 +210,13 @@ class Loader(Generic[M]):
                 if name in unloaded:
                     set_committed_value(known, name, value)
             return cast(M, known)
-        obj = self.model(**dict(zip(self.keys, values, strict=True)))
+        # The state's dict filled as the ORM's loading fills it, not through the constructor's
+        # instrumented attribute events (half of an object's attach time).
+        obj = self.manager.new_instance()
+        sa.inspect(obj).dict.update(zip(self.keys, values, strict=True))
         make_transient_to_detached(obj)
         session.add(obj)
-        return obj
+        return cast(M, obj)
 
 
 class ByKey(Loader[M]):
