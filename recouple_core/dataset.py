@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from recouple_core.files import save_npz
 from recouple_core.segments import SegmentArray
 
 FORMAT_VERSION = 1
@@ -206,24 +207,21 @@ class PreferenceData:
 
     # Files ------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
-        """Write the dataset as a compressed ``.npz`` file and return its path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        """Write the dataset as a compressed ``.npz`` file, whole (:mod:`recouple_core.files`),
+        and return its path."""
         meta = {"format_version": FORMAT_VERSION, **dict(self.meta)}
-        with path.open("wb") as fh:
-            np.savez_compressed(
-                fh,
-                **_observation_arrays(self.obs_a, self.obs_b),
-                act_a=self.act_a,
-                act_b=self.act_b,
-                label=self.label,
-                task_id=self.task_id,
-                task_texts=np.asarray(self.task_texts, dtype=str),
-                task_names=np.asarray(self.task_names, dtype=str),
-                rationale=self.rationale,
-                meta=np.asarray(json.dumps(meta, default=str)),
-            )
-        return path
+        return save_npz(
+            path,
+            **_observation_arrays(self.obs_a, self.obs_b),
+            act_a=self.act_a,
+            act_b=self.act_b,
+            label=self.label,
+            task_id=self.task_id,
+            task_texts=np.asarray(self.task_texts, dtype=str),
+            task_names=np.asarray(self.task_names, dtype=str),
+            rationale=self.rationale,
+            meta=np.asarray(json.dumps(meta, default=str)),
+        )
 
 
 def load_preferences(path: str | Path) -> PreferenceData:

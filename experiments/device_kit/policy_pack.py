@@ -39,20 +39,12 @@ from experiments.paper.policy_table import (
 )
 from experiments.paper.tables import BUDGETS, MULTI_TASK_METHODS, TableContext
 from recouple_core.encoders.language import LanguageEncoder
+from recouple_core.files import save_npz
 from recouple_core.offline.transitions import TransitionData
 
 POLICY_KIT_FILE = "policy-kit.json"
 POLICY_FORMAT = 1
 TABLE = "policy-maniskill"
-
-
-def _save_npz(path: Path, **arrays: Any) -> None:
-    """``numpy.savez_compressed`` written beside ``path`` and renamed into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    with tmp.open("wb") as fh:
-        np.savez_compressed(fh, **arrays)
-    tmp.rename(path)
 
 
 def episode_states(data: TransitionData) -> np.ndarray:
@@ -85,7 +77,7 @@ def save_play(path: Path, data: TransitionData) -> None:
     """
     states = episode_states(data)
     n, steps = states.shape[0], states.shape[1] - 1
-    _save_npz(
+    save_npz(
         path,
         states=states,
         actions=data.actions.reshape(n, steps, data.act_dim),
@@ -128,7 +120,7 @@ def _reward_entry(
 ) -> dict[str, Any]:
     """Write one reward vector; its kit-relative file and the reward's diagnostics."""
     name = f"rewards/{task}-{method}.npz"
-    _save_npz(out_dir / name, rewards=data.rewards, meta=np.asarray(json.dumps(dict(meta))))
+    save_npz(out_dir / name, rewards=data.rewards, meta=np.asarray(json.dumps(dict(meta))))
     return {"rewards": name, "diagnostics": reward_diagnostics(data)}
 
 

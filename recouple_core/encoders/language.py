@@ -31,6 +31,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import torch
 
+from recouple_core.files import save_npz
+
 MINILM_ID = "sentence-transformers/all-MiniLM-L6-v2"
 
 
@@ -265,16 +267,12 @@ class PrecomputedEncoder:
 def save_embeddings(path: str | Path, encoder: LanguageEncoder, texts: Sequence[str]) -> Path:
     """Embed the distinct ``texts`` with ``encoder`` and write them for :func:`load_embeddings`."""
     distinct = sorted(set(texts))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("wb") as fh:
-        np.savez_compressed(
-            fh,
-            spec=np.asarray(encoder.spec),
-            texts=np.asarray(distinct, dtype=str),
-            vectors=encoder.encode(distinct).reshape(len(distinct), encoder.dim),
-        )
-    return path
+    return save_npz(
+        path,
+        spec=np.asarray(encoder.spec),
+        texts=np.asarray(distinct, dtype=str),
+        vectors=encoder.encode(distinct).reshape(len(distinct), encoder.dim),
+    )
 
 
 def load_embeddings(path: str | Path) -> PrecomputedEncoder:

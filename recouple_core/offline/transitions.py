@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from recouple_core.files import save_npz
+
 FORMAT_VERSION = 1
 KIND = "recouple-transitions"
 
@@ -129,23 +131,20 @@ class TransitionData:
         )
 
     def save(self, path: str | Path) -> Path:
-        """Write the dataset as a compressed ``.npz`` file and return its path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        """Write the dataset as a compressed ``.npz`` file, whole (:mod:`recouple_core.files`),
+        and return its path."""
         meta = {"kind": KIND, "format_version": FORMAT_VERSION, **dict(self.meta)}
-        with path.open("wb") as fh:
-            np.savez_compressed(
-                fh,
-                obs=self.obs,
-                actions=self.actions,
-                rewards=self.rewards,
-                next_obs=self.next_obs,
-                episode=self.episode,
-                env_rewards=self.env_rewards,
-                task_text=np.asarray(self.task_text),
-                meta=np.asarray(json.dumps(meta, default=str)),
-            )
-        return path
+        return save_npz(
+            path,
+            obs=self.obs,
+            actions=self.actions,
+            rewards=self.rewards,
+            next_obs=self.next_obs,
+            episode=self.episode,
+            env_rewards=self.env_rewards,
+            task_text=np.asarray(self.task_text),
+            meta=np.asarray(json.dumps(meta, default=str)),
+        )
 
 
 def load_transitions(path: str | Path) -> TransitionData:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import json
 import multiprocessing as mp
-import os
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
@@ -25,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from recouple_core.files import save_npz, save_text
 from recouple_core.simulators.maniskill.oracles import ScriptedOracle, make_env, rollout
 from recouple_core.simulators.provenance import installed_versions
 
@@ -260,17 +260,13 @@ def _starts(counts: Counts, group: Group) -> range:
 
 
 def _save(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
-    """Write an ``.npz`` whole or not at all (a killed run leaves no truncated chunk)."""
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("wb") as f:
-        np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
-    os.replace(tmp, path)
+    """Write an ``.npz`` whole or not at all (a killed run leaves no truncated chunk, and two
+    runs building the same chunk do not mix their writes)."""
+    save_npz(path, **arrays)
 
 
 def _write_json(path: Path, value: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(value, indent=2))
-    os.replace(tmp, path)
+    save_text(path, json.dumps(value, indent=2))
 
 
 Job = tuple[Group, tuple[int, ...], Mapping[str, Any]]

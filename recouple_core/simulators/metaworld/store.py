@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from recouple_core.files import save_npz
 from recouple_core.simulators.metaworld.episode import Episode
 from recouple_core.simulators.metaworld.tasks import task_spec
 
@@ -39,11 +40,7 @@ def save_episodes(path: Path, episodes: Sequence[Episode]) -> None:
     }
     for code in codes:
         arrays[f"feature__{code}"] = np.concatenate([ep.features[code] for ep in episodes])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("wb") as fh:
-        np.savez_compressed(fh, **arrays)
-    tmp.replace(path)
+    save_npz(path, **arrays)
 
 
 def load_episodes(path: Path, task: str) -> list[Episode]:
