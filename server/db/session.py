@@ -5,6 +5,7 @@ from __future__ import annotations
 import fcntl
 import logging
 import os
+import select
 import threading
 import weakref
 from collections.abc import Callable, Iterator
@@ -30,9 +31,13 @@ _GATE_HELD = "recouple.sqlite_gate"
 def make_engine(url: str) -> sa.Engine:
     """An engine for ``url``; SQLite gets WAL, foreign keys and serialised write transactions."""
     if not url.startswith("sqlite"):
-        engine = sa.create_engine(url, pool_size=10, max_overflow=30, pool_pre_ping=True)
-        if engine.dialect.name == "postgresql":
-            _configure_postgresql(engine)
+        parsed = sa.engine.make_url(url)
+        if parsed.get_backend_name() != "postgresql":
+            return sa.create_engine(url, pool_size=10, max_overflow=30, pool_pre_ping=True)
+        # Named in pg_stat_activity, unless the URL names it; no pre-ping (_configure_postgresql).
+        named = {} if "application_name" in parsed.query else {"application_name": APP_NAME}
+        engine = sa.create_engine(url, pool_size=10, max_overflow=30, connect_args=named)
+        _configure_postgresql(engine)
         return engine
     # No limit on overflow connections: an inline write (InlineWrite) takes the gate before
     # its connection, the other writers take theirs first, so a checkout that waited for a
@@ -119,7 +124,36 @@ def _configure_sqlite(engine: sa.Engine) -> None:
     sa.event.listen(engine, "rollback", _ending("rollback"))
 
 
+APP_NAME = "recouple"
+"""PostgreSQL's ``application_name`` for the service's connections."""
+
+
+def _closed_by_server(dbapi_connection: Any) -> bool:
+    """Whether an idle connection was closed by the server, found without a round trip.
+
+    An idle connection has nothing to read; when the server ends it (a restart, an
+    administrator's ``pg_terminate_backend``, ``idle_session_timeout``) it sends its FATAL
+    message and closes the socket, which then polls readable. Anything unread on an idle
+    connection is taken for that: at worst a sound connection is replaced.
+    """
+    if dbapi_connection.closed or dbapi_connection.broken:
+        return True
+    poller = select.poll()
+    poller.register(dbapi_connection.fileno(), select.POLLIN | select.POLLERR | select.POLLHUP)
+    return bool(poller.poll(0))
+
+
 def _configure_postgresql(engine: sa.Engine) -> None:
+    # A pooled connection the server has closed is replaced at checkout by polling its
+    # socket (_closed_by_server), instead of the pool's pre-ping, which cost every request a
+    # round trip (two a label). A connection lost without a word from the server (a network
+    # cut) fails its first statement instead, and SQLAlchemy then replaces the pool's
+    # connections.
+    @sa.event.listens_for(engine, "checkout")
+    def _on_checkout(dbapi_connection: Any, _record: Any, _proxy: Any) -> None:
+        if _closed_by_server(dbapi_connection):
+            raise sa.exc.DisconnectionError("the server closed this pooled connection")
+
     # A lease (NOT_DURABLE) commits without waiting for its WAL flush, as on SQLite: it
     # survives the server being killed, and a power cut can lose it but never an acknowledged
     # answer, since PostgreSQL flushes the log in order and an answer waits for its flush.
