@@ -311,11 +311,17 @@ def _task_order(rows: Sequence[Mapping[str, Any]]) -> list[str]:
 
 
 def _correlation_line(corr: Mapping[str, float], where: str) -> str:
+    def pair(name: str) -> str:
+        pearson, spearman = corr[f"pearson_{name}"], corr[f"spearman_{name}"]
+        if np.isnan(pearson):
+            # The reader is told why, not shown "nan".
+            return "undefined (fewer than 3 points, or success or accuracy the same in all)"
+        return f"Pearson {pearson:.3f}, Spearman {spearman:.3f}"
+
     return (
-        f"OOD reward accuracy vs success (IQL with a reward model{where}): Pearson "
-        f"{corr['pearson_runs']:.3f}, Spearman {corr['spearman_runs']:.3f} over "
-        f"{corr['n_runs']:.0f} runs; Pearson {corr['pearson_means']:.3f}, Spearman "
-        f"{corr['spearman_means']:.3f} over {corr['n_means']:.0f} method means"
+        f"OOD reward accuracy vs success (IQL with a reward model{where}): "
+        f"{pair('runs')} over {corr['n_runs']:.0f} runs; "
+        f"{pair('means')} over {corr['n_means']:.0f} method means"
     )
 
 

@@ -227,6 +227,11 @@ def test_correlations_by_hand() -> None:
     assert corr["spearman_means"] == pytest.approx(1.0)
     few = correlations(rows[:2])
     assert np.isnan(few["pearson_runs"]) and few["n_runs"] == 2
+    line = policy_table._correlation_line(corr, "")
+    assert f"Pearson {corr['pearson_runs']:.3f}" in line and "over 6 runs" in line
+    flat = correlations([{**r, "success": 0.0} for r in rows])  # every policy failed
+    line = policy_table._correlation_line(flat, "")
+    assert "nan" not in line and line.count("undefined") == 2
 
 
 def test_the_maniskill_policy_table_relabels_both_swapped_tasks_with_one_model_a_seed(
