@@ -772,7 +772,8 @@ def merge_policy_parts(out_dir: Path, *, command: str = "") -> dict[str, Path]:
 
     Rows are ordered by seed, then task, then as :data:`METHODS`; a (task, method, seed) found
     in two parts is an error. The wall time is the span from the first part's start to the last
-    part's end (parts side by side), beside the sum of the parts' own wall times.
+    part's end, with each part's own wall time, and says whether the parts ran side by side,
+    partly so, or at different times (a span longer than their sum: not compute).
     """
     files = sorted((out_dir / "parts").glob("*.json"))
     if not files:
@@ -820,9 +821,16 @@ def merge_policy_parts(out_dir: Path, *, command: str = "") -> dict[str, Path]:
         )
         partial += "."
     span = max(p["ended"] for p in parts) - min(p["started"] for p in parts)
+    total, longest = sum(p["wall_s"] for p in parts), max(p["wall_s"] for p in parts)
+    if span <= longest * 1.05:
+        how = f"{len(parts)} parts side by side (their own wall times: "
+    elif span <= total * 1.05:
+        how = f"{len(parts)} parts, not all side by side (their own wall times: "
+    else:  # gaps between them: made in different sessions, so the span is not compute
+        how = f"{len(parts)} parts made at different times (theirs, {total / 60:.1f} min in all: "
     timing = (
         f"Wall time: {span / 60:.1f} min from the first part's start to the last part's end, "
-        f"{len(parts)} parts side by side (their own wall times: "
+        + how
         + ", ".join(f"{f.stem} {p['wall_s'] / 60:.1f}" for f, p in zip(files, parts, strict=True))
         + " min)."
     )

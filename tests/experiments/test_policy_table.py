@@ -135,7 +135,9 @@ def test_the_policy_table_trains_every_method_and_reports_its_runs(
         [r[f] for f in fields] for r in rows + again
     ]
     md = merged["md"].read_text()
-    assert "3 parts side by side" in md and "Partial" not in md and "Command: `merged`" in md
+    # run one after another here: not reported as side by side
+    assert "3 parts" in md and "3 parts side by side" not in md
+    assert "Partial" not in md and "Command: `merged`" in md
 
 
 def test_a_merge_names_what_is_missing_and_refuses_duplicates(tmp_path: Path) -> None:
@@ -175,6 +177,13 @@ def test_a_merge_names_what_is_missing_and_refuses_duplicates(tmp_path: Path) ->
         "Partial: missing iql-bt-multi seed 0, iql-recouple-ec seed 0, iql-recouple-ic seed 0" in md
     )
     assert "unfinished parts b.json" in md and "Wall time: 1.0 min" in md
+    assert "2 parts side by side" in md  # both ran over the same minute
+    later = json.loads((tmp_path / "parts" / "b.json").read_text())
+    later.update(started=7200.0, ended=7260.0)  # another session's
+    (tmp_path / "parts" / "b.json").write_text(json.dumps(later))
+    md = merge_policy_parts(tmp_path)["md"].read_text()
+    assert "Wall time: 121.0 min" in md and "2 parts made at different times" in md
+    assert "2.0 min in all" in md
     assert "2 of `recouple bench paper --only-seed S --methods M --out o`" in md
     part("c.json", [("bc", 0)])
     with pytest.raises(ValueError, match="two parts"):
