@@ -102,9 +102,11 @@ def lease_work(
 
     def work(session: Session, caller: Annotator) -> NextQuery:
         project, quality = project_for_lease(session, project_id, caller)
-        now, exclude = utcnow(), body.exclude
+        now = utcnow()
         lease = timedelta(seconds=settings.lease_seconds)
-        assignment = service.next_query(session, project, caller, exclude, now, lease, rng, quality)
+        assignment = service.next_query(
+            session, project, caller, body.exclude, now, lease, rng, quality
+        )
         answered, open_ = repo.annotator_progress(session, project.id, caller.id, now)
         progress = Progress(answered=answered, open=open_)
         if assignment is None:

@@ -38,11 +38,8 @@ REPEAT_GAP = 5
 def read_settings(session: Session, project_id: uuid.UUID) -> QualitySettings:
     """The project's quality settings (the defaults when never set)."""
     row = repo.quality_settings(session, project_id)
-    if row is None:
-        return QualitySettings()
-    return QualitySettings(
-        gold_rate=row.gold_rate, repeat_rate=row.repeat_rate, exclude_flagged=row.exclude_flagged
-    )
+    stored = None if row is None else (row.gold_rate, row.repeat_rate, row.exclude_flagged)
+    return _settings(stored)
 
 
 def project_for_lease(
@@ -50,16 +47,18 @@ def project_for_lease(
 ) -> tuple[Project, QualitySettings]:
     """The project (404 as :func:`~server.projects.service.get_project`) and its quality
     settings, read in one statement for :func:`serve_check`."""
-    found = repo.project_and_quality(session, project_id)
-    project = visible_project(found[0] if found else None, project_id, caller)
-    stored = found[1] if found else None
+    project, stored = repo.project_and_quality(session, project_id) or (None, None)
+    return visible_project(project, project_id, caller), _settings(stored)
+
+
+def _settings(stored: tuple[float, float, bool] | None) -> QualitySettings:
+    """Stored (gold rate, repeat rate, exclude flagged) as settings; the defaults for None."""
     if stored is None:
-        return project, QualitySettings()
+        return QualitySettings()
     gold_rate, repeat_rate, exclude_flagged = stored
-    config = QualitySettings.model_construct(  # stored values, validated when written
+    return QualitySettings(
         gold_rate=gold_rate, repeat_rate=repeat_rate, exclude_flagged=exclude_flagged
     )
-    return project, config
 
 
 def write_settings(session: Session, project_id: uuid.UUID, body: QualitySettings) -> None:
