@@ -182,7 +182,12 @@ async def as_caller(
     session's entry and exit, the token, the route). The caller (from :func:`get_caller_id`,
     which already answered 401 for a bad token) is loaded in the unit of work, and the commit
     comes before the response, as with ``SessionDep``. ``durable``: see
-    :func:`server.db.session.unit_of_work`."""
+    :func:`server.db.session.unit_of_work`.
+
+    A ``work`` with a ``prefetch(session, caller_id)`` method has it run first, in the same
+    unit of work, before the caller is looked up: it may read the caller together with what
+    the work needs in one statement, which leaves the caller in the session for the lookup
+    (the lease does: :class:`server.annotation.router.LeaseWork`)."""
 
     return await run_in_threadpool(run_as_caller, request.app.state, caller_id, work, durable)
 
@@ -196,6 +201,9 @@ def run_as_caller(
     """:func:`as_caller`'s unit of work, on the calling thread (``state``: the app's)."""
     units = unit_of_work(state.sessionmaker, state.dispatcher, durable=durable)
     with units as session:
+        prefetch = getattr(work, "prefetch", None)
+        if prefetch is not None:
+            prefetch(session, caller_id)
         caller = _ANNOTATOR.get(session, caller_id)
         if caller is None:  # removed since its token was last seen
             raise Unauthorized("unknown token")

@@ -254,7 +254,9 @@ def lock_candidates(
     return _CANDIDATES[skip_locked].all(session, params)
 
 
-def _outstanding(selected: Sequence[Any], excluding: bool) -> sa.Select[Any]:
+def outstanding_select(selected: Sequence[Any], excluding: bool) -> sa.Select[Any]:
+    """The annotator's oldest unanswered, unexpired assignment (binds ``annotator_id``,
+    ``now`` and, ``excluding``, ``exclude``)."""
     return (
         select(*selected)
         .where(
@@ -268,8 +270,8 @@ def _outstanding(selected: Sequence[Any], excluding: bool) -> sa.Select[Any]:
     )
 
 
-_OUTSTANDING = Loader(Annotation, _outstanding(columns_of(Annotation), False))
-_OUTSTANDING_EXCLUDING = _outstanding([Annotation], True)
+_OUTSTANDING = Loader(Annotation, outstanding_select(columns_of(Annotation), False))
+_OUTSTANDING_EXCLUDING = outstanding_select([Annotation], True)
 
 
 def outstanding_assignment(
@@ -665,11 +667,11 @@ def _in_project(project_id: uuid.UUID | sa.BindParameter[uuid.UUID]) -> sa.Colum
     )
 
 
-def _progress_statement() -> sa.Select[Any]:
-    """:func:`annotator_progress` in one statement: the caller's counts (:class:`AnnotatorCount`:
-    answered, served pairs that ask for labels, those of them filled by answers), the leases it
-    holds, the project's two counts, and the pairs closed by live leases, never served to the
-    caller."""
+def _progress_columns() -> list[sa.ScalarSelect[Any]]:
+    """:func:`annotator_progress` as one statement's columns: the caller's counts
+    (:class:`AnnotatorCount`: answered, served pairs that ask for labels, those of them filled
+    by answers), the leases it holds, the project's two counts, and the pairs closed by live
+    leases, never served to the caller."""
     in_project = sa.and_(Query.id == Annotation.query_id, Query.project_id == _PROJECT_ID)
     mine = sa.and_(
         AnnotatorCount.annotator_id == _ANNOTATOR_ID, AnnotatorCount.project_id == _PROJECT_ID
@@ -717,7 +719,7 @@ def _progress_statement() -> sa.Select[Any]:
     )
     by_leases = select(func.count()).select_from(leases).where(~sa.exists(served_to_me))
     of_project = Project.id == _PROJECT_ID
-    return select(
+    return [
         counts[0],
         holding,
         counts[1],
@@ -727,10 +729,18 @@ def _progress_statement() -> sa.Select[Any]:
         .where(FullPairCount.project_id == _PROJECT_ID)
         .scalar_subquery(),
         by_leases.scalar_subquery(),
-    )
+    ]
 
 
-_PROGRESS = _progress_statement()
+_PROGRESS = select(*_progress_columns())
+# A lease's progress and its two served segments, one round trip: each segment's row carries
+# the progress columns (evaluated once, uncorrelated to it).
+_PROGRESS_AND_SEGMENTS = Loader(
+    Segment,
+    select(*columns_of(Segment), *_progress_columns()).where(
+        Segment.id.in_([sa.bindparam(k, type_=Segment.id.type) for k in ("a", "b")])
+    ),
+)
 
 
 def annotator_progress(
@@ -749,7 +759,31 @@ def annotator_progress(
     closed.
     """
     params = {"project_id": project_id, "annotator_id": annotator_id, "now": now}
-    row = _run(session, _PROGRESS, params).one()
+    return _progress(session, project_id, annotator_id, _run(session, _PROGRESS, params).one())
+
+
+def progress_and_segments(
+    session: Session,
+    project_id: uuid.UUID,
+    annotator_id: uuid.UUID,
+    now: datetime,
+    segment_ids: tuple[uuid.UUID, uuid.UUID],
+) -> tuple[tuple[int, int], dict[uuid.UUID, Segment]]:
+    """:func:`annotator_progress` and :func:`segments_by_id` of a pair's two, in one
+    statement."""
+    a, b = segment_ids
+    params = {"project_id": project_id, "annotator_id": annotator_id, "now": now, "a": a, "b": b}
+    rows = _PROGRESS_AND_SEGMENTS.rows(session, params)
+    if not rows:
+        raise sa.exc.NoResultFound(f"no segments {a}, {b}")
+    progress = _progress(session, project_id, annotator_id, rows[0][1:])
+    return progress, {row[0].id: row[0] for row in rows}
+
+
+def _progress(
+    session: Session, project_id: uuid.UUID, annotator_id: uuid.UUID, row: Sequence[Any]
+) -> tuple[int, int]:
+    """:func:`annotator_progress` from its statement's columns."""
     answered, holding, served, served_full, labelled, full, by_leases = (int(v or 0) for v in row)
     # This transaction's own changes to the counts, written only when it commits.
     mine = session.info.get(_PENDING_COUNTS, {}).get((annotator_id, project_id), (0, 0, 0))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import random
 import uuid
 from collections.abc import Callable
-from datetime import timedelta
+from datetime import datetime, timedelta
 
 from fastapi import APIRouter, Query, Request, Response
 from sqlalchemy.orm import Session
@@ -32,7 +32,8 @@ from server.annotation.schemas import (
 )
 from server.config import Settings
 from server.db.base import utcnow
-from server.db.models import Annotation, Annotator, Project
+from server.db.models import Annotation, Annotator, Project, Segment
+from server.db.models import Query as QueryRow
 from server.deps import (
     CallerIdDep,
     CurrentAnnotator,
@@ -48,6 +49,7 @@ from server.fields import NO_NUL
 from server.projects.examples import shown_side
 from server.projects.service import get_project
 from server.quality.checks import project_for_lease
+from server.quality.repository import LeaseStart, lease_start
 
 router = APIRouter(tags=["annotation"])
 
@@ -96,37 +98,71 @@ LEASE_IS_DURABLE = False
 
 def lease_work(
     project_id: uuid.UUID, body: NextQueryRequest, settings: Settings, rng: random.Random
-) -> Callable[[Session, Annotator], NextQuery]:
+) -> LeaseWork:
     """What ``POST /projects/{id}/queries/next`` does in its unit of work (the route's and the
     fast path's, :mod:`server.annotation.fast_path`)."""
+    return LeaseWork(project_id, body, settings, rng)
 
-    def work(session: Session, caller: Annotator) -> NextQuery:
-        project, quality = project_for_lease(session, project_id, caller)
+
+class LeaseWork:
+    """A lease's unit of work: :meth:`prefetch` reads the caller, the project, its quality
+    settings and the caller's outstanding assignment in one statement
+    (:func:`server.quality.repository.lease_start`), before :func:`server.deps.run_as_caller`
+    looks the caller up (then found in the session); the call does the rest."""
+
+    def __init__(
+        self, project_id: uuid.UUID, body: NextQueryRequest, settings: Settings, rng: random.Random
+    ) -> None:
+        self.project_id, self.body, self.settings, self.rng = project_id, body, settings, rng
+        self._start: tuple[datetime, LeaseStart] | None = None
+
+    def prefetch(self, session: Session, caller_id: uuid.UUID) -> None:
+        """The lease's first read (the outstanding assignment too, unless some are excluded)."""
         now = utcnow()
-        lease = timedelta(seconds=settings.lease_seconds)
+        outstanding = not self.body.exclude
+        start = lease_start(session, self.project_id, caller_id, now, outstanding=outstanding)
+        self._start = now, start
+
+    def __call__(self, session: Session, caller: Annotator) -> NextQuery:
+        if self._start is None or self._start[1].caller is not caller:
+            self.prefetch(session, caller.id)  # not prefetched in this session
+        assert self._start is not None
+        now, start = self._start
+        project, quality = project_for_lease(start, self.project_id, caller)
+        lease = timedelta(seconds=self.settings.lease_seconds)
+        held = start.outstanding if start.read_outstanding else service.UNREAD
         assignment = service.next_query(
-            session, project, caller, body.exclude, now, lease, rng, quality
+            session, project, caller, self.body.exclude, now, lease, self.rng, quality, held
         )
-        answered, open_ = repo.annotator_progress(session, project.id, caller.id, now)
-        progress = Progress(answered=answered, open=open_)
         if assignment is None:
+            answered, open_ = repo.annotator_progress(session, project.id, caller.id, now)
+            progress = Progress(answered=answered, open=open_)
             reason = (
                 "no open queries" if open_ == 0 else "open queries are waiting for their videos"
             )
             return NextQuery(query=None, progress=progress, reason=reason)
-        served = _served(session, project, assignment, settings.video_fps)
-        return NextQuery(query=served, progress=progress)
-
-    return work
+        query = repo.query_by_id(session, assignment.query_id)
+        (answered, open_), segments = repo.progress_and_segments(
+            session, project.id, caller.id, now, (query.segment_a_id, query.segment_b_id)
+        )
+        shown = service.shown_order(assignment, query, segments)
+        served = _served(project, assignment, query, shown, self.settings.video_fps)
+        return NextQuery(query=served, progress=Progress(answered=answered, open=open_))
 
 
 def _json(content: str, status_code: int = 200) -> Response:
     return Response(content, status_code=status_code, media_type="application/json")
 
 
-def _served(session: Session, project: Project, assignment: Annotation, fps: int) -> ServedQuery:
-    """The assignment's query as its annotator sees it (sides in the order it was shown)."""
-    query, left, right = service.shown_segments(session, assignment)
+def _served(
+    project: Project,
+    assignment: Annotation,
+    query: QueryRow,
+    shown: tuple[Segment, Segment],
+    fps: int,
+) -> ServedQuery:
+    """The assignment's query as its annotator sees it (``shown``: its left and right sides)."""
+    left, right = shown
     return ServedQuery(
         query_id=query.id,
         task_text=project.task_text,
@@ -154,7 +190,8 @@ def recent_answers(
     for a in repo.revisable_answers(session, project.id, caller.id, now, limit):
         assert a.choice is not None and a.answered_at is not None  # answered ones only
         until = a.lease_until if a.lease_until > now or a.id != last else None
-        served = _served(session, project, a, settings.video_fps)
+        query, *shown = service.shown_segments(session, a)
+        served = _served(project, a, query, (shown[0], shown[1]), settings.video_fps)
         items.append(
             RecentAnswer(
                 query=served,

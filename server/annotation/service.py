@@ -43,6 +43,14 @@ ANALYZE_AFTER_PAIRS = 1000  # a creation this large refreshes the planner statis
 UnitsOfWork = Callable[[], AbstractContextManager[Session]]
 
 
+class Unread:
+    """The type of :data:`UNREAD`."""
+
+
+UNREAD = Unread()
+"""Not read yet (:func:`next_query`'s ``outstanding``), where None means "none"."""
+
+
 def propose_pairs(
     session: Session, project: Project, body: PairsCreate, scorer: PoolScorer | None = None
 ) -> list[PairProposal]:
@@ -133,15 +141,24 @@ def next_query(
     lease: timedelta,
     rng: random.Random,
     quality: QualitySettings | None = None,
+    outstanding: Annotation | Unread | None = UNREAD,
 ) -> Annotation | None:
     """The annotator's next assignment: an outstanding one, a quality check (at the
     project's ``quality`` settings, read when not given), or a new lease.
+
+    ``outstanding``: the annotator's outstanding assignment not in ``exclude``, where the
+    caller read it already (:func:`server.quality.repository.lease_start`); :data:`UNREAD`
+    reads it here.
 
     A new lease randomises which segment is shown on the left and records it. The quota is
     re-counted after the row lock is taken, because the candidate scan may have read before a
     concurrent lease committed.
     """
-    held = repo.outstanding_assignment(session, annotator.id, now, exclude)
+    held = (
+        repo.outstanding_assignment(session, annotator.id, now, exclude)
+        if isinstance(outstanding, Unread)
+        else outstanding
+    )
     if held is not None:
         return held
     check = serve_check(session, project, annotator, now, lease, rng, quality)
@@ -206,10 +223,17 @@ def shown_segments(session: Session, assignment: Annotation) -> tuple[Query, Seg
     """The query and its (left, right) segments in the order this annotator sees them."""
     query = repo.query_by_id(session, assignment.query_id)
     segments = repo.segments_by_id(session, [query.segment_a_id, query.segment_b_id])
+    return query, *shown_order(assignment, query, segments)
+
+
+def shown_order(
+    assignment: Annotation, query: Query, segments: dict[uuid.UUID, Segment]
+) -> tuple[Segment, Segment]:
+    """The query's (left, right) segments, of ``segments`` by id, as this annotator sees them."""
     seg_a, seg_b = segments[query.segment_a_id], segments[query.segment_b_id]
     if assignment.presented_order is PresentedOrder.AB:
-        return query, seg_a, seg_b
-    return query, seg_b, seg_a
+        return seg_a, seg_b
+    return seg_b, seg_a
 
 
 def submit_annotation(

@@ -159,6 +159,35 @@ def columns_of(model: type[Any]) -> list[sa.ColumnElement[Any]]:
     return [attribute.columns[0] for attribute in sa.inspect(model).column_attrs]
 
 
+class _Attach(Generic[M]):
+    """Attaches one mapped class's objects, from its :func:`columns_of` values, to a session
+    as if the ORM had loaded them."""
+
+    def __init__(self, model: type[M]) -> None:
+        mapper = sa.inspect(model)
+        self.mapper, self.manager = mapper, mapper.class_manager
+        self.keys = [attribute.key for attribute in mapper.column_attrs]
+        columns = columns_of(model)
+        self.pk = [columns.index(column) for column in mapper.primary_key]
+
+    def __call__(self, session: Session, values: Sequence[Any]) -> M:
+        key = self.mapper.identity_key_from_primary_key([values[i] for i in self.pk])
+        known = session.identity_map.get(key)
+        if known is not None:
+            unloaded = sa.inspect(known).unloaded
+            for name, value in zip(self.keys, values, strict=True):
+                if name in unloaded:
+                    set_committed_value(known, name, value)
+            return cast(M, known)
+        # The state's dict filled as the ORM's loading fills it, not through the constructor's
+        # instrumented attribute events (half of an object's attach time).
+        obj = self.manager.new_instance()
+        sa.inspect(obj).dict.update(zip(self.keys, values, strict=True))
+        make_transient_to_detached(obj)
+        session.add(obj)
+        return cast(M, obj)
+
+
 class Loader(Generic[M]):
     """Objects of one mapped class read by a prebuilt statement, attached as if the ORM had
     loaded them.
@@ -176,11 +205,9 @@ class Loader(Generic[M]):
     """
 
     def __init__(self, model: type[M], statement: Any) -> None:
-        mapper = sa.inspect(model)
-        self.model, self.mapper, self.manager = model, mapper, mapper.class_manager
-        self.keys = [attribute.key for attribute in mapper.column_attrs]
-        columns = columns_of(model)
-        self.pk = [columns.index(column) for column in mapper.primary_key]
+        self.model = model
+        self._attach = _Attach(model)
+        self.mapper, self.keys = self._attach.mapper, self._attach.keys
         self.prepared = Prepared(statement)
 
     def rows(self, session: Session, params: Mapping[str, Any]) -> list[tuple[Any, ...]]:
@@ -201,22 +228,37 @@ class Loader(Generic[M]):
         found = self.all(session, params)
         return found[0] if found else None
 
-    def _attach(self, session: Session, values: tuple[Any, ...]) -> M:
-        key = self.mapper.identity_key_from_primary_key([values[i] for i in self.pk])
-        known = session.identity_map.get(key)
-        if known is not None:
-            unloaded = sa.inspect(known).unloaded
-            for name, value in zip(self.keys, values, strict=True):
-                if name in unloaded:
-                    set_committed_value(known, name, value)
-            return cast(M, known)
-        # The state's dict filled as the ORM's loading fills it, not through the constructor's
-        # instrumented attribute events (half of an object's attach time).
-        obj = self.manager.new_instance()
-        sa.inspect(obj).dict.update(zip(self.keys, values, strict=True))
-        make_transient_to_detached(obj)
-        session.add(obj)
-        return cast(M, obj)
+
+class Joined:
+    """Objects of several mapped classes read by one prebuilt statement, each attached as
+    :class:`Loader` attaches its one class: one round trip where each class took its own.
+
+    The statement selects :func:`columns_of` each class in turn, then any further columns. A
+    class whose primary key comes back NULL (an outer join that found nothing) is None in
+    the row.
+
+    Args:
+        models: The mapped classes, in the statement's order.
+        statement: Their columns first; values as bound parameters.
+    """
+
+    def __init__(self, models: Sequence[type[Any]], statement: Any) -> None:
+        self._parts = [_Attach(model) for model in models]
+        self.prepared = Prepared(statement)
+
+    def rows(self, session: Session, params: Mapping[str, Any]) -> list[tuple[Any, ...]]:
+        """``(object or None, …, *further columns)`` for each row."""
+        session.flush()
+        out = []
+        for row in self.prepared.run(session.connection(), params).rows:
+            objects, start = [], 0
+            for part in self._parts:
+                values = row[start : start + len(part.keys)]
+                start += len(part.keys)
+                missing = all(values[i] is None for i in part.pk)
+                objects.append(None if missing else part(session, values))
+            out.append((*objects, *row[start:]))
+        return out
 
 
 class ByKey(Loader[M]):

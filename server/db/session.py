@@ -77,7 +77,7 @@ def _configure_sqlite(engine: sa.Engine) -> None:
         # transaction, the driver's 5 (SQLAlchemy leaves pysqlite's transactions to us).
         options = conn.get_execution_options()
         if options.get(READ_ONLY):
-            _begin(conn, "BEGIN")  # WAL readers need neither the lock nor the gate
+            _on_driver(conn, "BEGIN")  # WAL readers need neither the lock nor the gate
             return
         inline = getattr(_INLINE, "write", None)
         if inline is not None and inline.gate is gate:
@@ -86,7 +86,7 @@ def _configure_sqlite(engine: sa.Engine) -> None:
             raise TimeoutError("the SQLite database stayed busy; try again")
         conn.info[_GATE_HELD] = True
         try:
-            _begin(conn, "BEGIN IMMEDIATE")
+            _on_driver(conn, "BEGIN IMMEDIATE")
         except BaseException:
             _release(conn)
             raise
@@ -157,13 +157,22 @@ def _configure_postgresql(engine: sa.Engine) -> None:
     # A lease (NOT_DURABLE) commits without waiting for its WAL flush, as on SQLite: it
     # survives the server being killed, and a power cut can lose it but never an acknowledged
     # answer, since PostgreSQL flushes the log in order and an answer waits for its flush.
-    @sa.event.listens_for(engine, "begin")
-    def _on_begin(conn: sa.Connection) -> None:
-        if conn.get_execution_options().get(NOT_DURABLE):
-            _begin(conn, "SET LOCAL synchronous_commit TO OFF")
+    # The setting is read when the transaction commits, so it goes with the COMMIT, in one
+    # simple-protocol query (a round trip a lease fewer than a SET LOCAL after BEGIN). As for
+    # SQLite, SQLAlchemy fires this before it commits, and the driver's own commit that
+    # follows finds no transaction open.
+    @sa.event.listens_for(engine, "commit")
+    def _on_commit(conn: sa.Connection) -> None:
+        if not conn.get_execution_options().get(NOT_DURABLE):
+            return
+        if _dbapi(conn).info.transaction_status == _PG_IN_TRANSACTION:
+            _on_driver(conn, "SET LOCAL synchronous_commit TO OFF; COMMIT")
 
 
-def _begin(conn: sa.Connection, sql: str) -> None:
+_PG_IN_TRANSACTION = 2  # libpq's PQTRANS_INTRANS: idle inside a transaction block
+
+
+def _on_driver(conn: sa.Connection, sql: str) -> None:
     """``sql`` on the DB-API connection; a driver error raised as SQLAlchemy raises it."""
     dbapi_error = conn.dialect.loaded_dbapi.Error
     try:

@@ -43,15 +43,14 @@ def read_settings(session: Session, project_id: uuid.UUID) -> QualitySettings:
 
 
 def project_for_lease(
-    session: Session, project_id: uuid.UUID, caller: Annotator
+    start: repo.LeaseStart, project_id: uuid.UUID, caller: Annotator
 ) -> tuple[Project, QualitySettings]:
     """The project (404 as :func:`~server.projects.service.get_project`) and its quality
-    settings, read in one statement for :func:`serve_check`."""
-    project, stored = repo.project_and_quality(session, project_id) or (None, None)
-    return visible_project(project, project_id, caller), _settings(stored)
+    settings, from the lease's first read (:func:`repo.lease_start`), for :func:`serve_check`."""
+    return visible_project(start.project, project_id, caller), _settings(start.quality)
 
 
-def _settings(stored: tuple[float, float, bool] | None) -> QualitySettings:
+def _settings(stored: repo.StoredQuality | None) -> QualitySettings:
     """Stored (gold rate, repeat rate, exclude flagged) as settings; the defaults for None."""
     if stored is None:
         return QualitySettings()

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import uuid
 from dataclasses import dataclass
+from datetime import datetime
 
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from server.annotation.repository import segment_ready
+from server.annotation.repository import outstanding_select, segment_ready
 from server.db.models import (
     Annotation,
     Annotator,
@@ -19,7 +20,7 @@ from server.db.models import (
     RenderStatus,
     Trajectory,
 )
-from server.db.prepared import ByKey, Loader, columns_of
+from server.db.prepared import ByKey, Joined, columns_of
 from server.db.quality_models import GoldPair, ProjectQuality, RepeatCheck
 
 LABELLED = (Choice.LEFT, Choice.RIGHT, Choice.EQUAL)
@@ -57,31 +58,70 @@ def quality_settings(session: Session, project_id: uuid.UUID) -> ProjectQuality 
     return _QUALITY.get(session, project_id)
 
 
-_PROJECT_AND_QUALITY = Loader(
-    Project,
-    sa.select(
-        *columns_of(Project),
-        ProjectQuality.gold_rate,
-        ProjectQuality.repeat_rate,
-        ProjectQuality.exclude_flagged,
+StoredQuality = tuple[float, float, bool]
+"""A project's stored (gold rate, repeat rate, exclude flagged)."""
+
+
+def _lease_start(outstanding: bool) -> Joined:
+    """The caller, the project (by id, whoever the caller is), its stored quality settings
+    and, with ``outstanding``, the caller's oldest outstanding assignment: one row, or none
+    when the caller does not exist."""
+    models = [Annotator, Project, *([Annotation] if outstanding else [])]
+    project_id = sa.bindparam("project_id", type_=Project.id.type)
+    statement = (
+        sa.select(
+            *(column for model in models for column in columns_of(model)),
+            ProjectQuality.gold_rate,
+            ProjectQuality.repeat_rate,
+            ProjectQuality.exclude_flagged,
+        )
+        .select_from(Annotator)
+        .outerjoin(Project, Project.id == project_id)
+        .outerjoin(ProjectQuality, ProjectQuality.project_id == Project.id)
     )
-    .outerjoin(ProjectQuality, ProjectQuality.project_id == Project.id)
-    .where(Project.id == sa.bindparam("project_id", type_=Project.id.type)),
-)
+    if outstanding:
+        # Its own FROM (not correlated to the joined annotations): a primary-key lookup.
+        held = outstanding_select([Annotation.id], False).correlate(None).scalar_subquery()
+        statement = statement.outerjoin(Annotation, Annotation.id == held)
+    caller_id = sa.bindparam("annotator_id", type_=Annotator.id.type)
+    return Joined(models, statement.where(Annotator.id == caller_id))
 
 
-def project_and_quality(
-    session: Session, project_id: uuid.UUID
-) -> tuple[Project, tuple[float, float, bool] | None] | None:
-    """The project and its stored (gold rate, repeat rate, exclude flagged), None where never
-    set, in one statement (a lease reads both: one round trip fewer on PostgreSQL)."""
-    rows = _PROJECT_AND_QUALITY.rows(session, {"project_id": project_id})
+# By whether the outstanding assignment is read too (not when the caller excludes some: the
+# statement would take a list parameter, which a prepared statement cannot).
+_LEASE_START = {True: _lease_start(True), False: _lease_start(False)}
+
+
+@dataclass(frozen=True)
+class LeaseStart:
+    """What a lease reads first, in one round trip (:func:`lease_start`)."""
+
+    caller: Annotator | None
+    project: Project | None
+    quality: StoredQuality | None  # None: never set
+    outstanding: Annotation | None
+    read_outstanding: bool  # False: ``outstanding`` was not read
+
+
+def lease_start(
+    session: Session,
+    project_id: uuid.UUID,
+    caller_id: uuid.UUID,
+    now: datetime,
+    *,
+    outstanding: bool = True,
+) -> LeaseStart:
+    """The caller, the project, its stored quality settings and (``outstanding``) the caller's
+    outstanding assignment at ``now``, in one statement; each is attached to the session as
+    if loaded on its own, so a later ``ByKey.get`` of the caller sends nothing. A lease read
+    them in four round trips."""
+    params = {"project_id": project_id, "annotator_id": caller_id, "now": now}
+    rows = _LEASE_START[outstanding].rows(session, params)
     if not rows:
-        return None
-    project, gold_rate, repeat_rate, exclude_flagged = rows[0]
-    if gold_rate is None:
-        return project, None
-    return project, (gold_rate, repeat_rate, bool(exclude_flagged))
+        return LeaseStart(None, None, None, None, outstanding)
+    caller, project, *held, gold_rate, repeat_rate, exclude_flagged = rows[0]
+    quality = None if gold_rate is None else (gold_rate, repeat_rate, bool(exclude_flagged))
+    return LeaseStart(caller, project, quality, held[0] if held else None, outstanding)
 
 
 def gold_pairs(session: Session, project_id: uuid.UUID) -> list[GoldPair]:

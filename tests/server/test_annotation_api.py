@@ -362,29 +362,38 @@ def test_a_lease_commits_without_waiting_for_the_disk_and_an_answer_waits(
     """On SQLite every commit skips SQLite's own fsync (``synchronous`` NORMAL); the answer's
     unit of work syncs the write-ahead log before the response, the lease's does not
     (``WalSync``; unit_of_work's docstring). PostgreSQL commits the lease with
-    ``synchronous_commit`` off and the answer durably."""
+    ``synchronous_commit`` off, set in the COMMIT's own query, and the answer durably."""
     _, project_id, token = labelling_setup(client, app, n_pairs=2)
     levels: list[object] = []
     sqlite = database_url.startswith("sqlite")
-    ask = "PRAGMA synchronous" if sqlite else "SHOW synchronous_commit"
     synced: list[str] = []
-    real = db_session._fsync
+    real, real_driver = db_session._fsync, db_session._on_driver
+    ends: list[str] = []  # PostgreSQL: each write transaction's commit, as the driver ran it
 
     def spy(path: str, *, fallback: str) -> None:
         synced.append(path)
         real(path, fallback=fallback)
 
-    def record(connection: sa.Connection) -> None:
-        if not connection.get_execution_options().get(READ_ONLY):
-            levels.append(connection.exec_driver_sql(ask).scalar_one())
+    def driver(connection: sa.Connection, sql: str) -> None:
+        ends.append(sql)
+        real_driver(connection, sql)
+
+    def record(connection: sa.Connection) -> None:  # before the service's own commit event
+        if connection.get_execution_options().get(READ_ONLY):
+            return
+        if sqlite:
+            levels.append(connection.exec_driver_sql("PRAGMA synchronous").scalar_one())
+        elif not connection.get_execution_options().get(db_session.NOT_DURABLE):
+            ends.append("COMMIT")  # the driver's own, with the session's setting
 
     monkeypatch.setattr(db_session, "_fsync", spy)
-    sa.event.listen(app.state.engine, "commit", record)
+    monkeypatch.setattr(db_session, "_on_driver", driver)
+    sa.event.listen(app.state.engine, "commit", record, insert=True)
     try:
         query = next_query(client, token, project_id)["query"]
-        lease_levels, lease_syncs = list(levels), list(synced)
+        lease_levels, lease_syncs, lease_ends = list(levels), list(synced), list(ends)
         status, _ = _submit(client, token, query["query_id"], rationale="bigger")
-        answer_levels = levels[len(lease_levels) :]
+        answer_levels, answer_ends = levels[len(lease_levels) :], ends[len(lease_ends) :]
     finally:
         sa.event.remove(app.state.engine, "commit", record)
     assert status == 201
@@ -393,9 +402,16 @@ def test_a_lease_commits_without_waiting_for_the_disk_and_an_answer_waits(
         assert lease_syncs == []
         database = Path(str(app.state.engine.url.database)).name
         assert [Path(p).name for p in synced] == [database + "-wal"]
-    else:  # PostgreSQL: the lease without waiting for its WAL flush, the answer durably
-        assert (lease_levels, answer_levels) == (["off"], ["on"])
-        assert synced == []
+        return
+    # PostgreSQL: the lease without waiting for its WAL flush, the answer durably
+    assert lease_ends == ["SET LOCAL synchronous_commit TO OFF; COMMIT"]
+    assert answer_ends == ["COMMIT"]
+    with app.state.engine.connect() as connection:
+        assert connection.exec_driver_sql("SHOW synchronous_commit").scalar_one() == "on"
+        answered = connection.exec_driver_sql(  # the lease committed: its answer is stored
+            "SELECT count(*) FROM annotations WHERE choice IS NOT NULL"
+        ).scalar_one()
+    assert answered == 1 and synced == []
 
 
 def test_a_lease_is_inserted_only_while_its_query_needs_the_annotator(

@@ -16,8 +16,10 @@ from server.db.base import utcnow
 from server.db.models import Annotation, Annotator, Project, Query, Role, Segment
 from server.db.prepared import ByKey, Loader, Prepared, columns_of
 from server.db.quality_models import ProjectQuality
+from server.db.session import READ_ONLY
 from server.errors import NotFound
-from server.projects.service import get_project
+from server.quality import checks
+from server.quality import repository as quality_repo
 from server.quality.checks import project_for_lease, read_settings
 from tests.server.factories import auth, labelling_setup, next_query
 
@@ -181,24 +183,90 @@ def test_rows_read_as_results(client: TestClient, app: FastAPI) -> None:
         assert none.run(connection, {}).first() is None
 
 
-def test_the_lease_reads_the_project_and_its_quality_settings_as_the_two_reads_do(
+def test_the_leases_first_read_gives_what_the_separate_reads_give(
     client: TestClient, app: FastAPI
 ) -> None:
-    project_id, _ = _labelled(client, app)  # quality settings stored
+    """``lease_start`` reads the caller, the project, its quality settings and the caller's
+    outstanding assignment in one statement: each as its own read gives it (in a fresh
+    session), the objects attached as the ORM's, None where missing."""
+    project_id, _ = _labelled(client, app)  # quality settings stored, a lease outstanding
     _, bare_id, _ = labelling_setup(client, app)  # never set: the defaults
-    with app.state.sessionmaker() as session:
-        admins = sa.select(Annotator).where(Annotator.role == Role.ADMIN)
-        annotator = session.scalars(admins).first()
-        assert annotator is not None
-        for pid in (uuid.UUID(project_id), uuid.UUID(bare_id)):
-            project, config = project_for_lease(session, pid, annotator)
-            assert project is get_project(session, pid, annotator)
-            assert config == read_settings(session, pid)
-        assert project_for_lease(session, uuid.UUID(project_id), annotator)[1].gold_rate == 0.1
+    now = utcnow()
+
+    def factory() -> Any:  # read-only: two at once, on SQLite too
+        return app.state.sessionmaker(execution_options={READ_ONLY: True})
+
+    def separately(pid: uuid.UUID, who: uuid.UUID) -> tuple[Any, ...]:
+        with factory() as session:
+            caller = session.get(Annotator, who)
+            project = session.get(Project, pid)
+            held = repo.outstanding_assignment(session, who, now, [])
+            return (
+                caller and _columns(caller),
+                project and _columns(project),
+                read_settings(session, pid),
+                held and _columns(held),
+            )
+
+    with factory() as session:
+        admin = session.scalars(sa.select(Annotator).where(Annotator.role == Role.ADMIN)).first()
         own = session.scalars(
-            sa.select(Annotator).where(Annotator.project_id == uuid.UUID(bare_id))
+            sa.select(Annotator).where(Annotator.project_id == uuid.UUID(project_id))
         ).one()
-        with pytest.raises(NotFound, match="project_id"):  # another project's: as if missing
-            project_for_lease(session, uuid.UUID(project_id), own)
-        with pytest.raises(NotFound, match="project_id"):
-            project_for_lease(session, uuid.uuid4(), annotator)
+        assert admin is not None
+        ids = [(admin.id, admin.role, admin.project_id), (own.id, own.role, own.project_id)]
+    held_by_someone = False
+    for pid in (uuid.UUID(project_id), uuid.UUID(bare_id), uuid.uuid4()):
+        for who, role, home in ids:
+            with factory() as session:
+                start = quality_repo.lease_start(session, pid, who, now)
+                assert start.caller is not None
+                assert start.caller is session.get(Annotator, who)  # attached: no new object
+                assert not sa.inspect(start.caller).modified
+                got = (
+                    _columns(start.caller),
+                    start.project and _columns(start.project),
+                    checks._settings(start.quality),
+                    start.outstanding and _columns(start.outstanding),
+                )
+                assert got == separately(pid, who)
+                held_by_someone |= start.outstanding is not None
+                if start.project is None or (role is not Role.ADMIN and home != pid):
+                    with pytest.raises(NotFound, match="project_id"):
+                        project_for_lease(start, pid, start.caller)
+                else:
+                    assert project_for_lease(start, pid, start.caller)[0] is start.project
+                unread = quality_repo.lease_start(session, pid, who, now, outstanding=False)
+                assert unread.outstanding is None and not unread.read_outstanding
+                assert unread.project is start.project and unread.quality == start.quality
+    assert held_by_someone  # _labelled left a lease outstanding
+    with factory() as session:
+        nobody = quality_repo.lease_start(session, uuid.UUID(project_id), uuid.uuid4(), now)
+        assert nobody == quality_repo.LeaseStart(None, None, None, None, True)
+
+
+def _columns(obj: Any) -> dict[str, Any]:
+    """A loaded object's column values."""
+    return {attr.key: getattr(obj, attr.key) for attr in sa.inspect(type(obj)).column_attrs}
+
+
+def test_a_leases_progress_and_segments_read_together_as_apart(
+    client: TestClient, app: FastAPI
+) -> None:
+    """``progress_and_segments``: the progress and the pair's two segments, one statement, as
+    ``annotator_progress`` and ``segments_by_id`` give them."""
+    project_id, _ = _labelled(client, app)
+    pid, now = uuid.UUID(project_id), utcnow()
+    with app.state.sessionmaker(execution_options={READ_ONLY: True}) as session:
+        queries = session.scalars(sa.select(Query).where(Query.project_id == pid)).all()
+        annotators = session.scalars(sa.select(Annotator)).all()
+        assert len(queries) >= 2 and len(annotators) >= 2
+        for query in queries:
+            for who in annotators:
+                ids = (query.segment_a_id, query.segment_b_id)
+                progress, segments = repo.progress_and_segments(session, pid, who.id, now, ids)
+                assert progress == repo.annotator_progress(session, pid, who.id, now)
+                assert segments == repo.segments_by_id(session, list(ids))
+                assert sorted(segments) == sorted(ids)
+        with pytest.raises(sa.exc.NoResultFound):
+            repo.progress_and_segments(session, pid, who.id, now, (uuid.uuid4(), uuid.uuid4()))
