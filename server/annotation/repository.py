@@ -16,6 +16,7 @@ from sqlalchemy.orm.attributes import set_committed_value
 from server.db.models import (
     FULL_PAIR_SHARDS,
     Annotation,
+    Annotator,
     AnnotatorCount,
     FullPairCount,
     Project,
@@ -25,7 +26,7 @@ from server.db.models import (
     Segment,
     Trajectory,
 )
-from server.db.prepared import ByKey, Loader, Prepared, Rows, columns_of
+from server.db.prepared import ByKey, Joined, Loader, Prepared, Rows, columns_of
 
 SegmentKey = tuple[uuid.UUID, int, int]  # (trajectory id, start, end)
 
@@ -362,6 +363,33 @@ def assignment_in_project(
     params = {"query_id": query_id, "annotator_id": annotator_id}
     rows = _ASSIGNMENT_IN_PROJECT.rows(session, params)
     return (rows[0][0], rows[0][1]) if rows else None
+
+
+_CALLER_AND_ASSIGNMENT = Joined(
+    [Annotator, Annotation],
+    select(*columns_of(Annotator), *columns_of(Annotation), Query.project_id)
+    .select_from(Annotator)
+    .outerjoin(
+        Annotation,
+        sa.and_(Annotation.query_id == _QUERY_ID, Annotation.annotator_id == Annotator.id),
+    )
+    .outerjoin(Query, Query.id == Annotation.query_id)
+    .where(Annotator.id == _ANNOTATOR_ID),
+)
+
+
+def caller_and_assignment(
+    session: Session, query_id: uuid.UUID, annotator_id: uuid.UUID
+) -> tuple[Annotator | None, tuple[Annotation, uuid.UUID] | None]:
+    """The annotator (None if there is none) and :func:`assignment_in_project`, in one
+    statement (an answer's first read); both attached as if loaded on their own."""
+    rows = _CALLER_AND_ASSIGNMENT.rows(
+        session, {"query_id": query_id, "annotator_id": annotator_id}
+    )
+    if not rows:
+        return None, None
+    caller, assignment, project_id = rows[0]
+    return caller, (None if assignment is None else (assignment, project_id))
 
 
 _KEY = sa.bindparam("key", type_=Annotation.idempotency_key.type)

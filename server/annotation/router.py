@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import random
 import uuid
-from collections.abc import Callable
 from datetime import datetime, timedelta
 
 from fastapi import APIRouter, Query, Request, Response
@@ -226,17 +225,33 @@ async def create_annotation(
     return _json(answer.model_dump_json(), 201 if created else 200)
 
 
-def answer_work(
-    query_id: uuid.UUID, body: AnnotationCreate
-) -> Callable[[Session, Annotator], tuple[AnnotationRead, bool]]:
+def answer_work(query_id: uuid.UUID, body: AnnotationCreate) -> AnswerWork:
     """What ``POST /queries/{id}/annotation`` does in its (durable) unit of work: the answer
     and whether this request recorded it (the route's and the fast path's)."""
+    return AnswerWork(query_id, body)
 
-    def work(session: Session, caller: Annotator) -> tuple[AnnotationRead, bool]:
-        assignment, created = service.submit_annotation(session, caller, query_id, body, utcnow())
+
+class AnswerWork:
+    """An answer's unit of work: :meth:`prefetch` reads the caller and its assignment to the
+    query in one statement (:func:`repo.caller_and_assignment`), as :class:`LeaseWork` does."""
+
+    def __init__(self, query_id: uuid.UUID, body: AnnotationCreate) -> None:
+        self.query_id, self.body = query_id, body
+        self._read: tuple[Annotator | None, tuple[Annotation, uuid.UUID] | None] | None = None
+
+    def prefetch(self, session: Session, caller_id: uuid.UUID) -> None:
+        """The answer's first read."""
+        self._read = repo.caller_and_assignment(session, self.query_id, caller_id)
+
+    def __call__(self, session: Session, caller: Annotator) -> tuple[AnnotationRead, bool]:
+        if self._read is None or self._read[0] is not caller:
+            self.prefetch(session, caller.id)  # not prefetched in this session
+        assert self._read is not None
+        served = self._read[1]
+        assignment, created = service.submit_annotation(
+            session, caller, self.query_id, self.body, utcnow(), served
+        )
         return AnnotationRead.model_validate(assignment), created
-
-    return work
 
 
 @router.put("/queries/{query_id}/annotation", response_model=AnnotationRead)

@@ -242,9 +242,17 @@ def submit_annotation(
     query_id: uuid.UUID,
     body: AnnotationCreate,
     now: datetime,
+    served: tuple[Annotation, uuid.UUID] | Unread | None = UNREAD,
 ) -> tuple[Annotation, bool]:
-    """Record the answer; returns (assignment, created). A repeat with the same key replays."""
-    found = repo.assignment_in_project(session, query_id, annotator.id)
+    """Record the answer; returns (assignment, created). A repeat with the same key replays.
+
+    ``served``: :func:`repo.assignment_in_project`, where the caller read it already
+    (:func:`repo.caller_and_assignment`); :data:`UNREAD` reads it here."""
+    found = (
+        repo.assignment_in_project(session, query_id, annotator.id)
+        if isinstance(served, Unread)
+        else served
+    )
     if found is None:
         raise NotFound(f"query_id: query {query_id} was not served to you")
     assignment, project_id = found

@@ -270,3 +270,30 @@ def test_a_leases_progress_and_segments_read_together_as_apart(
                 assert sorted(segments) == sorted(ids)
         with pytest.raises(sa.exc.NoResultFound):
             repo.progress_and_segments(session, pid, who.id, now, (uuid.uuid4(), uuid.uuid4()))
+
+
+def test_an_answers_first_read_gives_the_caller_and_its_assignment_as_apart(
+    client: TestClient, app: FastAPI
+) -> None:
+    """``caller_and_assignment``: the caller and ``assignment_in_project`` in one statement,
+    for a query served to the caller, one that was not, and an unknown caller."""
+    project_id, _ = _labelled(client, app)
+    with app.state.sessionmaker(execution_options={READ_ONLY: True}) as session:
+        pid = uuid.UUID(project_id)
+        queries = session.scalars(sa.select(Query).where(Query.project_id == pid)).all()
+        annotators = session.scalars(sa.select(Annotator)).all()
+        found = 0
+        for query in queries:
+            for who in annotators:
+                with app.state.sessionmaker(execution_options={READ_ONLY: True}) as fresh:
+                    caller, served = repo.caller_and_assignment(fresh, query.id, who.id)
+                    assert caller is fresh.get(Annotator, who.id) and caller is not None
+                    apart = repo.assignment_in_project(session, query.id, who.id)
+                    if apart is None:
+                        assert served is None
+                        continue
+                    found += 1
+                    assert served is not None and served[1] == apart[1] == pid
+                    assert _columns(served[0]) == _columns(apart[0])
+        assert found == 2  # _labelled's answer and its outstanding lease
+        assert repo.caller_and_assignment(session, queries[0].id, uuid.uuid4()) == (None, None)
