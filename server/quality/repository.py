@@ -192,20 +192,25 @@ def repeatable_answers(
     pairs (everyone was shown their answer, so a repeat tests nothing).
     """
     pool = (
-        sa.select(Annotation.id)
+        sa.select(Annotation.id.label("id"))
         .where(Annotation.annotator_id == annotator_id, Annotation.answered_at.is_not(None))
         .order_by(Annotation.answered_at.desc(), Annotation.id.desc())
         .offset(gap)
         .limit(REPEAT_POOL)
+        .subquery("pool")
     )
+    # Read from the pool (a derived table), each of its answers then by primary key. As
+    # ``id IN (pool)`` the planner was free to start from all of the annotator's answers and
+    # rescan the pool for each: with statistics older than the day's answers (autovacuum off,
+    # or not yet come), PostgreSQL's cached plan did, 224 ms a repeat at 3,000 answers.
     stmt = (
         sa.select(Annotation.id)
+        .select_from(pool)
+        .join(Annotation, Annotation.id == pool.c.id)
         .join(Query, Query.id == Annotation.query_id)
         .where(
             Query.project_id == project_id,
-            Annotation.annotator_id == annotator_id,
             Annotation.choice.in_(LABELLED),
-            Annotation.id.in_(pool.scalar_subquery()),
             ~sa.exists(
                 sa.select(RepeatCheck.query_id).where(RepeatCheck.original_id == Annotation.id)
             ),

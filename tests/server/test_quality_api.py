@@ -14,6 +14,8 @@ from scipy.stats import binom
 
 from server.db.models import Annotation, Annotator, PresentedOrder, Query, Segment, Trajectory
 from server.db.quality_models import RepeatCheck
+from server.db.session import READ_ONLY
+from server.quality import repository as quality_repo
 from tests.server.factories import (
     admin_token,
     auth,
@@ -219,3 +221,42 @@ def _segment_return(session: Any, segment_id: uuid.UUID) -> float:
     segment = session.get_one(Segment, segment_id)
     meta = session.get_one(Trajectory, segment.trajectory_id).meta
     return float(sum(meta["rewards"][segment.start : segment.end]))
+
+
+def test_a_repeat_is_drawn_from_the_answers_before_the_gap_in_a_window_of_the_pool(
+    client: TestClient, app: FastAPI, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``repeatable_answers``: of the annotator's answers newest first, those after its ``gap``
+    most recent, at most ``REPEAT_POOL`` of them, labels only (no skips), oldest first; the
+    same as a reference computed from every answer."""
+    admin, project_id, token = labelling_setup(client, app, n_traj=8, n_pairs=24)
+    body = {"gold_rate": 0.0, "repeat_rate": 0.0, "exclude_flagged": False}
+    resp = client.put(
+        f"/api/v1/projects/{project_id}/quality-settings", json=body, headers=auth(admin)
+    )
+    assert resp.status_code == 200, resp.text
+    choices = ["left", "right", "skip", "equal", "both_bad"]
+    for i in range(20):
+        _answer(
+            client,
+            token,
+            next_query(client, token, project_id)["query"]["query_id"],
+            choices[i % len(choices)],
+        )
+    monkeypatch.setattr(quality_repo, "REPEAT_POOL", 8)
+    with app.state.sessionmaker(execution_options={READ_ONLY: True}) as session:
+        who = session.scalars(sa.select(Annotator).where(Annotator.role != "admin")).one()
+        answers = session.scalars(
+            sa.select(Annotation).where(
+                Annotation.annotator_id == who.id, Annotation.answered_at.is_not(None)
+            )
+        ).all()
+        assert len(answers) == 20
+        newest_first = sorted(answers, key=lambda a: (a.answered_at, a.id), reverse=True)
+        for gap in (0, 3, 15, 20):
+            window = newest_first[gap : gap + 8]
+            labelled = [a for a in window if a.choice in quality_repo.LABELLED]
+            expected = [a.id for a in sorted(labelled, key=lambda a: (a.answered_at, a.id))]
+            got = quality_repo.repeatable_answers(session, uuid.UUID(project_id), who.id, gap)
+            assert got == expected
+            assert gap == 20 or got  # a window with labels in it finds them
