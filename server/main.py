@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import logging
 import random
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -15,7 +16,7 @@ from server.annotation.fast_path import LabelFastPath
 from server.annotation.router import router as annotation_router
 from server.body_limit import JsonBodyLimit
 from server.config import Settings, get_settings
-from server.db.session import engine_from_settings, make_sessionmaker
+from server.db.session import database_warnings, engine_from_settings, make_sessionmaker
 from server.deps import KnownTokens
 from server.errors import ERROR_RESPONSES, register_exception_handlers
 from server.export.router import router as export_router
@@ -31,12 +32,14 @@ from server.training.router import router as training_router
 from server.trajectories.router import router as trajectories_router
 
 API_PREFIX = "/api/v1"
+log = logging.getLogger(__name__)
 
 
 def create_app(
     settings: Settings | None = None, dispatcher: JobDispatcher | None = None
 ) -> FastAPI:
-    """Build the API and the annotator's page; nothing connects until the first request."""
+    """Build the API and the annotator's page; nothing connects before startup, which reads
+    the database's configuration for :func:`server.db.session.database_warnings`."""
     settings = settings or get_settings()
     engine = engine_from_settings(settings)
     factory = make_sessionmaker(engine)
@@ -48,6 +51,8 @@ def create_app(
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         freeze_startup_heap()
+        for warning in database_warnings(engine):
+            log.warning("%s", warning)
         yield
         if owned is not None:
             owned.shutdown()

@@ -124,6 +124,30 @@ def _configure_sqlite(engine: sa.Engine) -> None:
     sa.event.listen(engine, "rollback", _ending("rollback"))
 
 
+def database_warnings(engine: sa.Engine) -> list[str]:
+    """What the database's configuration will cost the service, for the startup log.
+
+    On PostgreSQL: ``autovacuum`` off. Every answer leaves a dead row version in the
+    annotations and pairs tables, and their entries in the serving indexes are stepped over
+    by every lease until a vacuum removes them: with it off, PostgreSQL's time a label grew
+    from 3.9 to 10.3 ms over 8,000 labels of one annotator (results/annotation/README.md).
+    A database that cannot be reached gives no warning here; the first request reports it.
+    """
+    if engine.dialect.name != "postgresql":
+        return []
+    try:
+        with engine.connect() as connection:
+            autovacuum = connection.exec_driver_sql("SHOW autovacuum").scalar_one()
+    except sa.exc.SQLAlchemyError:
+        return []
+    if autovacuum == "on":
+        return []
+    return [
+        "PostgreSQL's autovacuum is off: each lease gets slower as answers come in until the "
+        "annotations and queries tables are vacuumed (VACUUM them, or turn autovacuum on)"
+    ]
+
+
 APP_NAME = "recouple"
 """PostgreSQL's ``application_name`` for the service's connections."""
 
