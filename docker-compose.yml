@@ -42,6 +42,11 @@ x-app: &app
 services:
   db:
     image: postgres:16
+    # Autovacuum every 10 s instead of every minute: each answer leaves dead index entries
+    # that every lease steps over until a vacuum; at simulated annotators' rates PostgreSQL's
+    # time a label stayed at 2.3-3.1 ms over 8,000 labels, against a 3.5-7 ms sawtooth with
+    # the default (results/annotation/README.md).
+    command: ["postgres", "-c", "autovacuum_naptime=10s"]
     environment:
       POSTGRES_USER: recouple
       POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?Variable not set}
