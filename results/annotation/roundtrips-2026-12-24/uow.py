@@ -1,17 +1,23 @@
 """Per-label cost of the labelling units of work, in-process, one thread, on PostgreSQL.
 
 Seeds a project (bench/api_latency.seed), then for N labels runs the lease and the answer
-units of work as the fast path does (``run_as_caller``), and prints CPU and wall ms a label.
+units of work as the fast path does (``run_as_caller``), and prints, for each 1,000 labels and
+then for all, this process's CPU, the PostgreSQL server's processes' CPU (all of them, psutil;
+added on 2026-12-24 in the twenty-fifth session, after uow_ab.txt here was taken) and the wall
+time, in ms a label. ``TABLE_AV="..."``: storage parameters set on annotations and queries
+before the labelling (../roundtrips16-2026-12-24/vacuum_chunks.txt).
 
     python results/annotation/roundtrips-2026-12-24/uow.py postgresql+psycopg://.../benchdb 600
 """
 
+import os
 import sys
 import tempfile
 import time
 import uuid
 from pathlib import Path
 
+import psutil
 import sqlalchemy as sa
 from fastapi.testclient import TestClient
 
@@ -28,6 +34,12 @@ WARM = 30
 url, n = sys.argv[1], int(sys.argv[2])
 settings = Settings(data_dir=Path(tempfile.mkdtemp()), database_url=url)
 project_id, tokens, _ = seed(settings, n + 50, 1)
+if os.environ.get("TABLE_AV"):
+    eng = sa.create_engine(url)
+    with eng.begin() as c:
+        for t in ("annotations", "queries"):
+            c.exec_driver_sql(f"ALTER TABLE {t} SET ({os.environ['TABLE_AV']})")
+    eng.dispose()
 app = create_app(settings)
 with TestClient(app):
     state = app.state
@@ -46,8 +58,31 @@ with TestClient(app):
 
     for i in range(WARM):
         label(i)
-    cpu, wall = time.process_time(), time.perf_counter()
+
+    def server_cpu() -> float:
+        total = 0.0
+        for proc in psutil.process_iter(["name", "cpu_times"]):
+            if proc.info["name"] and proc.info["name"].startswith("postgres"):
+                times = proc.info["cpu_times"]
+                total += times.user + times.system
+        return total
+
+    pg, cpu, wall = server_cpu(), time.process_time(), time.perf_counter()
+    chunk = [server_cpu(), time.process_time(), time.perf_counter()]
     for i in range(WARM, n):
         label(i)
+        if (i - WARM + 1) % 1000 == 0:
+            now = [server_cpu(), time.process_time(), time.perf_counter()]
+            d = [b - a for a, b in zip(chunk, now, strict=True)]
+            print(
+                f"labels to {i + 1}: app CPU {d[1]:.3f} ms, PostgreSQL CPU {d[0]:.3f},"
+                f" wall {d[2]:.3f} ms a label",
+                flush=True,
+            )
+            chunk = now
     cpu, wall, k = time.process_time() - cpu, time.perf_counter() - wall, n - WARM
-    print(f"labels {k}: CPU {cpu / k * 1000:.3f} ms/label, wall {wall / k * 1000:.3f} ms/label")
+    pg = server_cpu() - pg
+    print(
+        f"labels {k}: CPU {cpu / k * 1000:.3f} ms/label, PostgreSQL CPU {pg / k * 1000:.3f},"
+        f" wall {wall / k * 1000:.3f} ms/label"
+    )
