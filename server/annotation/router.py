@@ -189,8 +189,8 @@ def recent_answers(
     for a in repo.revisable_answers(session, project.id, caller.id, now, limit):
         assert a.choice is not None and a.answered_at is not None  # answered ones only
         until = a.lease_until if a.lease_until > now or a.id != last else None
-        query, *shown = service.shown_segments(session, a)
-        served = _served(project, a, query, (shown[0], shown[1]), settings.video_fps)
+        query, left, right = service.shown_segments(session, a)
+        served = _served(project, a, query, (left, right), settings.video_fps)
         items.append(
             RecentAnswer(
                 query=served,

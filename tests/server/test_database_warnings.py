@@ -30,6 +30,6 @@ def test_startup_warns_when_postgresqls_autovacuum_is_off(
         engine.dispose()
     app = create_app(Settings(data_dir=tmp_path, database_url=database_url))
     with caplog.at_level(logging.WARNING, logger="server.main"), TestClient(app):
-        pass
+        pass  # the app's startup and shutdown only
     logged = [r.getMessage() for r in caplog.records if r.name == "server.main"]
     assert any("autovacuum is off" in m for m in logged) == expected
