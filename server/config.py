@@ -54,6 +54,18 @@ class Settings(BaseSettings):
         description="PostgreSQL: the worker threads the fast path's labelling units of work "
         "share (more threads queue for the interpreter)",
     )
+    label_leases_first: bool = Field(
+        default=True,
+        description="PostgreSQL: a waiting next-query gets the fast path's next free thread "
+        "before a waiting answer (the page sends answers from its outbox in the background)",
+    )
+    label_answer_max_wait: float = Field(
+        default=0.5,
+        gt=0,
+        le=60,
+        description="PostgreSQL, with label_leases_first: seconds after which a waiting answer "
+        "goes before the leases",
+    )
     lease_seconds: int = Field(default=600, gt=0, description="how long a served query is held")
     video_fps: int = Field(default=20, gt=0, le=120)
     render_threads: int = Field(default=1, ge=1, le=16)

@@ -27,7 +27,9 @@ Turn the path off with ``RECOUPLE_LABEL_FAST_PATH=false``.
 On SQLite the unit of work runs on the event loop's thread, with the writers' gate taken
 without waiting (:meth:`LabelFastPath._inline`; ``RECOUPLE_LABEL_INLINE_WRITES=false`` keeps
 worker threads); on PostgreSQL on one of ``RECOUPLE_LABEL_DB_THREADS`` worker threads
-(:class:`_PerLoop`).
+(:class:`_PerLoop`), a waiting next-query before a waiting answer
+(:class:`server.annotation.scheduling.LeasesFirst`; ``RECOUPLE_LABEL_LEASES_FIRST=false`` serves
+them in arrival order).
 """
 
 from __future__ import annotations
@@ -50,8 +52,10 @@ from starlette.datastructures import Headers, State
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.annotation.router import LEASE_IS_DURABLE, answer_work, lease_work
+from server.annotation.scheduling import ANSWER, LEASE, LeasesFirst
 from server.annotation.schemas import AnnotationCreate, NextQueryRequest
 from server.body_limit import read_body, replay, send_json
+from server.config import Settings
 from server.db.models import Annotator
 from server.db.session import SQLITE_GATE_TIMEOUT, InlineWrite, WalSync, WriteGate, write_gate
 from server.deps import holder_of, run_as_caller, token_of
@@ -150,7 +154,7 @@ class LabelFastPath:
                 return None
             work, durable = answer_work(target, answer), True
         try:
-            result = await self._run(caller_id, work, durable)
+            result = await self._run(LEASE if kind == "next" else ANSWER, caller_id, work, durable)
         except Exception:  # rolled back: the route does it again, and answers in its own words
             return None
         if kind == "next":
@@ -159,15 +163,27 @@ class LabelFastPath:
         return (201 if created else 200), read.model_dump_json().encode()
 
     async def _run(
-        self, caller_id: uuid.UUID, work: Callable[[Session, Annotator], Any], durable: bool
+        self,
+        kind: str,
+        caller_id: uuid.UUID,
+        work: Callable[[Session, Annotator], Any],
+        durable: bool,
     ) -> Any:
-        """The unit of work: on PostgreSQL on one of a few worker threads (:class:`_PerLoop`);
-        on SQLite on this loop's thread (:meth:`_inline`)."""
-        if self.gate is None:
+        """The unit of work (a ``kind``, :data:`~server.annotation.scheduling.LEASE` or
+        :data:`~server.annotation.scheduling.ANSWER`): on PostgreSQL on one of a few worker
+        threads, leases first (:class:`_PerLoop`); on SQLite on this loop's thread
+        (:meth:`_inline`)."""
+        if self.gate is not None:
+            return await self._inline(self.gate, caller_id, work, durable)
+        here = self._here()
+        if here.order is None:
             return await anyio.to_thread.run_sync(
-                run_as_caller, self.state, caller_id, work, durable, limiter=self._here().threads
+                run_as_caller, self.state, caller_id, work, durable, limiter=here.threads
             )
-        return await self._inline(self.gate, caller_id, work, durable)
+        async with here.order.slot(kind):
+            return await anyio.to_thread.run_sync(
+                run_as_caller, self.state, caller_id, work, durable, limiter=here.threads
+            )
 
     async def _inline(
         self,
@@ -204,7 +220,7 @@ class LabelFastPath:
         loop = asyncio.get_running_loop()
         here = self._loops.get(loop)
         if here is None:
-            here = self._loops[loop] = _PerLoop(self.state.settings.label_db_threads)
+            here = self._loops[loop] = _PerLoop(self.state.settings)
         return here
 
 
@@ -219,11 +235,20 @@ class _PerLoop:
             of CPU a label, with PostgreSQL mostly waiting on us). Measured at 20
             annotators: 1 thread 93 labels/s, 2 125, 3 151, 4 135, 6 126, 8 105, the pool's
             40 98.
+        order: Which waiting unit of work gets the next of those threads: leases before
+            answers, and answers on all but one of them
+            (:class:`server.annotation.scheduling.LeasesFirst`); None: in arrival order.
     """
 
-    def __init__(self, threads: int) -> None:
+    def __init__(self, settings: Settings) -> None:
+        threads = settings.label_db_threads
         self.writers = asyncio.Lock()
         self.threads = anyio.CapacityLimiter(threads)
+        self.order = (
+            LeasesFirst(threads, settings.label_answer_max_wait, answer_slots=max(1, threads - 1))
+            if settings.label_leases_first
+            else None
+        )
         self._syncs: LoopSyncs | None = None
 
     def syncs_for(self, log: WalSync) -> LoopSyncs:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -13,6 +15,8 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from server.annotation import fast_path
+from server.annotation.router import LeaseWork
+from server.annotation.scheduling import LeasesFirst
 from server.config import Settings
 from server.db.models import Annotation, Annotator
 from server.db.session import unit_of_work, write_gate
@@ -284,3 +288,86 @@ def test_an_unknown_token_is_looked_up_once_then_refused_by_the_route(
     resp = _post(client, f"/projects/{project_id}/queries/next", "nobody-holds-this", {})
     assert resp.status_code == 401 and "unknown token" in resp.json()["detail"]
     assert served(app) == 0 and token_digest("nobody-holds-this") not in app.state.known_tokens._ids
+
+
+def test_on_postgres_a_waiting_lease_gets_the_next_thread_before_older_answers(
+    pg_settings: Settings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two threads: answers may hold one (a second answer waits beside the free one), so a
+    lease never waits for an answer's commit; and a thread freed while an answer and a lease
+    both wait goes to the lease, though the answer came first
+    (:class:`server.annotation.scheduling.LeasesFirst`)."""
+    update = {"label_db_threads": 2, "label_answer_max_wait": 60}
+    app = build_app(pg_settings.model_copy(update=update))
+    real = fast_path.run_as_caller
+    entered: queue.Queue[tuple[str, threading.Event]] = queue.Queue()
+    opened = threading.Event()  # set once the test is over, however it ended
+
+    def held(state: Any, caller_id: Any, work: Any, durable: bool) -> Any:
+        go = threading.Event()
+        entered.put(("lease" if isinstance(work, LeaseWork) else "answer", go))
+        while not (go.wait(0.01) or opened.is_set()):
+            pass
+        return real(state, caller_id, work, durable)
+
+    def next_in() -> tuple[str, threading.Event]:
+        return entered.get(timeout=20)
+
+    def waiting(kind: str) -> Callable[[], bool]:
+        (here,) = app.state.label_fast_path._loops.values()
+        order: LeasesFirst = here.order
+        return lambda: order.waiting(kind) == 1
+
+    def until(done: Callable[[], bool]) -> None:
+        deadline = time.monotonic() + 20
+        while not done():
+            assert time.monotonic() < deadline
+            time.sleep(0.005)
+
+    with TestClient(app) as client:
+        _, project_id, token = labelling_setup(client, app, n_pairs=6)
+        leased: list[str] = []
+        for _ in range(2):
+            query = next_query(client, token, project_id, exclude=leased)["query"]
+            leased.append(query["query_id"])
+        monkeypatch.setattr(fast_path, "run_as_caller", held)
+        codes: dict[str, int] = {}
+        threads: list[threading.Thread] = []
+
+        def send(name: str, path: str, body: dict[str, Any]) -> None:
+            def post() -> None:
+                codes[name] = _post(client, path, token, body).status_code
+
+            threads.append(threading.Thread(target=post))
+            threads[-1].start()
+
+        def answer(name: str, query_id: str) -> None:
+            send(name, f"/queries/{query_id}/annotation", {"choice": "left"})
+
+        def lease(name: str) -> None:
+            send(name, f"/projects/{project_id}/queries/next", {"exclude": leased})
+
+        try:
+            answer("A1", leased[0])
+            kind, a1 = next_in()
+            assert kind == "answer"
+            answer("A2", leased[1])
+            until(lambda: waiting("answer")() or not entered.empty())
+            assert entered.empty()  # A2 waits beside the free thread, kept for leases
+            lease("L1")
+            kind, l1 = next_in()
+            assert kind == "lease"
+            lease("L2")
+            until(waiting("lease"))
+            a1.set()  # A1's thread is free: L2 gets it, though A2 came first
+            kind, l2 = next_in()
+            assert kind == "lease" and waiting("answer")()
+            l1.set()
+            l2.set()
+            kind, _ = next_in()
+            assert kind == "answer"
+        finally:
+            opened.set()
+            for t in threads:
+                t.join(20)
+    assert codes == {"A1": 201, "L1": 200, "A2": 201, "L2": 200} and served(app) == 2 + 4
