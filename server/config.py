@@ -59,6 +59,13 @@ class Settings(BaseSettings):
         description="PostgreSQL: a waiting next-query gets the fast path's next free thread "
         "before a waiting answer (the page sends answers from its outbox in the background)",
     )
+    label_answer_threads: int | None = Field(
+        default=None,
+        ge=1,
+        le=64,
+        description="PostgreSQL, with label_leases_first: how many of label_db_threads answers "
+        "may hold at once (default: half, at least one; the others are the next-queries' alone)",
+    )
     label_answer_max_wait: float = Field(
         default=0.5,
         gt=0,

@@ -236,16 +236,17 @@ class _PerLoop:
             annotators: 1 thread 93 labels/s, 2 125, 3 151, 4 135, 6 126, 8 105, the pool's
             40 98.
         order: Which waiting unit of work gets the next of those threads: leases before
-            answers, and answers on all but one of them
-            (:class:`server.annotation.scheduling.LeasesFirst`); None: in arrival order.
+            answers, and answers on at most ``label_answer_threads`` of them (half, at least
+            one: :class:`server.annotation.scheduling.LeasesFirst`); None: in arrival order.
     """
 
     def __init__(self, settings: Settings) -> None:
         threads = settings.label_db_threads
+        answers = settings.label_answer_threads or max(1, threads // 2)
         self.writers = asyncio.Lock()
         self.threads = anyio.CapacityLimiter(threads)
         self.order = (
-            LeasesFirst(threads, settings.label_answer_max_wait, answer_slots=max(1, threads - 1))
+            LeasesFirst(threads, settings.label_answer_max_wait, answer_slots=answers)
             if settings.label_leases_first
             else None
         )

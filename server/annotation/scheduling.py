@@ -117,7 +117,7 @@ class LeasesFirst:
         """Whose turn it is: the oldest lease, or the oldest answer where it may take a slot
         and either no lease waits or it has waited ``answer_max_wait``."""
         leases, answers = self._waiting[LEASE], self._waiting[ANSWER]
-        if answers and self._may_take(ANSWER):
-            if not leases or self._now() - answers[0][0] >= self.answer_max_wait:
-                return ANSWER
+        answer_due = answers and (not leases or self._now() - answers[0][0] >= self.answer_max_wait)
+        if answer_due and self._may_take(ANSWER):
+            return ANSWER
         return LEASE if leases else None
