@@ -19,7 +19,10 @@ for name in sys.argv[1:]:
         if len(p) == 8 and p[1] in ("next", "submit"):
             rows.setdefault((setting, p[0], p[1]), []).append([float(x) for x in p[3:]])
     print(name)
-    print("| setting | clients | endpoint | p50 (median) | p99 | p99, 1st left out | labels/s, mean (runs) |")
+    print(
+        "| setting | clients | endpoint | p50 (median) | p99 | p99, 1st left out"
+        " | labels/s, mean (runs) |"
+    )
     print("|---|---|---|---|---|---|---|")
     for (setting, clients, endpoint), v in rows.items():
         col = list(zip(*v, strict=True))
