@@ -41,6 +41,7 @@ import threading
 import uuid
 import weakref
 from collections.abc import Callable
+from contextlib import nullcontext
 from typing import Any, TypeVar
 
 import anyio
@@ -176,11 +177,7 @@ class LabelFastPath:
         if self.gate is not None:
             return await self._inline(self.gate, caller_id, work, durable)
         here = self._here()
-        if here.order is None:
-            return await anyio.to_thread.run_sync(
-                run_as_caller, self.state, caller_id, work, durable, limiter=here.threads
-            )
-        async with here.order.slot(kind):
+        async with nullcontext() if here.order is None else here.order.slot(kind):
             return await anyio.to_thread.run_sync(
                 run_as_caller, self.state, caller_id, work, durable, limiter=here.threads
             )
