@@ -53,7 +53,7 @@ PROFILES = {
         DataSize((40, 10, 10, 10, 500), (8, 2, 2, 2, 500), 100, 100, 25, 50),
     ),
     # The budgets and K on the full profile's data, with quick's small training: what
-    # fits our 2-core CPU for one suite in under an hour (a full round trains for minutes here).
+    # fits our 2-core CPU for one suite in under an hour (a full round took 3.5-7.5 minutes here).
     "long": Profile(
         "the issue's budgets and members (100, 200, ..., 1000 labels per task, 3 seeds, K = 5) "
         "and the full profile's data, with the quick profile's training: 150 updates, MLP "
