@@ -383,7 +383,9 @@ def plot(
         ax.set(title=suite, xlabel="labels per task", ylabel=split)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Label efficiency through the service (mean over seeds; band: min-max)")
+    # On one line beside two suites, on two beside one (it was cut off at the figure's edges).
+    sep = " " if len(suites) > 1 else "\n"
+    fig.suptitle(f"Label efficiency through the service{sep}(mean over seeds; band: min-max)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
