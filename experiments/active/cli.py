@@ -18,7 +18,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -52,17 +52,6 @@ PROFILES = {
         Training(max_updates=300, hidden=(512, 512), batch_size=256, ensemble_size=5),
         DataSize((40, 10, 10, 10, 500), (8, 2, 2, 2, 500), 100, 100, 25, 50),
     ),
-    # The budgets and K on the full profile's data, with quick's small training: what
-    # fits our 2-core CPU for one suite in under an hour (a full round took 3.5-7.5 minutes here).
-    "long": Profile(
-        "the issue's budgets and members (100, 200, ..., 1000 labels per task, 3 seeds, K = 5) "
-        "and the full profile's data, with the quick profile's training: 150 updates, MLP "
-        "128-128, batch 64",
-        tuple(range(100, 1001, 100)),
-        3,
-        Training(max_updates=150, hidden=(128, 128), batch_size=64, ensemble_size=5),
-        DataSize((40, 10, 10, 10, 500), (8, 2, 2, 2, 500), 100, 100, 25, 50),
-    ),
     # What fits a shared 2-core CPU in about an hour (results/label-efficiency/results.md).
     "quick": Profile(
         "100, 200, 300, 400 labels per task, 3 seeds; K = 3 members; 150 updates, MLP 128-128, "
@@ -82,6 +71,16 @@ PROFILES = {
         DataSize((2, 1, 1, 1, 60), (2, 1, 1, 1, 60), 20, 4, 4, 10),
     ),
 }
+
+# The budgets, seeds and K on the full profile's data, with quick's small training:
+# what fits our 2-core CPU for one suite in about an hour (a full round took 3.5-7.5 minutes).
+PROFILES["long"] = replace(
+    PROFILES["full"],
+    description="the issue's budgets and members (100, 200, ..., 1000 labels per task, 3 seeds, "
+    "K = 5) and the full profile's data, with the quick profile's training: 150 updates, MLP "
+    "128-128, batch 64",
+    training=replace(PROFILES["quick"].training, ensemble_size=5),
+)
 
 
 def add_parser(bench: Any) -> None:
