@@ -73,7 +73,7 @@ PROFILES = {
 }
 
 # The budgets, seeds and K on the full profile's data, with quick's small training:
-# what fits our 2-core CPU for one suite in about an hour (a full round took 3.5-7.5 minutes).
+# what fits our 2-core CPU for one suite in about an hour (a full round took 1.5-7.5 minutes).
 PROFILES["long"] = replace(
     PROFILES["full"],
     description="the issue's budgets and members (100, 200, ..., 1000 labels per task, 3 seeds, "
