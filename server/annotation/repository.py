@@ -421,8 +421,8 @@ _COMPLETE = (
             for name in ANSWER_FIELDS
         }
     )
-    .returning(Annotation.id)
 )
+"""The answer written unless one is there (its ``RETURNING`` added where it is used)."""
 
 
 _COUNT_ANSWER = (
@@ -434,28 +434,131 @@ _COUNT_ANSWER = (
 )
 
 
+def _answer_in_one() -> Any:
+    """PostgreSQL's answer in one statement (:func:`complete_assignment`).
+
+    ``done`` writes the answer unless one is there; ``counted`` counts it on the query (its
+    row lock taken here, after the assignment's, as in the five statements), saying whether
+    it filled the quota; from ``counted``, ``full`` counts a filled pair in the project's
+    shard and ``term`` the rationale's use. The rows: (filled, an annotator the query was
+    served to), one for each such annotator when it filled, one (filled, NULL) otherwise; none
+    when the assignment was answered already. Every transaction takes its locks in this one
+    statement's order (assignment, query, then the shard and the term), so answers cannot
+    deadlock on them; the annotators' counts come last, at commit (:func:`_write_counts`).
+    """
+    project_id = sa.bindparam("project_id", type_=Query.project_id.type)
+    done = _COMPLETE.returning(Annotation.query_id).cte("done")
+    filled = sa.and_(
+        Query.answered_count == Query.required_annotations, Query.required_annotations > 0
+    )
+    counted = (
+        sa.update(Query)
+        .where(Query.id == done.c.query_id)
+        .values(answered_count=Query.answered_count + 1)
+        .returning(filled.label("filled"))
+        .cte("counted")
+    )
+    shard = sa.bindparam("shard", type_=FullPairCount.shard.type)
+    full_rows = select(project_id, shard, sa.literal(1)).where(counted.c.filled)
+    add_full = postgresql.insert(FullPairCount).from_select(
+        [FullPairCount.project_id, FullPairCount.shard, FullPairCount.pairs], full_rows
+    )
+    full = add_full.on_conflict_do_update(
+        index_elements=[FullPairCount.project_id, FullPairCount.shard],
+        set_={"pairs": FullPairCount.pairs + add_full.excluded.pairs},
+    ).cte("full")
+    text = sa.bindparam("text", type_=RationaleTerm.text.type)
+    now = sa.bindparam("now", type_=RationaleTerm.last_used_at.type)
+    term_id = sa.bindparam("term_id", type_=RationaleTerm.id.type)
+    term_rows = select(term_id, project_id, text, sa.literal(1), now).select_from(counted)
+    term_rows = term_rows.where(text != "")
+    add_term = postgresql.insert(RationaleTerm).from_select(
+        [
+            RationaleTerm.id,
+            RationaleTerm.project_id,
+            RationaleTerm.text,
+            RationaleTerm.uses,
+            RationaleTerm.last_used_at,
+        ],
+        term_rows,
+    )
+    term = add_term.on_conflict_do_update(
+        index_elements=[RationaleTerm.project_id, RationaleTerm.text],
+        set_={"uses": RationaleTerm.uses + 1, "last_used_at": add_term.excluded.last_used_at},
+    ).cte("term")
+    served = sa.and_(counted.c.filled, Annotation.query_id == _QUERY_ID)
+    return (
+        select(counted.c.filled, Annotation.annotator_id)
+        .select_from(counted.outerjoin(Annotation, served))
+        .add_cte(full, term)
+    )
+
+
+_ANSWER_IN_ONE = _answer_in_one()
+_COMPLETE_RETURNING_ID = _COMPLETE.returning(Annotation.id)
+
+
 def complete_assignment(
-    session: Session, assignment: Annotation, project_id: uuid.UUID, values: dict[str, object]
+    session: Session,
+    assignment: Annotation,
+    project_id: uuid.UUID,
+    values: dict[str, object],
+    term: str,
+    now: datetime,
 ) -> bool | None:
-    """Record the answer (every field of :data:`ANSWER_FIELDS`) unless one is already there.
+    """Record the answer (every field of :data:`ANSWER_FIELDS`) unless one is already there,
+    with what it counts for.
 
-    Returns None when one was there; otherwise whether this answer filled the query's quota,
-    and then the loaded assignment holds the values written.
+    Returns None when one was there (nothing written); otherwise whether this answer filled
+    the query's quota, and then the loaded assignment holds the values written.
 
-    The query's ``answered_count`` goes up with it, and the project's full-pair count when
-    this answer fills the query's quota; the query's row lock (PostgreSQL) or the write lock
-    (SQLite) makes exactly one answer the one that fills it.
+    With the answer:
+
+    - the query's ``answered_count`` goes up, and the project's full-pair count when this
+      answer fills the query's quota; the query's row lock (PostgreSQL) or the write lock
+      (SQLite) makes exactly one answer the one that fills it;
+    - ``term`` (the normalised rationale, cut to the vocabulary's 500 characters) counts one
+      more use, unless it is empty (:func:`upsert_rationale`);
+    - the assignment's annotator counts one answer, and, when the pair is now full, every
+      annotator it was served to counts one full pair (:func:`count_annotator`: written at
+      commit).
+
+    On PostgreSQL all of it is one statement (:data:`_ANSWER_IN_ONE`, data-modifying CTEs),
+    one round trip where it took five; SQLite has no ``UPDATE`` in a ``WITH``, and its round
+    trips are calls into the library, so there it is the five statements.
     """
     params = {f"new_{name}": values[name] for name in ANSWER_FIELDS}
-    done = _run(session, _COMPLETE, {"assignment_id": assignment.id, **params}).first()
-    if done is None:
-        return None
+    params |= {"assignment_id": assignment.id, "query_id": assignment.query_id}
+    if session.get_bind().dialect.name == "postgresql":
+        params |= {
+            "project_id": project_id,
+            "shard": full_pair_shard(assignment.query_id),
+            "term_id": uuid.uuid4(),
+            "text": term,
+            "now": now,
+        }
+        rows = _run(session, _ANSWER_IN_ONE, params).rows
+        if not rows:
+            return None
+        filled = bool(rows[0][0])
+        served_to = [annotator_id for _, annotator_id in rows] if filled else []
+    else:
+        if _run(session, _COMPLETE_RETURNING_ID, params).first() is None:
+            return None
+        answered, required = _run(session, _COUNT_ANSWER, params).one()
+        filled = bool(answered == required > 0)
+        if filled:
+            _count_full_pairs(session, project_id, assignment.query_id, 1)
+        if term:
+            upsert_rationale(session, project_id, term, now)
+        served_to = [row[0] for row in _run(session, _SERVED_TO, params).rows] if filled else []
     for name in ANSWER_FIELDS:  # what the row now holds (the UPDATE wrote every one)
         set_committed_value(assignment, name, values[name])
-    answered, required = _run(session, _COUNT_ANSWER, {"query_id": assignment.query_id}).one()
-    filled = bool(answered == required > 0)
-    if filled:
-        _count_full_pairs(session, project_id, assignment.query_id, 1)
+    by = assignment.annotator_id
+    count_annotator(session, project_id, by, answered=1, served_full=int(by in served_to))
+    for annotator_id in served_to:
+        if annotator_id != by:
+            count_annotator(session, project_id, annotator_id, served_full=1)
     return filled
 
 
@@ -543,24 +646,13 @@ def count_served_to(
     *,
     served: int = 0,
     served_full: int = 0,
-    answered_by: uuid.UUID | None = None,
 ) -> None:
     """Add ``served`` and ``served_full`` to the counts of every annotator the query was
-    served to, and one answer to ``answered_by``'s (:func:`count_annotator`)."""
+    served to (:func:`count_annotator`)."""
     if not (served or served_full):
-        if answered_by is not None:
-            count_annotator(session, project_id, answered_by, answered=1)
         return
     for (annotator_id,) in _run(session, _SERVED_TO, {"query_id": query_id}).rows:
-        answered = int(annotator_id == answered_by)
-        count_annotator(
-            session,
-            project_id,
-            annotator_id,
-            answered=answered,
-            served=served,
-            served_full=served_full,
-        )
+        count_annotator(session, project_id, annotator_id, served=served, served_full=served_full)
 
 
 def last_answer_id(

@@ -272,13 +272,9 @@ def submit_annotation(
         # A preloaded pair is leased before it is shown; the page reports when it really was.
         shown = now - timedelta(seconds=body.seconds_on_screen)
         values["shown_at"] = max(assignment.shown_at, shown)
-    filled = repo.complete_assignment(session, assignment, project_id, values)  # refreshes it
-    if filled is not None:
-        if rationale:
-            repo.upsert_rationale(session, project_id, rationale[:500], now)
-        # The annotator's counts, and every one it was served to when it fills the pair.
-        full, who = int(filled), annotator.id
-        repo.count_served_to(session, project_id, query_id, served_full=full, answered_by=who)
+    # The answer, the rationale's use and the counts; the assignment then holds the answer.
+    term = rationale[:500]
+    if repo.complete_assignment(session, assignment, project_id, values, term, now) is not None:
         return assignment, True
     session.refresh(assignment)
     same = assignment.choice == body.choice and assignment.rationale == rationale

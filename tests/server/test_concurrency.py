@@ -12,8 +12,9 @@ import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from server.db.models import Annotation
+from server.db.models import Annotation, Annotator, AnnotatorCount, FullPairCount
 from server.db.quality_models import RepeatCheck
+from server.security import hash_token
 from tests.server.factories import auth, create_annotator_token, labelling_setup
 from tests.server.live import serve
 
@@ -76,6 +77,20 @@ def test_twenty_concurrent_annotators(client: TestClient, app: FastAPI) -> None:
         # The project's default quality settings serve repeats (5%): each is a fresh query,
         # answered once by the annotator of the answer it repeats, beside the quota.
         repeats = {str(q) for q in session.scalars(sa.select(RepeatCheck.query_id))}
+        full_pairs = session.scalar(sa.select(sa.func.sum(FullPairCount.pairs)))
+        holders = dict(
+            session.execute(sa.select(Annotator.token_hash, Annotator.id)).tuples().all()
+        )
+        counts = {
+            a: (answered, full)
+            for a, answered, full in session.execute(
+                sa.select(
+                    AnnotatorCount.annotator_id,
+                    AnnotatorCount.answered,
+                    AnnotatorCount.served_full,
+                )
+            ).tuples()
+        }
     regular = [a for a in acked if a[1] not in repeats]
     assert len(regular) == N_QUERIES * REQUIRED
     assert len(acked) - len(regular) == len(repeats)
@@ -86,3 +101,10 @@ def test_twenty_concurrent_annotators(client: TestClient, app: FastAPI) -> None:
     per_query = Counter(str(q) for q, _ in rows)
     assert {n for q, n in per_query.items() if q not in repeats} == {REQUIRED}
     assert all(per_query[q] == 1 for q in repeats)
+    # The counts kept as the answers came in, concurrent answers filling the same pairs: every
+    # regular pair filled once, and each annotator's answers and filled pairs.
+    assert full_pairs == N_QUERIES
+    for token in tokens:
+        mine = [q for t, q, _ in acked if t == token]
+        regular_mine = [q for q in mine if q not in repeats]
+        assert counts.get(holders[hash_token(token)], (0, 0)) == (len(mine), len(regular_mine))
