@@ -86,6 +86,29 @@ class Point:
     propose_seconds: float = 0.0
     label_seconds: float = 0.0
     train_seconds: float = 0.0
+    equal_share: float | None = None
+    return_gap: float | None = None
+    wrong_share: float | None = None
+
+
+@dataclass(frozen=True)
+class Answered:
+    """What the simulated annotator was served and said in one round (the served pairs'
+    composition: what an acquisition function changes, beside the accuracy).
+
+    Attributes:
+        labels: Answers that are labels (left, right, equal; not skips).
+        equal_share: The share of those labels that are "equal".
+        return_gap: The mean |difference| of the two segments' ground-truth returns over the
+            served pairs: how far apart the pairs were.
+        wrong_share: The share of left/right labels against the ground-truth returns (B-Pref's
+            mistakes, and the reasons' errors where the annotator judges by a feature).
+    """
+
+    labels: int
+    equal_share: float | None
+    return_gap: float | None
+    wrong_share: float | None
 
 
 def upload(api: Api, pid: str, trajectories: Sequence[Trajectory]) -> dict[str, Trajectory]:
@@ -140,18 +163,34 @@ def next_query(
 
 def answer_all(
     api: Api, pid: str, token: str, by_id: dict[str, Trajectory], data: TaskData, seed: int
-) -> int:
+) -> Answered:
     """The simulated annotator answers every query it is served (each answer seeded by its
     pair's content and ``seed``: :func:`~experiments.simulation.judging.judge_pair`); returns
-    the labels given."""
-    judge, answered = PairJudge(data.annotator(), by_id, seed), 0
+    the labels given and the served pairs' composition (:class:`Answered`)."""
+    judge = PairJudge(data.annotator(), by_id, seed)
+    choices: list[str] = []
+    gaps: list[float] = []
+    wrong: list[bool] = []
     # A skip is an answer but not a label: the budgets count labels (left, right, equal).
     while query := next_query(api, pid, token):
         judged = judge(query)
         body = {"choice": CHOICES[judged.choice], "rationale": judged.rationale}
         api.call("POST", f"/queries/{query['query_id']}/annotation", token, json=body)
-        answered += judged.choice != "skip"
-    return answered
+        fps = float(query["fps"])
+        left, right = (
+            float(judge.side(query[side], fps)[1].rewards.sum()) for side in ("left", "right")
+        )
+        gaps.append(abs(left - right))
+        choices.append(judged.choice)
+        if judged.choice in ("a", "b") and left != right:
+            wrong.append((judged.choice == "a") != (left > right))
+    labels = [c for c in choices if c != "skip"]
+    return Answered(
+        len(labels),
+        labels.count("equal") / len(labels) if labels else None,
+        float(np.mean(gaps)) if gaps else None,
+        float(np.mean(wrong)) if wrong else None,
+    )
 
 
 def promote(api: Api, pid: str, run: dict[str, Any]) -> None:
@@ -201,13 +240,15 @@ def run_project(
         )["items"]
         scores = [q["acquisition_score"] for q in made if q["acquisition_score"] is not None]
         clock.append(time.monotonic())
-        labels += answer_all(api, pid, token, by_id, data, seed)
+        answered = answer_all(api, pid, token, by_id, data, seed)
+        labels += answered.labels
         clock.append(time.monotonic())
         run = train(api, pid, training.request(seed, sampler != "uniform"), timeout)
         promote(api, pid, run)
         clock.append(time.monotonic())
         if key is None:
             key = api.call("POST", f"/projects/{pid}/scoring-keys", json={"name": "bench"})["key"]
+        propose, label, training_s = np.diff(clock).tolist()
         point = Point(
             data.suite,
             data.task,
@@ -218,7 +259,12 @@ def run_project(
             time.monotonic() - clock[0],
             ",".join(sorted({q["sampler"] for q in made})),
             float(np.mean(scores)) if scores else None,
-            *np.diff(clock).tolist(),
+            propose_seconds=propose,
+            label_seconds=label,
+            train_seconds=training_s,
+            equal_share=answered.equal_share,
+            return_gap=answered.return_gap,
+            wrong_share=answered.wrong_share,
         )
         points.append(point)
         on_point(point)

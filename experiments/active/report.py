@@ -68,6 +68,10 @@ def read_points(path: Path) -> list[Point]:
                 float(r.get(k) or 0.0)
                 for k in ("propose_seconds", "label_seconds", "train_seconds")
             ),
+            *(
+                float(r[k]) if r.get(k) else None
+                for k in ("equal_share", "return_gap", "wrong_share")
+            ),
         )
         for r in rows
     ]
@@ -328,14 +332,25 @@ def _per_task(points: Sequence[Point], budgets: Sequence[int]) -> list[str]:
         lines.append(f"| {' | '.join(key)} | " + " | ".join(row) + " |")
     if seconds:
         lines += ["", f"Rounds: {len(seconds)}, {np.mean(seconds):.1f} s each on average."]
-    return lines + _costs(points)
+    return lines + _costs(points) + _served(points)
+
+
+def _later_rounds(points: Sequence[Point]) -> list[tuple[tuple[str, str], list[Point]]]:
+    """(suite, sampler) and its rounds after the first (the first: uniform for every sampler,
+    and the one that also uploads), in the report's order."""
+    groups: dict[tuple[str, str], list[Point]] = defaultdict(list)
+    for p in points:
+        groups[(p.suite, p.sampler)].append(p)
+    order = {s: i for i, s in enumerate(SAMPLER_ORDER)}
+    out = []
+    for key in sorted(groups, key=lambda k: (k[0], order.get(k[1], 99))):
+        low = min(p.labels for p in groups[key])
+        out.append((key, [p for p in groups[key] if p.labels > low] or groups[key]))
+    return out
 
 
 def _costs(points: Sequence[Point]) -> list[str]:
     """Mean seconds of a round's parts per suite and sampler (rounds after the first)."""
-    groups: dict[tuple[str, str], list[Point]] = defaultdict(list)
-    for p in points:
-        groups[(p.suite, p.sampler)].append(p)
     lines = [
         "",
         "## Cost of a round (mean seconds; first rounds, which also upload, left out)",
@@ -343,10 +358,7 @@ def _costs(points: Sequence[Point]) -> list[str]:
         "| suite | sampler | rounds | propose | label | train + promote | whole round |",
         "|---|---|---|---|---|---|---|",
     ]
-    order = {s: i for i, s in enumerate(SAMPLER_ORDER)}
-    for key in sorted(groups, key=lambda k: (k[0], order.get(k[1], 99))):
-        low = min(p.labels for p in points if (p.suite, p.sampler) == key)
-        later = [p for p in groups[key] if p.labels > low] or groups[key]
+    for key, later in _later_rounds(points):
         parts = [np.mean([getattr(p, f) for p in later]) for f in _COST_FIELDS]
         lines.append(
             f"| {key[0]} | {key[1]} | {len(later)} | "
@@ -357,6 +369,38 @@ def _costs(points: Sequence[Point]) -> list[str]:
 
 
 _COST_FIELDS = ("propose_seconds", "label_seconds", "train_seconds", "round_seconds")
+
+
+def _served(points: Sequence[Point]) -> list[str]:
+    """The pairs each sampler had labelled (rounds after the first), where the CSV has them:
+    what an acquisition function changes, beside the accuracy."""
+    rows = []
+    for key, later in _later_rounds(points):
+        measured = [p for p in later if p.return_gap is not None]
+        if not measured:
+            continue
+        values = [
+            np.mean([v for p in measured if (v := getattr(p, f)) is not None] or [np.nan])
+            for f in ("equal_share", "return_gap", "wrong_share")
+        ]
+        rows.append(
+            f"| {key[0]} | {key[1]} | {len(measured)} | {values[0]:.3f} | {values[1]:.2f} | "
+            f"{values[2]:.3f} |"
+        )
+    if not rows:
+        return []
+    return [
+        "",
+        "## The pairs labelled (rounds after the first, means of the rounds)",
+        "",
+        "Equal: the share of labels that are 'equal'. Return gap: the mean |difference| of the "
+        "two segments' ground-truth returns. Wrong: the share of left/right labels against "
+        "the ground-truth returns.",
+        "",
+        "| suite | sampler | rounds | equal | return gap | wrong |",
+        "|---|---|---|---|---|---|",
+        *rows,
+    ]
 
 
 def plot(

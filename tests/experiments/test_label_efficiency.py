@@ -9,7 +9,7 @@ from typing import Any, cast
 import numpy as np
 from fastapi.testclient import TestClient
 
-from experiments.active.loop import Point, Training, answer_all, run_project
+from experiments.active.loop import Answered, Point, Training, answer_all, run_project
 from experiments.active.report import (
     Reach,
     curves,
@@ -202,6 +202,8 @@ def test_each_answer_depends_on_its_pair_not_on_the_serving_order() -> None:
         for _ in range(40)
     ]
 
+    composition: list[Answered] = []
+
     def answers(prefix: str, order: list[int], swap: set[int], seed: int) -> list[tuple[str, str]]:
         ids = {f"{prefix}{i}": t for i, t in enumerate(data.trajectories)}
         queries = []
@@ -212,7 +214,7 @@ def test_each_answer_depends_on_its_pair_not_on_the_serving_order() -> None:
                 left, right = right, left
             queries.append({"query_id": f"q{k}", "fps": 10.0, "left": left, "right": right})
         served = ServedQueue(queries)
-        answer_all(cast(Api, served), "p", "t", ids, data, seed)
+        composition.append(answer_all(cast(Api, served), "p", "t", ids, data, seed))
         out = []
         for k in range(len(pairs)):  # back to (A, B) orientation
             body = served.answers[f"q{k}"]
@@ -236,6 +238,21 @@ def test_each_answer_depends_on_its_pair_not_on_the_serving_order() -> None:
     assert 0 < sum(c != t for (c, _), t in zip(forward, truth, strict=True)) < 40
     assert {r for _, r in forward} == {"x is higher", "y is higher"}
     assert answers("one-", list(range(40)), set(), 8) != forward
+    # the served pairs' composition, as computed by hand from the pairs and the answers
+    gaps = [
+        abs(
+            data.trajectories[ta].rewards[sa_ : sa_ + SEGMENT].sum()
+            - data.trajectories[tb].rewards[sb : sb + SEGMENT].sum()
+        )
+        for (ta, sa_), (tb, sb) in pairs
+    ]
+    decided = [(c, t) for (c, _), t in zip(forward, truth, strict=True) if c in ("left", "right")]
+    first, again = composition[0], composition[1]
+    assert first.labels == sum(c != "skip" for c, _ in forward)
+    assert first.equal_share == sum(c == "equal" for c, _ in forward) / first.labels
+    assert first.return_gap is not None and abs(first.return_gap - np.mean(gaps)) < 1e-6
+    assert first.wrong_share == sum(c != t for c, t in decided) / len(decided) > 0
+    assert again == first  # the same pairs in another order, other ids, sides swapped
 
 
 def test_round_one_trains_the_same_model_for_every_sampler(clean_db: str, tmp_path: Path) -> None:
