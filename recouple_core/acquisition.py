@@ -11,6 +11,8 @@ two segments. Member k's preference for A over B is the Bradley-Terry probabilit
 - :func:`reason_gap`: the ReCouPLe-specific score (below).
 - :func:`kcenter_greedy`: diversity over segment embeddings, applied to the best-scored part of
   a pool after either of the first two (B-Pref's ``kcenter_disagree`` / ``kcenter_entropy``).
+- :func:`tie_probability` and :func:`untied`: any of the scores above, weighed by the chance that
+  the answer orders the pair (below).
 
 The reason gap
 --------------
@@ -108,6 +110,65 @@ def reason_gap(
     total = preference_probs(returns_a, returns_b).mean(axis=0)  # (M,)
     reason_only = preference_probs(aligned_a, aligned_b)  # (K, M)
     return np.asarray(((reason_only - total) ** 2).mean(axis=0))
+
+
+TIE_NEIGHBOURS = 10
+"""Answered pairs :func:`tie_probability` looks at: fixed before any benchmark ran."""
+
+
+def pair_difference(features: np.ndarray) -> np.ndarray:
+    """(M, D) |φ(A) − φ(B)| of (M, 2D) pair features (A's embedding, then B's, concatenated).
+
+    Raises:
+        ValueError: If the width is odd or the array is not 2-D.
+    """
+    x = np.asarray(features, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] % 2:
+        raise ValueError(f"pair features must be (M, 2D), got {x.shape}")
+    half = x.shape[1] // 2
+    return np.asarray(np.abs(x[:, :half] - x[:, half:]))
+
+
+def tie_probability(
+    pool: np.ndarray, answered: np.ndarray, ties: np.ndarray, k: int = TIE_NEIGHBOURS
+) -> np.ndarray:
+    """(M,) the share of ties among each pool pair's ``k`` nearest answered pairs.
+
+    Args:
+        pool: (M, 2D) pair features of the pairs to score.
+        answered: (L, 2D) pair features of the answered pairs (L may be 0).
+        ties: (L,) whether each answered pair was answered "equal".
+        k: Neighbours (fewer when fewer pairs are answered); distance ties go to the earlier
+            answered pair.
+
+    Returns:
+        Probabilities in [0, 1]; all 0 when nothing is answered.
+
+    Raises:
+        ValueError: On mismatched shapes or ``k < 1``.
+    """
+    query = pair_difference(pool)
+    tied = np.asarray(ties, dtype=bool)
+    if k < 1 or tied.ndim != 1 or len(tied) != len(answered):
+        raise ValueError(f"need k >= 1 and one tie flag per answered pair, got k={k}, {tied.shape}")
+    if len(tied) == 0:
+        return np.zeros(len(query))
+    known = pair_difference(answered)
+    if known.shape[1] != query.shape[1]:
+        raise ValueError(f"answered pairs are {known.shape[1]} wide, the pool {query.shape[1]}")
+    k = min(k, len(tied))
+    # |q − a|² by expansion: (M, L) memory, not (M, L, D).
+    dist = (query**2).sum(1)[:, None] + (known**2).sum(1)[None, :] - 2.0 * query @ known.T
+    nearest = np.argsort(dist, axis=1, kind="stable")[:, :k]
+    return np.asarray(tied[nearest].mean(axis=1))
+
+
+def untied(scores: np.ndarray, tie_prob: np.ndarray) -> np.ndarray:
+    """(M,) ``scores × (1 − tie_prob)``: the score of an answer that orders the pair."""
+    s, p = np.asarray(scores, dtype=np.float64), np.asarray(tie_prob, dtype=np.float64)
+    if s.shape != p.shape:
+        raise ValueError(f"scores {s.shape} and tie probabilities {p.shape} differ")
+    return np.asarray(s * (1.0 - np.clip(p, 0.0, 1.0)))
 
 
 def kcenter_greedy(features: np.ndarray, n: int, centers: np.ndarray | None = None) -> list[int]:

@@ -27,7 +27,12 @@ from experiments.active.report import read_points, write_points, write_report
 from experiments.active.suites import SUITE_TASKS, SUITES, DataSize, load_task_data, summary
 
 SAMPLERS = ("uniform", "disagreement", "information-gain", "reason-gap")
-OPTIONAL_SAMPLERS = ("kcenter-disagreement", "kcenter-information-gain")
+OPTIONAL_SAMPLERS = (
+    "kcenter-disagreement",
+    "kcenter-information-gain",
+    "tie-aware-disagreement",
+    "tie-aware-reason-gap",
+)
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,8 @@ SAMPLER_ORDER = (
     "reason-gap",
     "kcenter-disagreement",
     "kcenter-information-gain",
+    "tie-aware-disagreement",
+    "tie-aware-reason-gap",
 )
 
 

@@ -4,7 +4,9 @@ A model version trained with ``ensemble_size`` K > 1 records its members' checkp
 ``metrics["ensemble"]["checkpoints"]`` (``worker.jobs.training``); a version without members
 is an ensemble of one (its own checkpoint). :func:`pool_scorer` turns the members into the
 :class:`~server.annotation.samplers.PoolScorer` that the active samplers call. The reason the
-``reason-gap`` sampler decomposes by is the project's most used rationale.
+``reason-gap`` sampler decomposes by is the project's most used rationale. The ``tie-aware-``
+samplers also read the project's answered pairs (:func:`answered_segments`), embedded by the
+same model as the pool.
 
 FastAPI-free (an import-linter contract): the worker's refill after a training run uses it.
 """
@@ -17,14 +19,20 @@ from pathlib import Path
 
 import numpy as np
 import sqlalchemy as sa
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, aliased
 
 from recouple_core.checkpoint import load_checkpoint
 from recouple_core.encoders.language import LanguageEncoder
 from recouple_core.inference import EnsembleScorer, RewardScorer
 from recouple_core.reward.model import RewardModel
-from server.annotation.samplers import PairProposal, PoolScorer, PoolScores, SegmentRef
-from server.db.models import Project, RationaleTerm
+from server.annotation.samplers import (
+    AnsweredPairs,
+    PairProposal,
+    PoolScorer,
+    PoolScores,
+    SegmentRef,
+)
+from server.db.models import Annotation, Choice, Project, Query, RationaleTerm, Segment
 from server.db.training_models import ModelVersion, active_version
 from server.labels import trajectory_arrays
 
@@ -53,6 +61,39 @@ def top_rationale(session: Session, project_id: uuid.UUID) -> str | None:
     return session.scalar(stmt)
 
 
+_SEG_A, _SEG_B = aliased(Segment), aliased(Segment)
+
+
+def answered_segments(
+    session: Session, project_id: uuid.UUID
+) -> tuple[list[PairProposal], list[bool]]:
+    """Every left, right or equal answer of the project (in answer order), as its pair, and
+    whether it was "equal". Skips and "both bad" say nothing about a tie. Repeats and gold
+    pairs count as any answer: the question is what annotators answer, not what trains."""
+    stmt = (
+        sa.select(
+            _SEG_A.trajectory_id,
+            _SEG_A.start,
+            _SEG_A.end,
+            _SEG_B.trajectory_id,
+            _SEG_B.start,
+            _SEG_B.end,
+            Annotation.choice,
+        )
+        .join(Query, Query.id == Annotation.query_id)
+        .join(_SEG_A, _SEG_A.id == Query.segment_a_id)
+        .join(_SEG_B, _SEG_B.id == Query.segment_b_id)
+        .where(
+            Query.project_id == project_id,
+            Annotation.choice.in_((Choice.LEFT, Choice.RIGHT, Choice.EQUAL)),
+        )
+        .order_by(Annotation.answered_at, Annotation.id)
+    )
+    rows = session.execute(stmt).all()
+    pairs = [PairProposal(SegmentRef(*r[0:3]), SegmentRef(*r[3:6])) for r in rows]
+    return pairs, [r[6] is Choice.EQUAL for r in rows]
+
+
 def pool_scorer(
     session: Session, project: Project, members: Sequence[RewardModel], encoder: LanguageEncoder
 ) -> PoolScorer:
@@ -61,24 +102,31 @@ def pool_scorer(
     embedder = RewardScorer(members[0], encoder)
     rationale = top_rationale(session, project.id)
 
-    def score(pool: Sequence[PairProposal]) -> PoolScores:
-        ids = {ref.trajectory_id for p in pool for ref in (p.a, p.b)}
+    def score(pool: Sequence[PairProposal], answered: bool = False) -> PoolScores:
+        history, ties = answered_segments(session, project.id) if answered else ([], [])
+        ids = {ref.trajectory_id for p in (*pool, *history) for ref in (p.a, p.b)}
         arrays = trajectory_arrays(session, ids)
 
-        def stack(side: str, key: str) -> np.ndarray:
-            refs: list[SegmentRef] = [getattr(p, side) for p in pool]
+        def stack(pairs: Sequence[PairProposal], side: str, key: str) -> np.ndarray:
+            refs: list[SegmentRef] = [getattr(p, side) for p in pairs]
             return np.stack([arrays[r.trajectory_id][key][r.start : r.end] for r in refs])
 
-        a = ensemble.score(stack("a", "obs"), stack("a", "actions"), project.task_text, rationale)
-        b = ensemble.score(stack("b", "obs"), stack("b", "actions"), project.task_text, rationale)
-        features = np.concatenate(
-            [
-                embedder.embed(stack("a", "obs"), stack("a", "actions")),
-                embedder.embed(stack("b", "obs"), stack("b", "actions")),
-            ],
-            axis=1,
-        )
-        return PoolScores(a.returns, b.returns, a.aligned, b.aligned, features)
+        def embed(pairs: Sequence[PairProposal]) -> np.ndarray:
+            sides = [
+                embedder.embed(stack(pairs, s, "obs"), stack(pairs, s, "actions")) for s in "ab"
+            ]
+            return np.concatenate(sides, axis=1)
+
+        task = project.task_text
+        a = ensemble.score(stack(pool, "a", "obs"), stack(pool, "a", "actions"), task, rationale)
+        b = ensemble.score(stack(pool, "b", "obs"), stack(pool, "b", "actions"), task, rationale)
+        features = embed(pool)
+        past = None
+        if answered:
+            width = features.shape[1]
+            known = embed(history) if history else np.zeros((0, width))
+            past = AnsweredPairs(known, np.array(ties, dtype=bool))
+        return PoolScores(a.returns, b.returns, a.aligned, b.aligned, features, past)
 
     return score
 

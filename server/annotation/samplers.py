@@ -7,8 +7,11 @@ members' preference probabilities, PEBBLE / B-Pref), ``information-gain`` (BALD)
 ``reason-gap`` (ReCouPLe's: where the model would decide a pair by something other than the
 project's most used reason, or its members disagree about the reason's reward), and the
 ``kcenter-`` variants of the first two, which keep the better-scored half of the pool and then
-pick pairs far apart in segment-embedding space (B-Pref's ``kcenter_disagree``). Scoring is
-injected (:class:`PoolScorer`), so this module needs numpy only.
+pick pairs far apart in segment-embedding space (B-Pref's ``kcenter_disagree``), and the
+``tie-aware-`` variants of ``disagreement`` and ``reason-gap``, which weigh the score by the
+chance that the answer orders the pair, estimated from the project's answered pairs
+(:func:`recouple_core.acquisition.untied`). Scoring is injected (:class:`PoolScorer`), so this
+module needs numpy only.
 """
 
 from __future__ import annotations
@@ -114,6 +117,19 @@ POOL_FACTOR = 10
 
 
 @dataclass(frozen=True)
+class AnsweredPairs:
+    """The project's answered pairs, as the tie-aware samplers read them.
+
+    Attributes:
+        features: (L, 2D) their segment embeddings (A's and B's, concatenated).
+        ties: (L,) whether each was answered "equal".
+    """
+
+    features: np.ndarray
+    ties: np.ndarray
+
+
+@dataclass(frozen=True)
 class PoolScores:
     """What K ensemble members make of a pool of M pairs.
 
@@ -122,7 +138,8 @@ class PoolScores:
         returns_b: (K, M) returns of the B segments.
         aligned_a: (K, M) the parts along the project's reason (None without a reason).
         aligned_b: (K, M) the same for B.
-        features: (M, D) the pairs' segment embeddings (A's and B's, concatenated).
+        features: (M, 2D) the pairs' segment embeddings (A's and B's, concatenated).
+        answered: The project's answered pairs, when the sampler asked for them.
     """
 
     returns_a: np.ndarray
@@ -130,13 +147,15 @@ class PoolScores:
     aligned_a: np.ndarray | None
     aligned_b: np.ndarray | None
     features: np.ndarray
+    answered: AnsweredPairs | None = None
 
 
 class PoolScorer(Protocol):
     """Scores a pool of proposed pairs with the project's ensemble."""
 
-    def __call__(self, pool: Sequence[PairProposal]) -> PoolScores:
-        """Each member's returns (and reason-aligned parts) for every pair of ``pool``."""
+    def __call__(self, pool: Sequence[PairProposal], answered: bool = False) -> PoolScores:
+        """Each member's returns (and reason-aligned parts) for every pair of ``pool``; with
+        ``answered``, also the project's answered pairs embedded the same way."""
         ...
 
 
@@ -159,6 +178,19 @@ def _reason_gap(scores: PoolScores) -> np.ndarray:
     )
 
 
+def _tie_aware(
+    base: Callable[[PoolScores], np.ndarray],
+) -> Callable[[PoolScores], np.ndarray]:
+    def score(scores: PoolScores) -> np.ndarray:
+        answered = scores.answered
+        if answered is None:
+            raise ValueError("sampler: a tie-aware score needs the project's answered pairs")
+        ties = acquisition.tie_probability(scores.features, answered.features, answered.ties)
+        return acquisition.untied(base(scores), ties)
+
+    return score
+
+
 @dataclass(frozen=True)
 class ActiveSampler:
     """Scores a uniform pool with an acquisition function and keeps the best pairs.
@@ -168,12 +200,14 @@ class ActiveSampler:
         acquisition: (PoolScores) -> (M,) scores, higher first.
         diverse: Keep the better half of the pool, then pick by k-center greedy.
         min_members: Ensemble members the score needs to mean anything.
+        needs_answered: The score reads the project's answered pairs (:class:`AnsweredPairs`).
     """
 
     name: str
     acquisition: Callable[[PoolScores], np.ndarray]
     diverse: bool = False
     min_members: int = 2
+    needs_answered: bool = False
 
     def select(
         self, pool: Sequence[PairProposal], scores: PoolScores, n_pairs: int
@@ -203,6 +237,10 @@ ACTIVE_SAMPLERS: dict[str, ActiveSampler] = {
         ActiveSampler("kcenter-disagreement", _disagreement, diverse=True),
         ActiveSampler("kcenter-information-gain", _information_gain, diverse=True),
         ActiveSampler("reason-gap", _reason_gap, min_members=1),
+        ActiveSampler("tie-aware-disagreement", _tie_aware(_disagreement), needs_answered=True),
+        ActiveSampler(
+            "tie-aware-reason-gap", _tie_aware(_reason_gap), min_members=1, needs_answered=True
+        ),
     )
 }
 SAMPLER_NAMES = (*SAMPLERS, *ACTIVE_SAMPLERS)
@@ -234,4 +272,5 @@ def propose_pairs(
     pool = uniform.propose(candidates, POOL_FACTOR * n_pairs, segment_length, rng)
     if not pool:
         return []
-    return ACTIVE_SAMPLERS[sampler].select(pool, scorer(pool), n_pairs)
+    active = ACTIVE_SAMPLERS[sampler]
+    return active.select(pool, scorer(pool, answered=active.needs_answered), n_pairs)

@@ -9,9 +9,12 @@ from recouple_core.acquisition import (
     disagreement,
     information_gain,
     kcenter_greedy,
+    pair_difference,
     preference_probs,
     reason_gap,
     select_top,
+    tie_probability,
+    untied,
 )
 
 # Two members, two pairs. Pair 0: member 1 prefers A by 1, member 2 prefers B by 1.
@@ -73,6 +76,31 @@ def test_select_top_orders_by_score_with_stable_ties() -> None:
     assert select_top(np.array([0.1, 0.5, 0.5, 0.0]), 3) == [1, 2, 0]
 
 
+def test_pair_difference_does_not_depend_on_which_segment_is_a() -> None:
+    ab = np.array([[1.0, 5.0, 4.0, 2.0]])  # φ(A) = (1, 5), φ(B) = (4, 2)
+    ba = np.array([[4.0, 2.0, 1.0, 5.0]])
+    assert pair_difference(ab).tolist() == pair_difference(ba).tolist() == [[3.0, 3.0]]
+
+
+def test_tie_probability_is_the_share_of_ties_among_the_nearest_answers() -> None:
+    # Answered pairs by their |φ(A) − φ(B)| (1-D, φ(B) = 0): 0 and 0.2 tied, 1, 3 and 3.5 not.
+    answered = np.array([[0.0, 0.0], [0.2, 0.0], [1.0, 0.0], [3.0, 0.0], [3.5, 0.0]])
+    ties = np.array([True, True, False, False, False])
+    pool = np.array([[0.1, 0.0], [0.0, -3.2], [0.0, 0.7]])  # |diff| 0.1, 3.2, 0.7
+    # k = 3. Pair 0: 0.1 is nearest 0, 0.2, then 1 -> 2 ties of 3. Pair 1: 3, 3.5, 1 -> 0.
+    # Pair 2: 0.7 is nearest 1 (0.3), 0.2 (0.5), 0 (0.7) -> 2 of 3.
+    assert tie_probability(pool, answered, ties, k=3) == pytest.approx([2 / 3, 0.0, 2 / 3])
+    assert tie_probability(pool, answered, ties, k=1).tolist() == [1.0, 0.0, 0.0]
+    # k larger than the answers: all of them (2 ties of 5) for every pair.
+    assert tie_probability(pool, answered, ties, k=50) == pytest.approx([0.4] * 3)
+    # Nothing answered: no tie expected, and the base score is kept.
+    none = tie_probability(pool, np.zeros((0, 2)), np.zeros(0, dtype=bool))
+    assert none.tolist() == [0.0, 0.0, 0.0]
+    base = np.array([0.3, 0.2, 0.1])
+    assert untied(base, none).tolist() == base.tolist()
+    assert untied(base, np.array([0.5, 1.0, 0.0])) == pytest.approx([0.15, 0.0, 0.1])
+
+
 def test_bad_shapes_are_refused() -> None:
     with pytest.raises(ValueError, match=r"\(K, M\)"):
         preference_probs(np.zeros(3), np.zeros(3))
@@ -80,3 +108,11 @@ def test_bad_shapes_are_refused() -> None:
         preference_probs(np.array([[np.nan]]), np.zeros((1, 1)))
     with pytest.raises(ValueError, match="centers"):
         kcenter_greedy(np.zeros((2, 2)), 1, centers=np.zeros((1, 3)))
+    with pytest.raises(ValueError, match=r"\(M, 2D\)"):
+        pair_difference(np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="one tie flag"):
+        tie_probability(np.zeros((2, 2)), np.zeros((3, 2)), np.zeros(2, dtype=bool))
+    with pytest.raises(ValueError, match="wide"):
+        tie_probability(np.zeros((2, 2)), np.zeros((1, 4)), np.zeros(1, dtype=bool))
+    with pytest.raises(ValueError, match="differ"):
+        untied(np.zeros(2), np.zeros(3))

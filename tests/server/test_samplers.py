@@ -10,6 +10,7 @@ import pytest
 from server.annotation.samplers import (
     ACTIVE_SAMPLERS,
     POOL_FACTOR,
+    AnsweredPairs,
     Candidate,
     PairProposal,
     PoolScores,
@@ -77,17 +78,58 @@ def test_reason_gap_needs_a_reason_and_small_ensembles_are_refused() -> None:
     assert chosen.a.start == 1  # the reason sees no difference where the total sees 2
 
 
+def test_tie_aware_disagreement_passes_over_pairs_like_those_answered_equal() -> None:
+    # Pairs 0 and 1 are the most disputed; pair 0 looks like the answered ties (features near
+    # (0, 0)), pair 1 like the ordered answers (near (5, 0)); pair 2 is less disputed.
+    diffs = [3.0, 2.0, 1.0]
+    features = np.array([[0.0, 0.1], [5.0, 0.0], [4.8, 0.0]])
+    tied = [[0.01 * i, 0.0] for i in range(12)]  # |φ(A) − φ(B)| from 0 to 0.11
+    ordered = [[5.0 + 0.01 * i, 0.0] for i in range(12)]  # from 5 to 5.11
+    answered = AnsweredPairs(np.array(tied + ordered), np.array([True] * 12 + [False] * 12))
+    plain = _scores([diffs, [-d for d in diffs]], features)
+    scores = PoolScores(plain.returns_a, plain.returns_b, None, None, features, answered)
+    plain_chosen = ACTIVE_SAMPLERS["disagreement"].select(_pool(3), scores, 2)
+    assert [p.a.start for p in plain_chosen] == [0, 1]
+    chosen = ACTIVE_SAMPLERS["tie-aware-disagreement"].select(_pool(3), scores, 3)
+    assert [p.a.start for p in chosen] == [1, 2, 0]
+    # Pair 0's 10 nearest answers are all ties (score 0); pairs 1 and 2's none.
+    assert chosen[0].score == pytest.approx(1 / (1 + np.exp(-2.0)) - 0.5)  # std of σ(±2)
+    assert chosen[2].score == 0.0
+    with pytest.raises(ValueError, match="answered pairs"):
+        ACTIVE_SAMPLERS["tie-aware-disagreement"].select(_pool(3), plain, 1)
+
+
+def test_tie_aware_reason_gap_without_ties_is_reason_gap() -> None:
+    gap = PoolScores(
+        np.array([[2.0, 2.0, 1.0]]),
+        np.zeros((1, 3)),
+        np.array([[2.0, 0.0, -1.0]]),
+        np.zeros((1, 3)),
+        np.eye(3, 4),
+        AnsweredPairs(np.ones((2, 4)), np.zeros(2, dtype=bool)),
+    )
+    plain = ACTIVE_SAMPLERS["reason-gap"].select(_pool(3), gap, 3)
+    aware = ACTIVE_SAMPLERS["tie-aware-reason-gap"].select(_pool(3), gap, 3)
+    assert [(p.a.start, p.score) for p in aware] == [(p.a.start, p.score) for p in plain]
+
+
 def test_propose_pairs_scores_a_pool_ten_times_the_batch() -> None:
     seen: list[int] = []
+    asked: list[bool] = []
 
-    def scorer(pool: list[PairProposal]) -> PoolScores:
+    def scorer(pool: list[PairProposal], answered: bool = False) -> PoolScores:
         seen.append(len(pool))
+        asked.append(answered)
         k = np.arange(len(pool), dtype=float)
-        return _scores([list(k), list(-k)])
+        plain = _scores([list(k), list(-k)])
+        history = AnsweredPairs(np.zeros((0, 2)), np.zeros(0, dtype=bool)) if answered else None
+        return PoolScores(plain.returns_a, plain.returns_b, None, None, plain.features, history)
 
     rng = np.random.default_rng(0)
     chosen = propose_pairs("disagreement", CANDIDATES, 3, 4, rng, scorer)
     assert seen == [3 * POOL_FACTOR] and len(chosen) == 3
+    aware = propose_pairs("tie-aware-disagreement", CANDIDATES, 3, 4, rng, scorer)
+    assert asked == [False, True] and len(aware) == 3
     assert all(p.score is not None for p in chosen)
     uniform = propose_pairs("disagreement", CANDIDATES, 3, 4, np.random.default_rng(0), None)
     assert len(uniform) == 3 and all(p.score is None for p in uniform)

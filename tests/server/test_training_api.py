@@ -6,10 +6,12 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from server.config import Settings
+from server.db.models import Annotation, Choice, Query
 from server.db.training_models import ProjectTraining
 from server.registry.service import EVALUATE_MODEL
 from server.training.service import TRAIN_REWARD_MODEL
@@ -192,3 +194,36 @@ def test_active_pairs_come_from_the_active_ensemble(
     assert all(s is not None and s >= 0 for s in scores) and scores == sorted(scores, reverse=True)
     unknown = client.post(url, json={**body, "sampler": "nope"}, headers=auth(admin))
     assert unknown.status_code == 422 and "sampler" in unknown.json()["detail"]
+
+
+def test_tie_aware_pairs_read_the_projects_ties(
+    client: TestClient, app: FastAPI, settings: Settings
+) -> None:
+    admin = admin_token(app)
+    pid = str(labelled_project(app.state.sessionmaker, 30).project_id)
+    train(app, queue(client, admin, pid, ensemble_size=2)["id"], settings.data_dir)
+    url = f"/api/v1/projects/{pid}/queries"
+
+    def made(sampler: str) -> list[tuple[str, str, float]]:
+        resp = client.post(
+            url, json={"n_pairs": 4, "sampler": sampler, "seed": 3}, headers=auth(admin)
+        )
+        assert resp.status_code == 201, resp.text
+        items = resp.json()["items"]
+        assert {q["sampler"] for q in items} == {sampler}
+        return [
+            (q["segment_a"]["start"], q["segment_b"]["start"], q["acquisition_score"])
+            for q in items
+        ]
+
+    # No answer is "equal": the same pool gives the same pairs and scores as disagreement.
+    assert made("tie-aware-disagreement") == made("disagreement")
+    queries = sa.select(Query.id).where(Query.project_id == uuid.UUID(pid))
+    with app.state.sessionmaker.begin() as session:  # every answer "equal": every pair a tie
+        session.execute(
+            sa.update(Annotation)
+            .where(Annotation.query_id.in_(queries))
+            .where(Annotation.choice.is_not(None))
+            .values(choice=Choice.EQUAL)
+        )
+    assert [score for _, _, score in made("tie-aware-disagreement")] == [0.0] * 4
