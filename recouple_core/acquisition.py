@@ -139,7 +139,7 @@ def tie_probability(
         answered: (L, 2D) pair features of the answered pairs (L may be 0).
         ties: (L,) whether each answered pair was answered "equal".
         k: Neighbours (fewer when fewer pairs are answered); distance ties go to the earlier
-            answered pair.
+            row of ``answered``.
 
     Returns:
         Probabilities in [0, 1]; all 0 when nothing is answered.

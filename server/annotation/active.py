@@ -62,14 +62,18 @@ def top_rationale(session: Session, project_id: uuid.UUID) -> str | None:
 
 
 _SEG_A, _SEG_B = aliased(Segment), aliased(Segment)
+ANSWERED_LIMIT = 2000
+"""The most recent answers the tie-aware samplers read: their nearest-neighbour search costs
+pool × answers, and recent answers say most about the pairs asked now."""
 
 
 def answered_segments(
-    session: Session, project_id: uuid.UUID
+    session: Session, project_id: uuid.UUID, limit: int = ANSWERED_LIMIT
 ) -> tuple[list[PairProposal], list[bool]]:
-    """Every left, right or equal answer of the project (in answer order), as its pair, and
-    whether it was "equal". Skips and "both bad" say nothing about a tie. Repeats and gold
-    pairs count as any answer: the question is what annotators answer, not what trains."""
+    """The project's ``limit`` most recent left, right or equal answers (newest first), as
+    their pairs, and whether each was "equal". Skips and "both bad" say nothing about a tie.
+    Repeats and gold pairs count as any answer: the question is what annotators answer, not
+    what trains."""
     stmt = (
         sa.select(
             _SEG_A.trajectory_id,
@@ -87,7 +91,8 @@ def answered_segments(
             Query.project_id == project_id,
             Annotation.choice.in_((Choice.LEFT, Choice.RIGHT, Choice.EQUAL)),
         )
-        .order_by(Annotation.answered_at, Annotation.id)
+        .order_by(Annotation.answered_at.desc(), Annotation.id)
+        .limit(limit)
     )
     rows = session.execute(stmt).all()
     pairs = [PairProposal(SegmentRef(*r[0:3]), SegmentRef(*r[3:6])) for r in rows]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import uuid
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
@@ -10,8 +11,9 @@ import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
+from server.annotation.active import answered_segments
 from server.config import Settings
-from server.db.models import Annotation, Choice, Query
+from server.db.models import Annotation, Choice, Query, Segment
 from server.db.training_models import ProjectTraining
 from server.registry.service import EVALUATE_MODEL
 from server.training.service import TRAIN_REWARD_MODEL
@@ -227,3 +229,16 @@ def test_tie_aware_pairs_read_the_projects_ties(
             .values(choice=Choice.EQUAL)
         )
     assert [score for _, _, score in made("tie-aware-disagreement")] == [0.0] * 4
+    with app.state.sessionmaker.begin() as session:  # the newest answer first, and a cap
+        pairs, ties = answered_segments(session, uuid.UUID(pid))
+        assert len(pairs) == 30 and all(ties)
+        latest = session.scalars(
+            sa.select(Annotation).where(Annotation.query_id.in_(queries)).limit(1)
+        ).one()
+        latest.answered_at += timedelta(days=1)
+        latest.choice = Choice.LEFT
+        session.flush()
+        (newest,), (tie,) = answered_segments(session, uuid.UUID(pid), limit=1)
+        seg = session.get_one(Segment, session.get_one(Query, latest.query_id).segment_a_id)
+        assert (newest.a.trajectory_id, newest.a.start) == (seg.trajectory_id, seg.start)
+        assert tie is False
