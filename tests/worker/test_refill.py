@@ -5,6 +5,7 @@ from __future__ import annotations
 import uuid
 from datetime import timedelta
 
+import pytest
 import sqlalchemy as sa
 import torch
 from sqlalchemy.orm import Session, aliased, sessionmaker
@@ -157,11 +158,12 @@ def test_without_an_ensemble_an_active_refill_falls_back_to_uniform(
     assert all(q.acquisition_score is None for q in new)
 
 
+@pytest.mark.parametrize("sampler", ["reason-gap", "tie-aware-reason-gap"])
 def test_the_reason_gap_refill_decomposes_by_the_most_used_reason(
-    factory: sessionmaker[Session], ctx: JobContext
+    factory: sessionmaker[Session], ctx: JobContext, sampler: str
 ) -> None:
     seeded = labelled_project(factory, 30)
-    _set_refill(factory, seeded.project_id, "reason-gap", 3)
+    _set_refill(factory, seeded.project_id, sampler, 3)
     with factory.begin() as session:
         now = utcnow()
         for text, uses in (("the puck gets closer to the goal", 9), ("it is faster", 2)):
@@ -176,7 +178,7 @@ def test_the_reason_gap_refill_decomposes_by_the_most_used_reason(
     old = len(_queries(factory, seeded.project_id))
     assert run_training(factory, queue_run(factory, seeded.project_id), ctx) is Outcome.SUCCEEDED
     new = _queries(factory, seeded.project_id)[old:]
-    assert len(new) == 3 and {q.sampler for q in new} == {"reason-gap"}
+    assert len(new) == 3 and {q.sampler for q in new} == {sampler}
     scores = [q.acquisition_score for q in new]
     assert all(s is not None and 0.0 <= s <= 1.0 for s in scores)
 
