@@ -112,24 +112,25 @@ def pool_scorer(
         ids = {ref.trajectory_id for p in (*pool, *history) for ref in (p.a, p.b)}
         arrays = trajectory_arrays(session, ids)
 
-        def stack(pairs: Sequence[PairProposal], side: str, key: str) -> np.ndarray:
-            refs: list[SegmentRef] = [getattr(p, side) for p in pairs]
-            return np.stack([arrays[r.trajectory_id][key][r.start : r.end] for r in refs])
+        def sides(pairs: Sequence[PairProposal]) -> list[tuple[np.ndarray, np.ndarray]]:
+            """(obs, actions) of the A segments, then of the B segments, each stacked once."""
 
-        def embed(pairs: Sequence[PairProposal]) -> np.ndarray:
-            sides = [
-                embedder.embed(stack(pairs, s, "obs"), stack(pairs, s, "actions")) for s in "ab"
-            ]
-            return np.concatenate(sides, axis=1)
+            def stack(side: str, key: str) -> np.ndarray:
+                refs: list[SegmentRef] = [getattr(p, side) for p in pairs]
+                return np.stack([arrays[r.trajectory_id][key][r.start : r.end] for r in refs])
 
-        task = project.task_text
-        a = ensemble.score(stack(pool, "a", "obs"), stack(pool, "a", "actions"), task, rationale)
-        b = ensemble.score(stack(pool, "b", "obs"), stack(pool, "b", "actions"), task, rationale)
-        features = embed(pool)
+            return [(stack(side, "obs"), stack(side, "actions")) for side in "ab"]
+
+        def embed(stacked: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+            return np.concatenate([embedder.embed(obs, act) for obs, act in stacked], axis=1)
+
+        (obs_a, act_a), (obs_b, act_b) = stacked = sides(pool)
+        a = ensemble.score(obs_a, act_a, project.task_text, rationale)
+        b = ensemble.score(obs_b, act_b, project.task_text, rationale)
+        features = embed(stacked)
         past = None
         if answered:
-            width = features.shape[1]
-            known = embed(history) if history else np.zeros((0, width))
+            known = embed(sides(history)) if history else np.zeros((0, features.shape[1]))
             past = AnsweredPairs(known, np.array(ties, dtype=bool))
         return PoolScores(a.returns, b.returns, a.aligned, b.aligned, features, past)
 
