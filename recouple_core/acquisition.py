@@ -12,7 +12,8 @@ two segments. Member k's preference for A over B is the Bradley-Terry probabilit
 - :func:`kcenter_greedy`: diversity over segment embeddings, applied to the best-scored part of
   a pool after either of the first two (B-Pref's ``kcenter_disagree`` / ``kcenter_entropy``).
 - :func:`tie_probability` and :func:`untied`: any of the scores above, weighed by the chance that
-  the answer orders the pair (below).
+  the answer orders the pair (below); :func:`tie_probability_by_margin` estimates that chance
+  from the ensemble's return margin instead of the embedding.
 
 The reason gap
 --------------
@@ -32,6 +33,22 @@ targets the confusion the method exists to remove. The second, the members' vari
 reason-only preference, is their epistemic disagreement about the reason's reward (the
 disagreement score restricted to R∥). A pair that the reason decides clearly and every member
 agrees on scores 0.
+
+Ties
+----
+Where annotators may answer "equal", every score above peaks where the members' Δ is near 0,
+and so do the pairs that will be answered "equal" (ties carry no order and no reason). The
+tie-aware scores weigh a score by the chance that the answer orders the pair,
+``untied = score × (1 − p̂_tie)``, with p̂_tie estimated from the project's answered pairs in
+one of two ways:
+
+- :func:`tie_probability`: the share of ties among the 10 answered pairs nearest to the pair by
+  their embedding differences |φ(A) − φ(B)|;
+- :func:`tie_probability_by_margin`: the share of ties at the pair's return margin
+  ``|mean_k Δ_k|``, fitted over the answered pairs as a function that falls as the margin
+  grows (the shape of Rao-Kupper's and Davidson's tie models, without their parameters).
+
+Either is exactly 0 when no answer is a tie, and the score is then the base score.
 """
 
 from __future__ import annotations
@@ -161,6 +178,78 @@ def tie_probability(
     dist = (query**2).sum(1)[:, None] + (known**2).sum(1)[None, :] - 2.0 * query @ known.T
     nearest = np.argsort(dist, axis=1, kind="stable")[:, :k]
     return np.asarray(tied[nearest].mean(axis=1))
+
+
+def return_margin(returns_a: np.ndarray, returns_b: np.ndarray) -> np.ndarray:
+    """(M,) the ensemble's return margin ``|mean_k (R_k(A) − R_k(B))|`` of each pair.
+
+    Raises:
+        ValueError: As :func:`preference_probs`, on returns that are not both (K, M) or finite.
+    """
+    a, b = _check_returns(returns_a, returns_b)
+    return np.asarray(np.abs((a - b).mean(axis=0)))
+
+
+def _non_increasing(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The weighted least-squares non-increasing fit of ``values`` (pool adjacent violators)."""
+    blocks: list[list[float]] = []  # [mean, weight, length]
+    for v, w in zip(values.tolist(), weights.tolist(), strict=True):
+        blocks.append([v, w, 1])
+        while len(blocks) > 1 and blocks[-2][0] < blocks[-1][0]:
+            v2, w2, n2 = blocks.pop()
+            v1, w1, n1 = blocks.pop()
+            blocks.append([(v1 * w1 + v2 * w2) / (w1 + w2), w1 + w2, n1 + n2])
+    return np.repeat([b[0] for b in blocks], [int(b[2]) for b in blocks])
+
+
+def tie_probability_by_margin(
+    pool_margin: np.ndarray, answered_margin: np.ndarray, ties: np.ndarray
+) -> np.ndarray:
+    """(M,) the chance of an "equal" answer, as it falls with the model's return margin.
+
+    Both tie models of paired comparison, Rao-Kupper's and Davidson's, make a tie the less
+    likely the further apart the two rewards are. This assumes that shape and no more: the
+    share of ties among the answered pairs is fitted as a non-increasing function of their
+    margin (isotonic regression, pairs of equal margin pooled first), then read at each pool
+    pair's margin, linearly between the fitted margins and flat beyond the ends. The margins
+    are :func:`return_margin`'s, of the ensemble that scores the pool.
+
+    The answered pairs were in the training set of that ensemble, so their ties sit at smaller
+    margins than a fresh pair's tie would: the fit says where ties are likeliest, not how
+    likely, and it was not corrected for that.
+
+    Args:
+        pool_margin: (M,) the margins of the pairs to score.
+        answered_margin: (L,) the margins of the answered pairs (L may be 0).
+        ties: (L,) whether each answered pair was answered "equal".
+
+    Returns:
+        Probabilities in [0, 1]; all 0 when nothing answered is a tie, all 1 when all are.
+
+    Raises:
+        ValueError: On arrays that are not 1-D, one tie flag per answered margin.
+
+    >>> tie_probability_by_margin(np.array([0.5, 5.0]), np.array([0.0, 1.0, 4.0]),
+    ...                           np.array([True, False, False])).tolist()
+    [0.5, 0.0]
+    """
+    query = np.asarray(pool_margin, dtype=np.float64)
+    known = np.asarray(answered_margin, dtype=np.float64)
+    tied = np.asarray(ties, dtype=bool)
+    if query.ndim != 1 or known.ndim != 1 or tied.shape != known.shape:
+        raise ValueError(
+            f"need 1-D margins and one tie flag per answered margin, got {known.shape} and "
+            f"{tied.shape}"
+        )
+    if not (np.isfinite(query).all() and np.isfinite(known).all()):
+        raise ValueError("margins contain NaN or Inf")
+    if not tied.any():
+        return np.zeros(len(query))
+    margins, which = np.unique(known, return_inverse=True)
+    counts = np.bincount(which, minlength=len(margins)).astype(np.float64)
+    shares = np.bincount(which, weights=tied.astype(np.float64), minlength=len(margins)) / counts
+    fitted = _non_increasing(shares, counts)
+    return np.asarray(np.clip(np.interp(query, margins, fitted), 0.0, 1.0))
 
 
 def untied(scores: np.ndarray, tie_prob: np.ndarray) -> np.ndarray:

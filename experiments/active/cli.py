@@ -32,6 +32,8 @@ OPTIONAL_SAMPLERS = (
     "kcenter-information-gain",
     "tie-aware-disagreement",
     "tie-aware-reason-gap",
+    "tie-margin-disagreement",
+    "tie-margin-reason-gap",
 )
 
 

@@ -38,6 +38,8 @@ SAMPLER_ORDER = (
     "kcenter-information-gain",
     "tie-aware-disagreement",
     "tie-aware-reason-gap",
+    "tie-margin-disagreement",
+    "tie-margin-reason-gap",
 )
 
 

@@ -6,7 +6,8 @@ is an ensemble of one (its own checkpoint). :func:`pool_scorer` turns the member
 :class:`~server.annotation.samplers.PoolScorer` that the active samplers call. The reason the
 ``reason-gap`` sampler decomposes by is the project's most used rationale. The ``tie-aware-``
 samplers also read the project's answered pairs (:func:`answered_segments`), embedded by the
-same model as the pool.
+same model as the pool, and scored by the ensemble (their return margins, which the
+``tie-margin-`` samplers read).
 
 FastAPI-free (an import-linter contract): the worker's refill after a training run uses it.
 """
@@ -21,6 +22,7 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import Session, aliased
 
+from recouple_core import acquisition
 from recouple_core.checkpoint import load_checkpoint
 from recouple_core.encoders.language import LanguageEncoder
 from recouple_core.inference import EnsembleScorer, RewardScorer
@@ -130,8 +132,15 @@ def pool_scorer(
         features = embed(stacked)
         past = None
         if answered:
-            known = embed(sides(history)) if history else np.zeros((0, features.shape[1]))
-            past = AnsweredPairs(known, np.array(ties, dtype=bool))
+            known = np.zeros((0, features.shape[1]))
+            margins = np.zeros(0)
+            if history:
+                (h_obs_a, h_act_a), (h_obs_b, h_act_b) = past_sides = sides(history)
+                known = embed(past_sides)
+                returns_a = ensemble.score(h_obs_a, h_act_a, project.task_text, None).returns
+                returns_b = ensemble.score(h_obs_b, h_act_b, project.task_text, None).returns
+                margins = acquisition.return_margin(returns_a, returns_b)
+            past = AnsweredPairs(known, np.array(ties, dtype=bool), margins)
         return PoolScores(a.returns, b.returns, a.aligned, b.aligned, features, past)
 
     return score

@@ -10,8 +10,10 @@ project's most used reason, or its members disagree about the reason's reward), 
 pick pairs far apart in segment-embedding space (B-Pref's ``kcenter_disagree``), and the
 ``tie-aware-`` variants of ``disagreement`` and ``reason-gap``, which weigh the score by the
 chance that the answer orders the pair, estimated from the project's answered pairs
-(:func:`recouple_core.acquisition.untied`). Scoring is injected (:class:`PoolScorer`), so this
-module needs numpy only.
+(:func:`recouple_core.acquisition.untied`) by their nearest neighbours in embedding space; the
+``tie-margin-`` variants estimate the same chance from the ensemble's return margin
+(:func:`recouple_core.acquisition.tie_probability_by_margin`). Scoring is injected
+(:class:`PoolScorer`), so this module needs numpy only.
 """
 
 from __future__ import annotations
@@ -123,10 +125,13 @@ class AnsweredPairs:
     Attributes:
         features: (L, 2D) their segment embeddings (A's and B's, concatenated).
         ties: (L,) whether each was answered "equal".
+        margins: (L,) the ensemble's return margins ``|mean_k Δ_k|``
+            (:func:`recouple_core.acquisition.return_margin`), where they were scored.
     """
 
     features: np.ndarray
     ties: np.ndarray
+    margins: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -178,15 +183,33 @@ def _reason_gap(scores: PoolScores) -> np.ndarray:
     )
 
 
+def _answered(scores: PoolScores) -> AnsweredPairs:
+    if scores.answered is None:
+        raise ValueError("sampler: a tie-aware score needs the project's answered pairs")
+    return scores.answered
+
+
+def _by_neighbours(scores: PoolScores) -> np.ndarray:
+    """p̂_tie from the 10 nearest answered pairs by embedding difference."""
+    answered = _answered(scores)
+    return acquisition.tie_probability(scores.features, answered.features, answered.ties)
+
+
+def _by_margin(scores: PoolScores) -> np.ndarray:
+    """p̂_tie at the pair's return margin, fitted over the answered pairs' margins."""
+    answered = _answered(scores)
+    if answered.margins is None:
+        raise ValueError("sampler: a tie-margin score needs the answered pairs' margins")
+    margin = acquisition.return_margin(scores.returns_a, scores.returns_b)
+    return acquisition.tie_probability_by_margin(margin, answered.margins, answered.ties)
+
+
 def _tie_aware(
     base: Callable[[PoolScores], np.ndarray],
+    tie_probability: Callable[[PoolScores], np.ndarray] = _by_neighbours,
 ) -> Callable[[PoolScores], np.ndarray]:
     def score(scores: PoolScores) -> np.ndarray:
-        answered = scores.answered
-        if answered is None:
-            raise ValueError("sampler: a tie-aware score needs the project's answered pairs")
-        ties = acquisition.tie_probability(scores.features, answered.features, answered.ties)
-        return acquisition.untied(base(scores), ties)
+        return acquisition.untied(base(scores), tie_probability(scores))
 
     return score
 
@@ -240,6 +263,15 @@ ACTIVE_SAMPLERS: dict[str, ActiveSampler] = {
         ActiveSampler("tie-aware-disagreement", _tie_aware(_disagreement), needs_answered=True),
         ActiveSampler(
             "tie-aware-reason-gap", _tie_aware(_reason_gap), min_members=1, needs_answered=True
+        ),
+        ActiveSampler(
+            "tie-margin-disagreement", _tie_aware(_disagreement, _by_margin), needs_answered=True
+        ),
+        ActiveSampler(
+            "tie-margin-reason-gap",
+            _tie_aware(_reason_gap, _by_margin),
+            min_members=1,
+            needs_answered=True,
         ),
     )
 }

@@ -12,8 +12,10 @@ from recouple_core.acquisition import (
     pair_difference,
     preference_probs,
     reason_gap,
+    return_margin,
     select_top,
     tie_probability,
+    tie_probability_by_margin,
     untied,
 )
 
@@ -116,3 +118,35 @@ def test_bad_shapes_are_refused() -> None:
         tie_probability(np.zeros((2, 2)), np.zeros((1, 4)), np.zeros(1, dtype=bool))
     with pytest.raises(ValueError, match="differ"):
         untied(np.zeros(2), np.zeros(3))
+
+
+def test_return_margin_is_the_size_of_the_ensembles_mean_difference() -> None:
+    returns_a = np.array([[1.0, 2.0, -1.0], [3.0, 0.0, -3.0]])
+    assert return_margin(returns_a, np.zeros((2, 3))).tolist() == [2.0, 1.0, 2.0]
+    with pytest.raises(ValueError, match="returns must both be"):
+        return_margin(np.zeros((2, 3)), np.zeros((2, 2)))
+
+
+def test_tie_probability_by_margin_falls_with_the_margin() -> None:
+    # Answered margins 0, 0 (one tie of two), 1 (a tie), 2 and 3 (ordered). Shares by margin:
+    # 1/2, 1, 0, 0 with weights 2, 1, 1, 1. 1 > 1/2 breaks the fall, so the two pool to
+    # (1/2·2 + 1·1) / 3 = 2/3: the fit is 2/3, 2/3, 0, 0 at margins 0, 1, 2, 3.
+    answered = np.array([0.0, 0.0, 1.0, 2.0, 3.0])
+    ties = np.array([True, False, True, False, False])
+    pool = np.array([0.0, 0.5, 1.5, 2.5, 10.0])
+    got = tie_probability_by_margin(pool, answered, ties)
+    assert got == pytest.approx([2 / 3, 2 / 3, 1 / 3, 0.0, 0.0])
+    # The order of the answered pairs does not matter.
+    shuffled = tie_probability_by_margin(pool, answered[::-1], ties[::-1])
+    assert shuffled == pytest.approx(got)
+    # No tie answered: exactly 0, so the base score is kept; every answer a tie: 1.
+    none = tie_probability_by_margin(pool, answered, np.zeros(5, dtype=bool))
+    assert none.tolist() == [0.0] * 5
+    assert (
+        tie_probability_by_margin(pool, np.zeros(0), np.zeros(0, dtype=bool)).tolist() == [0.0] * 5
+    )
+    assert tie_probability_by_margin(pool, answered, np.ones(5, dtype=bool)).tolist() == [1.0] * 5
+    with pytest.raises(ValueError, match="one tie flag"):
+        tie_probability_by_margin(pool, answered, ties[:3])
+    with pytest.raises(ValueError, match="NaN"):
+        tie_probability_by_margin(np.array([np.nan]), answered, ties)

@@ -99,6 +99,35 @@ def test_tie_aware_disagreement_passes_over_pairs_like_those_answered_equal() ->
         ACTIVE_SAMPLERS["tie-aware-disagreement"].select(_pool(3), plain, 1)
 
 
+def test_tie_margin_disagreement_passes_over_pairs_at_the_margins_answered_equal() -> None:
+    # Two members' differences: pair 0 [0.5, −0.5] (margin 0), pair 1 [3.5, 0.5] (margin 2),
+    # pair 2 [2.2, 1.8] (margin 2, members close). The answered ties sit at margins 0-0.11,
+    # the ordered answers at 1.5-1.61: the fitted tie chance is 1 at margin 0 and 0 at 2.
+    members = [[0.5, 3.5, 2.2], [-0.5, 0.5, 1.8]]
+    plain = _scores(members)
+    margins = np.array([0.01 * i for i in range(12)] + [1.5 + 0.01 * i for i in range(12)])
+    answered = AnsweredPairs(np.zeros((24, 2)), np.array([True] * 12 + [False] * 12), margins)
+    scores = PoolScores(plain.returns_a, plain.returns_b, None, None, plain.features, answered)
+    sigmoid = lambda x: 1 / (1 + np.exp(-x))  # noqa: E731
+    plain_chosen = ACTIVE_SAMPLERS["disagreement"].select(_pool(3), scores, 3)
+    assert [p.a.start for p in plain_chosen] == [1, 0, 2]
+    chosen = ACTIVE_SAMPLERS["tie-margin-disagreement"].select(_pool(3), scores, 3)
+    assert [p.a.start for p in chosen] == [1, 2, 0]
+    assert chosen[0].score == pytest.approx((sigmoid(3.5) - sigmoid(0.5)) / 2)
+    assert chosen[1].score == pytest.approx((sigmoid(2.2) - sigmoid(1.8)) / 2)
+    assert chosen[2].score == 0.0
+    without = PoolScores(
+        plain.returns_a,
+        plain.returns_b,
+        None,
+        None,
+        plain.features,
+        AnsweredPairs(np.zeros((24, 2)), answered.ties),
+    )
+    with pytest.raises(ValueError, match="margins"):
+        ACTIVE_SAMPLERS["tie-margin-disagreement"].select(_pool(3), without, 1)
+
+
 def test_tie_aware_reason_gap_without_ties_is_reason_gap() -> None:
     gap = PoolScores(
         np.array([[2.0, 2.0, 1.0]]),
@@ -106,11 +135,12 @@ def test_tie_aware_reason_gap_without_ties_is_reason_gap() -> None:
         np.array([[2.0, 0.0, -1.0]]),
         np.zeros((1, 3)),
         np.eye(3, 4),
-        AnsweredPairs(np.ones((2, 4)), np.zeros(2, dtype=bool)),
+        AnsweredPairs(np.ones((2, 4)), np.zeros(2, dtype=bool), np.array([0.0, 1.0])),
     )
     plain = ACTIVE_SAMPLERS["reason-gap"].select(_pool(3), gap, 3)
-    aware = ACTIVE_SAMPLERS["tie-aware-reason-gap"].select(_pool(3), gap, 3)
-    assert [(p.a.start, p.score) for p in aware] == [(p.a.start, p.score) for p in plain]
+    for name in ("tie-aware-reason-gap", "tie-margin-reason-gap"):
+        aware = ACTIVE_SAMPLERS[name].select(_pool(3), gap, 3)
+        assert [(p.a.start, p.score) for p in aware] == [(p.a.start, p.score) for p in plain]
 
 
 def test_propose_pairs_scores_a_pool_ten_times_the_batch() -> None:

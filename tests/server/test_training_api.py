@@ -7,6 +7,7 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
+import pytest
 import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
@@ -198,8 +199,9 @@ def test_active_pairs_come_from_the_active_ensemble(
     assert unknown.status_code == 422 and "sampler" in unknown.json()["detail"]
 
 
+@pytest.mark.parametrize("sampler", ["tie-aware-disagreement", "tie-margin-disagreement"])
 def test_tie_aware_pairs_read_the_projects_ties(
-    client: TestClient, app: FastAPI, settings: Settings
+    client: TestClient, app: FastAPI, settings: Settings, sampler: str
 ) -> None:
     admin = admin_token(app)
     pid = str(labelled_project(app.state.sessionmaker, 30).project_id)
@@ -219,7 +221,7 @@ def test_tie_aware_pairs_read_the_projects_ties(
         ]
 
     # No answer is "equal": the same pool gives the same pairs and scores as disagreement.
-    assert made("tie-aware-disagreement") == made("disagreement")
+    assert made(sampler) == made("disagreement")
     queries = sa.select(Query.id).where(Query.project_id == uuid.UUID(pid))
     with app.state.sessionmaker.begin() as session:  # every answer "equal": every pair a tie
         session.execute(
@@ -228,7 +230,7 @@ def test_tie_aware_pairs_read_the_projects_ties(
             .where(Annotation.choice.is_not(None))
             .values(choice=Choice.EQUAL)
         )
-    assert [score for _, _, score in made("tie-aware-disagreement")] == [0.0] * 4
+    assert [score for _, _, score in made(sampler)] == [0.0] * 4
     with app.state.sessionmaker.begin() as session:  # the newest answer first, and a cap
         pairs, ties = answered_segments(session, uuid.UUID(pid))
         assert len(pairs) == 30 and all(ties)

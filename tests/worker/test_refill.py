@@ -158,7 +158,7 @@ def test_without_an_ensemble_an_active_refill_falls_back_to_uniform(
     assert all(q.acquisition_score is None for q in new)
 
 
-@pytest.mark.parametrize("sampler", ["reason-gap", "tie-aware-reason-gap"])
+@pytest.mark.parametrize("sampler", ["reason-gap", "tie-aware-reason-gap", "tie-margin-reason-gap"])
 def test_the_reason_gap_refill_decomposes_by_the_most_used_reason(
     factory: sessionmaker[Session], ctx: JobContext, sampler: str
 ) -> None:
