@@ -47,12 +47,13 @@ class Settings(BaseSettings):
         description="SQLite: the fast path runs a label's transaction on the event loop while "
         "the write gate is free (no thread hop; the fsync still waits off the loop)",
     )
-    label_db_threads: int = Field(
-        default=3,
+    label_db_threads: int | None = Field(
+        default=None,
         ge=1,
         le=64,
         description="PostgreSQL: the worker threads the fast path's labelling units of work "
-        "share (more threads queue for the interpreter)",
+        "share (more threads queue for the interpreter; default: from the database's round "
+        "trip measured at start, 3 on the same host and more for a distant one)",
     )
     label_leases_first: bool = Field(
         default=True,

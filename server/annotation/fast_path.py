@@ -26,8 +26,10 @@ Turn the path off with ``RECOUPLE_LABEL_FAST_PATH=false``.
 
 On SQLite the unit of work runs on the event loop's thread, with the writers' gate taken
 without waiting (:meth:`LabelFastPath._inline`; ``RECOUPLE_LABEL_INLINE_WRITES=false`` keeps
-worker threads); on PostgreSQL on one of ``RECOUPLE_LABEL_DB_THREADS`` worker threads
-(:class:`_PerLoop`), a waiting next-query before a waiting answer
+worker threads); on PostgreSQL on one of a few worker threads (:class:`_PerLoop`):
+``RECOUPLE_LABEL_DB_THREADS``, or by default as many as the database's round trip asks for
+(:func:`threads_for`), measured once as the app starts (the middleware is built then, on the
+loop's thread: 22 round trips); a waiting next-query before a waiting answer
 (:class:`server.annotation.scheduling.LeasesFirst`; ``RECOUPLE_LABEL_LEASES_FIRST=false`` serves
 them in arrival order).
 """
@@ -36,8 +38,10 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import re
 import threading
+import time
 import uuid
 import weakref
 from collections.abc import Callable
@@ -46,6 +50,7 @@ from typing import Any, TypeVar
 
 import anyio
 import anyio.to_thread
+import sqlalchemy as sa
 from pydantic import BaseModel, ValidationError
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
@@ -63,6 +68,8 @@ from server.deps import holder_of, run_as_caller, token_of
 from server.fields import path_uuid
 from server.security import hash_token
 
+log = logging.getLogger(__name__)
+
 _UUID = "([0-9a-fA-F-]{32,36})"
 _NEXT = re.compile(rf"^/api/v1/projects/{_UUID}/queries/next$")
 _ANSWER = re.compile(rf"^/api/v1/queries/{_UUID}/annotation$")
@@ -78,6 +85,8 @@ class LabelFastPath:
 
     Attributes:
         served: Requests answered here rather than by the routes.
+        threads: The worker threads of each loop's units of work (PostgreSQL).
+        round_trip_s: The database's round trip that set ``threads``, where it was measured.
     """
 
     def __init__(self, app: ASGIApp, state: State) -> None:
@@ -88,6 +97,7 @@ class LabelFastPath:
             weakref.WeakKeyDictionary()
         )
         self.gate = write_gate(state.engine) if state.settings.label_inline_writes else None
+        self.threads, self.round_trip_s = _thread_count(state)
         state.label_fast_path = self  # where tests and benchmarks read ``served``
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -217,8 +227,68 @@ class LabelFastPath:
         loop = asyncio.get_running_loop()
         here = self._loops.get(loop)
         if here is None:
-            here = self._loops[loop] = _PerLoop(self.state.settings)
+            here = self._loops[loop] = _PerLoop(self.state.settings, self.threads)
         return here
+
+
+BASE_THREADS = 3
+"""Worker threads for a database on the same host (measured at 20 annotators: 1 thread 93
+labels/s, 2 125, 3 151, 4 135, 6 126, 8 105, the thread pool's 40 98)."""
+THREADS_PER_MS = 4.5
+"""Threads added per millisecond of round trip (results/annotation/README.md, the sweep through
+a delaying proxy)."""
+MAX_THREADS = 32
+ROUND_TRIPS_MEASURED = 21
+
+
+def threads_for(round_trip_s: float) -> int:
+    """The worker threads for a database ``round_trip_s`` away: :data:`BASE_THREADS`, and
+    :data:`THREADS_PER_MS` more per millisecond of round trip, at most :data:`MAX_THREADS`.
+
+    A thread waits out each of its unit of work's round trips (5 for an answer, 7 for a lease),
+    and with the database on the same host 3 of them kept the interpreter busy; further away,
+    the wait grows with the round trip and so must the threads that cover it.
+
+    >>> threads_for(0.0001), threads_for(0.002), threads_for(1.0)
+    (3, 12, 32)
+    """
+    return min(MAX_THREADS, BASE_THREADS + int(round_trip_s * 1000.0 * THREADS_PER_MS))
+
+
+def measure_round_trip(engine: sa.Engine, n: int = ROUND_TRIPS_MEASURED) -> float:
+    """The fastest of ``n`` ``SELECT 1`` on one connection of ``engine``, in seconds (after one
+    untimed, which connects and begins): the fastest, since a busy machine only adds to it."""
+    times = []
+    with engine.connect() as conn:
+        conn.exec_driver_sql("SELECT 1").scalar()
+        for _ in range(n):
+            start = time.perf_counter()
+            conn.exec_driver_sql("SELECT 1").scalar()
+            times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def _thread_count(state: State) -> tuple[int, float | None]:
+    """(worker threads, the round trip that set them or None): the setting, else from the
+    measured round trip on PostgreSQL (:data:`BASE_THREADS` where it cannot be measured)."""
+    chosen: int | None = state.settings.label_db_threads
+    if chosen is not None:
+        return chosen, None
+    engine: sa.Engine = state.engine
+    if engine.dialect.name != "postgresql":
+        return BASE_THREADS, None
+    try:
+        round_trip = measure_round_trip(engine)
+    except sa.exc.SQLAlchemyError as exc:
+        log.warning("label fast path: no round trip measured (%s); %d threads", exc, BASE_THREADS)
+        return BASE_THREADS, None
+    threads = threads_for(round_trip)
+    log.info(
+        "label fast path: PostgreSQL round trip %.3f ms, %d worker threads",
+        round_trip * 1000,
+        threads,
+    )
+    return threads, round_trip
 
 
 class _PerLoop:
@@ -229,16 +299,14 @@ class _PerLoop:
         threads: The worker threads its units of work share (PostgreSQL). A few, not the
             thread pool's 40: each thread that waits for a round trip lets go of the
             interpreter, and with 20 of them the others queued for it (a GIL convoy: 8.6 ms
-            of CPU a label, with PostgreSQL mostly waiting on us). Measured at 20
-            annotators: 1 thread 93 labels/s, 2 125, 3 151, 4 135, 6 126, 8 105, the pool's
-            40 98.
+            of CPU a label, with PostgreSQL mostly waiting on us): the fast path's
+            ``threads`` (:func:`threads_for`).
         order: Which waiting unit of work gets the next of those threads: leases before
             answers, and answers on at most ``label_answer_threads`` of them (half, at least
             one: :class:`server.annotation.scheduling.LeasesFirst`); None: in arrival order.
     """
 
-    def __init__(self, settings: Settings) -> None:
-        threads = settings.label_db_threads
+    def __init__(self, settings: Settings, threads: int) -> None:
         answers = settings.label_answer_threads or max(1, threads // 2)
         self.writers = asyncio.Lock()
         self.threads = anyio.CapacityLimiter(threads)

@@ -13,6 +13,7 @@ import pytest
 import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
+from starlette.datastructures import State
 
 from server.annotation import fast_path
 from server.annotation.router import LeaseWork
@@ -371,3 +372,46 @@ def test_on_postgres_a_waiting_lease_gets_the_next_thread_before_older_answers(
             for t in threads:
                 t.join(20)
     assert codes == {"A1": 201, "L1": 200, "A2": 201, "L2": 200} and served(app) == 2 + 4
+
+
+def test_the_worker_threads_follow_the_databases_round_trip(
+    settings: Settings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Unset, PostgreSQL's worker threads come from the round trip measured when the app is
+    built (SQLite's are not measured); set, the setting, unmeasured."""
+    sqlite = settings.resolved_database_url.startswith("sqlite")
+    measured: list[float] = []
+    real = fast_path.measure_round_trip
+
+    def spy(engine: sa.Engine, n: int = fast_path.ROUND_TRIPS_MEASURED) -> float:
+        measured.append(real(engine, n))
+        return measured[-1]
+
+    def started(app: FastAPI) -> Any:
+        with TestClient(app):  # the middleware is built as the app starts
+            return app.state.label_fast_path
+
+    monkeypatch.setattr(fast_path, "measure_round_trip", spy)
+    fast = started(build_app(settings))
+    if sqlite:
+        assert (fast.threads, fast.round_trip_s, measured) == (3, None, [])
+    else:  # the same host: well under a millisecond, so the base 3
+        assert measured == [fast.round_trip_s] and 0 < fast.round_trip_s < 0.001
+        assert fast.threads == fast_path.threads_for(fast.round_trip_s) == 3
+    # A database 2 ms away asks for 12 threads, and each loop's units of work get them.
+    monkeypatch.setattr(fast_path, "measure_round_trip", lambda engine, n=21: 0.002)
+    app = build_app(settings)
+    with TestClient(app) as client:
+        assert app.state.label_fast_path.threads == (3 if sqlite else 12)
+        _, project_id, token = labelling_setup(client, app, n_pairs=2)
+        assert next_query(client, token, project_id)["query"] is not None
+    (here,) = app.state.label_fast_path._loops.values()
+    assert here.threads.total_tokens == app.state.label_fast_path.threads
+    fixed = started(build_app(settings.model_copy(update={"label_db_threads": 5})))
+    assert (fixed.threads, fixed.round_trip_s) == (5, None)
+
+
+def test_an_unreachable_database_leaves_the_base_threads() -> None:
+    engine = sa.create_engine("postgresql+psycopg://postgres@127.0.0.1:9/none?connect_timeout=2")
+    state = State({"settings": Settings(), "engine": engine})
+    assert fast_path._thread_count(state) == (fast_path.BASE_THREADS, None)
