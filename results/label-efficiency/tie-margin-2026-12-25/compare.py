@@ -10,8 +10,10 @@ from collections import defaultdict
 
 path, pairs = sys.argv[1], [p.split(":") for p in sys.argv[2:]]
 acc: dict[str, dict[tuple[str, str, int], float]] = defaultdict(dict)
-for row in csv.DictReader(open(path)):
-    acc[row["sampler"]][(row["task"], row["seed"], int(row["labels"]))] = float(row["accuracy"])
+with open(path) as fh:
+    for row in csv.DictReader(fh):
+        cell = (row["task"], row["seed"], int(row["labels"]))
+        acc[row["sampler"]][cell] = float(row["accuracy"])
 first = min(budget for cells in acc.values() for _, _, budget in cells)
 print("| sampler | against | above | equal | below |")
 print("|---|---|---|---|---|")
