@@ -27,6 +27,7 @@ from server.db.models import (
     Trajectory,
 )
 from server.db.prepared import ByKey, Joined, Loader, Prepared, Rows, columns_of
+from server.db.session import with_commit
 
 SegmentKey = tuple[uuid.UUID, int, int]  # (trajectory id, start, end)
 
@@ -625,7 +626,9 @@ def _write_counts(session: Session) -> None:
                 "served": served,
                 "served_full": full,
             }
-            _run(session, statement, params)
+            # On PostgreSQL in the COMMIT's own query (a round trip fewer), in this order.
+            if not with_commit(session.connection(), statement, params):
+                _run(session, statement, params)
 
 
 @sa.event.listens_for(Session, "after_transaction_end")

@@ -7,9 +7,10 @@ import logging
 import os
 import select
 import threading
+import uuid
 import weakref
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from typing import Any
 
 import sqlalchemy as sa
@@ -26,6 +27,7 @@ READ_ONLY = "recouple_read_only"  # execution option: a transaction that never w
 # commit skips the fsync; see :func:`unit_of_work`.
 NOT_DURABLE = "recouple_not_durable"
 _GATE_HELD = "recouple.sqlite_gate"
+_WITH_COMMIT = "recouple.with_commit"  # Connection.info: literal SQL sent with the COMMIT
 
 
 def make_engine(url: str) -> sa.Engine:
@@ -185,12 +187,74 @@ def _configure_postgresql(engine: sa.Engine) -> None:
     # simple-protocol query (a round trip a lease fewer than a SET LOCAL after BEGIN). As for
     # SQLite, SQLAlchemy fires this before it commits, and the driver's own commit that
     # follows finds no transaction open.
+    # The statements queued by with_commit go in the same query, before the COMMIT.
     @sa.event.listens_for(engine, "commit")
     def _on_commit(conn: sa.Connection) -> None:
-        if not conn.get_execution_options().get(NOT_DURABLE):
+        queued: list[str] = conn.info.pop(_WITH_COMMIT, None) or []
+        durable = not conn.get_execution_options().get(NOT_DURABLE)
+        if durable and not queued:
             return
-        if _dbapi(conn).info.transaction_status == _PG_IN_TRANSACTION:
-            _on_driver(conn, "SET LOCAL synchronous_commit TO OFF; COMMIT")
+        dbapi = _dbapi(conn)
+        if dbapi.info.transaction_status == _PG_IN_TRANSACTION:
+            unsynced = [] if durable else ["SET LOCAL synchronous_commit TO OFF"]
+            try:
+                _on_driver(conn, "; ".join([*queued, *unsynced, "COMMIT"]))
+            except BaseException:
+                # SQLAlchemy forgets the transaction of a failed commit; the driver's aborted
+                # one ends here rather than when the pool resets the connection.
+                with suppress(Exception):
+                    dbapi.rollback()
+                raise
+
+    @sa.event.listens_for(engine, "rollback")
+    def _on_rollback(conn: sa.Connection) -> None:
+        conn.info.pop(_WITH_COMMIT, None)
+
+    @sa.event.listens_for(engine, "checkin")
+    def _on_checkin(_dbapi_connection: Any, record: Any) -> None:
+        record.info.pop(_WITH_COMMIT, None)  # whatever ended the transaction, nothing is left
+
+
+def with_commit(conn: sa.Connection, statement: Any, params: dict[str, Any]) -> bool:
+    """Send ``statement`` with ``params`` in the transaction's ``COMMIT``, one simple-protocol
+    query for both: a round trip fewer. PostgreSQL only, and only inside a transaction: False
+    (nothing queued) elsewhere, and the caller runs the statement itself.
+
+    The values, UUIDs and integers only (:func:`_literal`), are written into the statement on
+    the client; an error of the statement is the commit's, raised by ``Session.commit``, and
+    nothing of the transaction is committed. The statement is compiled once per dialect and
+    kept.
+
+    Raises:
+        TypeError: A value of another type.
+    """
+    if conn.dialect.name != "postgresql":
+        return False
+    dbapi = _dbapi(conn)
+    if dbapi.info.transaction_status != _PG_IN_TRANSACTION:
+        return False
+    key = (id(statement), conn.dialect)
+    sql = _COMPILED.get(key)
+    if sql is None:
+        sql = _COMPILED[key] = str(statement.compile(dialect=conn.dialect))
+    literal = sql % {name: _literal(value) for name, value in params.items()}
+    conn.info.setdefault(_WITH_COMMIT, []).append(literal)
+    return True
+
+
+def _literal(value: Any) -> str:
+    """A UUID or an integer as SQL text: nothing else, so nothing needs quoting (psycopg's
+    client-side binding cost more than the round trip it saved)."""
+    if isinstance(value, uuid.UUID):
+        return f"'{value}'"
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(int(value))
+    raise TypeError(f"with_commit binds UUIDs and integers only, not {type(value).__name__}")
+
+
+# with_commit's statements as the dialect writes them, by (statement identity, dialect); the
+# statements are module-level ones, kept for the process's life.
+_COMPILED: dict[tuple[int, Any], str] = {}
 
 
 _PG_IN_TRANSACTION = 2  # libpq's PQTRANS_INTRANS: idle inside a transaction block

@@ -378,17 +378,17 @@ def test_a_lease_commits_without_waiting_for_the_disk_and_an_answer_waits(
         ends.append(sql)
         real_driver(connection, sql)
 
-    def record(connection: sa.Connection) -> None:  # before the service's own commit event
+    def record(connection: sa.Connection) -> None:  # after the service's own commit event
         if connection.get_execution_options().get(READ_ONLY):
             return
         if sqlite:
             levels.append(connection.exec_driver_sql("PRAGMA synchronous").scalar_one())
-        elif not connection.get_execution_options().get(db_session.NOT_DURABLE):
-            ends.append("COMMIT")  # the driver's own, with the session's setting
+        elif db_session._dbapi(connection).info.transaction_status == 2:  # in a transaction
+            ends.append("COMMIT")  # still open: the driver's own commit follows
 
     monkeypatch.setattr(db_session, "_fsync", spy)
     monkeypatch.setattr(db_session, "_on_driver", driver)
-    sa.event.listen(app.state.engine, "commit", record, insert=True)
+    sa.event.listen(app.state.engine, "commit", record)
     try:
         query = next_query(client, token, project_id)["query"]
         lease_levels, lease_syncs, lease_ends = list(levels), list(synced), list(ends)
@@ -403,9 +403,13 @@ def test_a_lease_commits_without_waiting_for_the_disk_and_an_answer_waits(
         database = Path(str(app.state.engine.url.database)).name
         assert [Path(p).name for p in synced] == [database + "-wal"]
         return
-    # PostgreSQL: the lease without waiting for its WAL flush, the answer durably
-    assert lease_ends == ["SET LOCAL synchronous_commit TO OFF; COMMIT"]
-    assert answer_ends == ["COMMIT"]
+    # PostgreSQL: the lease without waiting for its WAL flush, the answer durably; each
+    # with its annotator's counts in the COMMIT's query (db_session.with_commit)
+    ((lease_end,), (answer_end,)) = lease_ends, answer_ends
+    assert lease_end.startswith("INSERT INTO annotator_counts ")
+    assert lease_end.endswith("; SET LOCAL synchronous_commit TO OFF; COMMIT")
+    assert answer_end.startswith("INSERT INTO annotator_counts ")
+    assert answer_end.endswith("; COMMIT") and "synchronous_commit" not in answer_end
     with app.state.engine.connect() as connection:
         assert connection.exec_driver_sql("SHOW synchronous_commit").scalar_one() == "on"
         answered = connection.exec_driver_sql(  # the lease committed: its answer is stored

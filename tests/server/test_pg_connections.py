@@ -8,7 +8,7 @@ import sqlalchemy as sa
 from fastapi.testclient import TestClient
 
 from server.config import Settings
-from server.db.session import APP_NAME, make_engine
+from server.db.session import APP_NAME, make_engine, with_commit
 from tests.server.conftest import PG_ENV, build_app
 from tests.server.factories import auth, labelling_setup, next_query
 from tests.services import require_env
@@ -62,3 +62,38 @@ def test_the_service_names_its_connections_unless_the_url_does(pg_settings: Sett
                 assert name.scalar_one() == expected
         finally:
             engine.dispose()
+
+
+def test_a_statement_sent_with_the_commit_fails_the_commit_and_leaves_nothing(
+    pg_settings: Settings,
+) -> None:
+    """with_commit: the queued statement goes in the COMMIT's query; when it fails, so does
+    the commit, nothing of the transaction is stored, and the connection's next transaction
+    finds nothing left queued."""
+    engine = make_engine(pg_settings.resolved_database_url)
+    bad = sa.text("INSERT INTO no_such_table VALUES (:x)")
+    try:
+        with engine.connect() as conn:
+            conn.exec_driver_sql("CREATE TEMP TABLE kept (x int)")
+            conn.commit()
+            assert not with_commit(conn, bad, {"x": 1})  # no transaction open on the driver
+            conn.exec_driver_sql("INSERT INTO kept VALUES (1)")
+            assert with_commit(conn, bad, {"x": 1})
+            with pytest.raises(sa.exc.ProgrammingError, match="no_such_table"):
+                conn.commit()
+            conn.rollback()
+            assert conn.exec_driver_sql("SELECT count(*) FROM kept").scalar_one() == 0
+            conn.commit()
+            # A good one goes in, last, in the same transaction as the rest.
+            conn.exec_driver_sql("INSERT INTO kept VALUES (2)")
+            good = sa.text("INSERT INTO kept VALUES (:x)")
+            assert with_commit(conn, good, {"x": 3})
+            conn.commit()
+            rows = conn.exec_driver_sql("SELECT x FROM kept ORDER BY x").scalars().all()
+            assert rows == [2, 3]
+            conn.exec_driver_sql("SELECT 1")
+            with pytest.raises(TypeError, match="UUIDs and integers only"):
+                with_commit(conn, good, {"x": "3"})  # text would need quoting: refused
+            conn.rollback()
+    finally:
+        engine.dispose()

@@ -291,7 +291,16 @@ def test_count_changes_are_written_at_commit_in_one_order_and_dropped_on_rollbac
             written.append(params["annotator_id"])
         return run(session, statement, params)
 
+    queue = repo.with_commit
+
+    def queued(conn: sa.Connection, statement: Any, params: dict[str, Any]) -> bool:
+        sent = queue(conn, statement, params)  # PostgreSQL: in the COMMIT's query, in order
+        if sent and "served_full" in params:
+            written.append(params["annotator_id"])
+        return sent
+
     monkeypatch.setattr(repo, "_run", spy)
+    monkeypatch.setattr(repo, "with_commit", queued)
     with app.state.sessionmaker() as session:
         for i, annotator_id in enumerate(reversed(sorted(who))):
             repo.count_annotator(session, pid, annotator_id, served=i + 1)

@@ -1,8 +1,9 @@
 #!/bin/bash
 # sweep.sh ROUNDS "DELAYS_MS" "SETTINGS..." -- ARGS... : for each delay each way (0: loopback,
 # no proxy), alternate the service settings (each a string of environment assignments, "" for
-# the defaults) on a fresh PostgreSQL database a run, through delay_proxy.py on port 5433; ARGS
-# go to bench/api_latency.py. Prints, per delay, the round trip the fast path would measure.
+# the defaults) on a fresh PostgreSQL database a run, through
+# ../answer-cte-2026-12-25/delay_proxy.py on port 5433; ARGS go to bench/api_latency.py.
+# Prints, per delay, the round trip the fast path would measure.
 source /work/runs/env.sh
 HERE=$(dirname "$(readlink -f "$0")")
 R=$1; DELAYS=$2; shift 2
@@ -12,7 +13,7 @@ shift
 for D in $DELAYS; do
   PORT=5432
   if [ "$D" != 0 ]; then
-    python "$HERE/delay_proxy.py" 5433 5432 "$D" & PROXY=$!
+    python "$HERE/../answer-cte-2026-12-25/delay_proxy.py" 5433 5432 "$D" & PROXY=$!
     PORT=5433; sleep 1
   fi
   URL=postgresql+psycopg://postgres@127.0.0.1:$PORT
