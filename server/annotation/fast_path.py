@@ -245,7 +245,7 @@ def threads_for(round_trip_s: float) -> int:
     """The worker threads for a database ``round_trip_s`` away: :data:`BASE_THREADS`, and
     :data:`THREADS_PER_MS` more per millisecond of round trip, at most :data:`MAX_THREADS`.
 
-    A thread waits out each of its unit of work's round trips (5 for an answer, 7 for a lease),
+    A thread waits out each of its unit of work's round trips (4 for an answer, 6 for a lease),
     and with the database on the same host 3 of them kept the interpreter busy; further away,
     the wait grows with the round trip and so must the threads that cover it.
 
