@@ -200,7 +200,11 @@ def segment_ready(
     )
 
 
-def _candidates(selected: Sequence[Any], skip_locked: bool, excluding: bool) -> sa.Select[Any]:
+def _candidates(
+    selected: Sequence[Any], skip_locked: bool, excluding: bool, limit: int | None = None
+) -> sa.Select[Any]:
+    """The candidate scan of :func:`lock_candidates`; ``limit`` written into the statement,
+    or (None) bound as ``limit``."""
     held = select(func.count()).where(Annotation.query_id == Query.id, _active(_NOW))
     mine = select(Annotation.id).where(
         Annotation.query_id == Query.id, Annotation.annotator_id == _ANNOTATOR_ID
@@ -219,16 +223,23 @@ def _candidates(selected: Sequence[Any], skip_locked: bool, excluding: bool) -> 
             Query.id.not_in(_EXCLUDE) if excluding else sa.true(),
         )
         .order_by(Query.priority.desc(), Query.created_at, Query.id)
-        .limit(sa.bindparam("limit", type_=sa.Integer))
+        .limit(
+            sa.bindparam("limit", type_=sa.Integer)
+            if limit is None
+            else sa.literal_column(str(int(limit)), sa.Integer)
+        )
         .with_for_update(skip_locked=skip_locked, of=Query)
     )
 
 
-# By skip_locked. Without exclusions, the common case, the statement has no list parameter
-# and runs prepared (server.db.prepared); with them, through the ORM.
-_CANDIDATES = {
-    skip: Loader(Query, _candidates(columns_of(Query), skip, False)) for skip in (True, False)
-}
+# Without exclusions, the common case, the statement has no list parameter and runs prepared
+# (server.db.prepared), one statement by (skip_locked, limit): with the LIMIT a parameter,
+# PostgreSQL's generic plan is costed for a tenth of the queue against a custom plan's few
+# rows, so it planned the scan at every lease (0.6-0.8 ms of its CPU, 655 custom plans of 655
+# in pg_prepared_statements); written in, the generic plan is taken from the sixth use.
+# results/annotation/README.md, "the candidate scan planned once". With exclusions, through
+# the ORM.
+_CANDIDATES: dict[tuple[bool, int], Loader[Query]] = {}
 _CANDIDATES_EXCLUDING = {skip: _candidates([Query], skip, True) for skip in (True, False)}
 
 
@@ -253,7 +264,12 @@ def lock_candidates(
     if exclude:
         statement = _CANDIDATES_EXCLUDING[skip_locked]
         return list(session.scalars(statement, {**params, "exclude": list(exclude)}))
-    return _CANDIDATES[skip_locked].all(session, params)
+    del params["limit"]
+    loader = _CANDIDATES.get((skip_locked, limit))
+    if loader is None:  # a few (skip_locked, limit) pairs in all: LOCK_BATCH and 1
+        loader = Loader(Query, _candidates(columns_of(Query), skip_locked, False, limit))
+        loader = _CANDIDATES.setdefault((skip_locked, limit), loader)
+    return loader.all(session, params)
 
 
 def outstanding_select(selected: Sequence[Any], excluding: bool) -> sa.Select[Any]:
