@@ -260,11 +260,11 @@ def lock_candidates(
     On PostgreSQL ``skip_locked`` passes over rows another request holds (``False`` waits for
     them); SQLite serialises writers instead. The caller re-checks the quota after locking.
     """
-    params = {"project_id": project_id, "annotator_id": annotator_id, "now": now, "limit": limit}
+    params = {"project_id": project_id, "annotator_id": annotator_id, "now": now}
     if exclude:
         statement = _CANDIDATES_EXCLUDING[skip_locked]
-        return list(session.scalars(statement, {**params, "exclude": list(exclude)}))
-    del params["limit"]
+        bound = {**params, "limit": limit, "exclude": list(exclude)}
+        return list(session.scalars(statement, bound))
     loader = _CANDIDATES.get((skip_locked, limit))
     if loader is None:  # a few (skip_locked, limit) pairs in all: LOCK_BATCH and 1
         loader = Loader(Query, _candidates(columns_of(Query), skip_locked, False, limit))
